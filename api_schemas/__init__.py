@@ -1,0 +1,1 @@
+"""Pydantic models shared by the API (`service`) and the workers (`worker`)."""

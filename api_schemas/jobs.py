@@ -1,0 +1,143 @@
+"""Jobs as the API shows them: kinds, states, per-kind options, status and artifacts."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from enum import StrEnum
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from api_schemas.errors import ErrorInfo
+
+
+class JobKind(StrEnum):
+    """What the upload is and so which pipeline runs."""
+
+    monocular = "monocular"  # one video of one person
+    multiview = "multiview"  # synchronized calibrated views
+    parts = "parts"  # separate body, head and hand videos
+    multi_person = "multi_person"  # one video of several people
+    image = "image"  # one photo
+
+
+class JobState(StrEnum):
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+
+
+TERMINAL_STATES = frozenset({JobState.succeeded, JobState.failed, JobState.cancelled})
+IN_FLIGHT_STATES = frozenset({JobState.queued, JobState.running})
+
+
+class _Options(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class MonocularOptions(_Options):
+    """One video of one person: a self-rotation turn or a person moving."""
+
+    kind: Literal["monocular"] = "monocular"
+    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the video.")
+    focal_length_px: float | None = Field(
+        None, gt=0, description="Camera focal length in pixels, if known."
+    )
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side, px.")
+
+
+class MultiviewOptions(_Options):
+    """Synchronized views from calibrated cameras."""
+
+    kind: Literal["multiview"] = "multiview"
+    calibration: str | None = Field(None, description="File name of the calibration.")
+    max_frames: int = Field(30, ge=1, le=1000)
+
+
+class PartsOptions(_Options):
+    """A body video plus close-ups of the head and hands, fused into one avatar."""
+
+    kind: Literal["parts"] = "parts"
+    body: str | None = Field(None, description="File name of the body video.")
+    head: str | None = Field(None, description="File name of the head video.")
+    hands: list[str] = Field(default_factory=list, description="File names of hand videos.")
+
+
+class MultiPersonOptions(_Options):
+    """One video with several people."""
+
+    kind: Literal["multi_person"] = "multi_person"
+    max_people: int = Field(4, ge=1, le=16)
+    max_frames: int = Field(120, ge=4, le=1000)
+
+
+class ImageOptions(_Options):
+    """One photo of a person."""
+
+    kind: Literal["image"] = "image"
+    resolution: Literal[128, 256, 512] = Field(256, description="Marching-cubes grid.")
+
+
+JobOptions = Annotated[
+    MonocularOptions | MultiviewOptions | PartsOptions | MultiPersonOptions | ImageOptions,
+    Field(discriminator="kind"),
+]
+JOB_OPTIONS = TypeAdapter(JobOptions)
+
+
+class InputFile(BaseModel):
+    """One uploaded file, as stored."""
+
+    name: str
+    media_type: str
+    size: int
+    sha256: str
+
+
+class Artifact(BaseModel):
+    """One result file of a job."""
+
+    name: str
+    media_type: str
+    size: int
+    sha256: str
+    url: str | None = None
+
+
+class Job(BaseModel):
+    """A job's status as the API returns it."""
+
+    id: str
+    kind: JobKind
+    state: JobState
+    stage: str | None = Field(None, description="The stage running now (or last run).")
+    stage_progress: float = Field(0.0, ge=0, le=1, description="Progress of the stage.")
+    progress: float = Field(0.0, ge=0, le=1, description="Progress of the whole job.")
+    eta_s: float | None = Field(None, description="Estimated seconds to the end.")
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    updated_at: datetime
+    worker: str | None = Field(None, description="Name of the worker running the job.")
+    attempt: int = 0
+    error: ErrorInfo | None = None
+    warnings: list[str] = Field(default_factory=list)
+    options: dict = Field(default_factory=dict)
+    inputs: list[InputFile] = Field(default_factory=list)
+    metrics: dict = Field(default_factory=dict, description="Headline metrics once known.")
+
+
+class JobPage(BaseModel):
+    """One page of a key's jobs, newest first."""
+
+    items: list[Job]
+    total: int
+    offset: int
+    limit: int
+    next_offset: int | None = None
+
+
+class ArtifactList(BaseModel):
+    items: list[Artifact]

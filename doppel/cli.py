@@ -1,0 +1,304 @@
+"""The `doppel` command: serve, worker, demo, run, keys, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from doppel.settings import Settings, get_settings
+
+# Where the real footage lies relative to a checkout (../shared/data/real).
+REAL_CLIP = Path("shared/data/real/self_rotation_iper/input.gif")
+
+
+def default_clip() -> Path | None:
+    """The real self-rotation clip in ../shared when present (searched upwards)."""
+    for base in [Path.cwd(), *Path.cwd().parents]:
+        cand = base / REAL_CLIP
+        if cand.is_file():
+            return cand
+    return None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="doppel", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="run the API (embedded Redis and worker when no "
+                                     "DOPPEL_REDIS_URL is set)")
+    s.add_argument("--host", help="bind address (default DOPPEL_HOST, 127.0.0.1)")
+    s.add_argument("--port", type=int, help="port (default DOPPEL_PORT, 8000)")
+    s.add_argument("--workers", type=int, default=1, help="embedded workers to start")
+    s.add_argument("--no-embedded-worker", action="store_true",
+                   help="start no worker (workers run elsewhere)")
+
+    w = sub.add_parser("worker", help="run an RQ worker for the Doppel queue")
+    w.add_argument("--name", help="worker name (default host.pid.random)")
+    w.add_argument("--burst", action="store_true", help="exit when the queue is empty")
+
+    d = sub.add_parser("demo", help="run the main job end to end through the real API, queue "
+                                    "and worker on embedded defaults")
+    d.add_argument("file", nargs="?", help="your clip (default: the real footage in "
+                                           "../shared, else a clip Doppel renders)")
+    d.add_argument("--out", default="out/demo", help="where the artifacts go")
+    d.add_argument("--kind", default="monocular")
+
+    r = sub.add_parser("run", help="run one job in this process, without a server")
+    r.add_argument("files", nargs="+", help="input files")
+    r.add_argument("--kind", default="monocular", help="job kind")
+    r.add_argument("--options", default="{}", help="per-kind options as JSON")
+    r.add_argument("--out", required=True, help="directory for the artifacts")
+
+    k = sub.add_parser("keys", help="manage API keys (stored hashed in Redis)")
+    ks = k.add_subparsers(dest="keys_command", required=True)
+    kc = ks.add_parser("create", help="make a key; prints the token once")
+    kc.add_argument("--name", required=True)
+    kc.add_argument("--max-jobs-in-flight", type=int)
+    kc.add_argument("--max-stored-upload-bytes", type=int)
+    kh = ks.add_parser("hash", help="print a token's digest for DOPPEL_API_KEY_HASHES")
+    kh.add_argument("token")
+    ks.add_parser("list", help="list keys (names and digest prefixes)")
+    kr = ks.add_parser("revoke", help="remove a key")
+    kr.add_argument("name")
+
+    b = sub.add_parser("bench", help="synthetic ground-truth benchmark")
+    bs = b.add_subparsers(dest="bench_command", required=True)
+    bg = bs.add_parser("generate", help="render the synthetic cases")
+    bg.add_argument("--out", default="var/bench")
+    bg.add_argument("--preset", choices=["small", "full"], default="full")
+    bg.add_argument("--seed", type=int, default=0)
+    br = bs.add_parser("run", help="run every case through the pipeline and score it")
+    br.add_argument("--cases", default="var/bench")
+    br.add_argument("--out", default="var/bench-results")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = get_settings()
+    return {
+        "serve": cmd_serve, "worker": cmd_worker, "demo": cmd_demo, "run": cmd_run,
+        "keys": cmd_keys, "bench": cmd_bench,
+    }[args.command](args, settings) or 0
+
+
+def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
+    import uvicorn
+
+    from doppel.redis_server import EmbeddedRedis
+    from service.keys import is_loopback
+
+    host = args.host or settings.host
+    port = args.port or settings.port
+    embedded = None
+    env = dict(os.environ)
+    if not settings.redis_url:
+        embedded = EmbeddedRedis(data_dir=Path("var/redis")).start()
+        env["DOPPEL_REDIS_URL"] = embedded.url
+        print(f"doppel: embedded Redis at {embedded.url}", file=sys.stderr)
+    settings = Settings(**(settings.model_dump() | {"redis_url": env["DOPPEL_REDIS_URL"]
+                                                    if embedded else settings.redis_url}))
+    if not is_loopback(host):
+        from doppel import queue as q
+        from service.keys import KeyRing
+
+        if not KeyRing(q.connect(settings), settings).any_keys():
+            print("doppel: refusing to listen on a non-loopback address without API keys; "
+                  "create one with `doppel keys create --name NAME` or set "
+                  "DOPPEL_API_KEY_HASHES", file=sys.stderr)
+            if embedded:
+                embedded.stop()
+            return 2
+    workers: list[subprocess.Popen] = []
+    if embedded is not None and not args.no_embedded_worker:
+        for _ in range(args.workers):
+            workers.append(subprocess.Popen([sys.executable, "-m", "doppel", "worker"], env=env))
+    os.environ["DOPPEL_REDIS_URL"] = settings.redis_url
+    from service.app import create_app
+
+    try:
+        uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+    finally:
+        for w in workers:
+            w.terminate()
+        for w in workers:
+            try:
+                w.wait(10)
+            except subprocess.TimeoutExpired:
+                w.kill()
+        if embedded:
+            embedded.stop()
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:
+    from worker.main import work
+
+    work(settings, name=args.name, burst=args.burst)
+    return 0
+
+
+def progress_line(stage: str, stage_p: float, p: float, eta: float | None) -> str:
+    width = 30
+    bar = "#" * round(p * width) + "-" * (width - round(p * width))
+    eta_s = f" eta {eta:4.0f}s" if eta is not None else ""
+    return f"\r[{bar}] {p * 100:5.1f}%  {stage:<14} {stage_p * 100:5.1f}%{eta_s}   "
+
+
+def resolve_input(file: str | None) -> Path:
+    if file:
+        return Path(file)
+    clip = default_clip()
+    if clip is not None:
+        return clip
+    from worker.bench.generate import render_demo_clip
+
+    out = Path(tempfile.mkdtemp(prefix="doppel-clip-")) / "self_rotation.mp4"
+    print(f"doppel: no real footage found; rendering a synthetic clip to {out}",
+          file=sys.stderr)
+    return render_demo_clip(out)
+
+
+def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
+    import httpx
+
+    from doppel.redis_server import free_port
+
+    clip = resolve_input(args.file)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if k != "DOPPEL_REDIS_URL"}
+    env |= {"DOPPEL_HOST": "127.0.0.1", "DOPPEL_STORAGE_BACKEND": "local"}
+    server = subprocess.Popen([sys.executable, "-m", "doppel", "serve", "--port", str(port)],
+                              env=env)
+    base = f"http://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    try:
+        with httpx.Client(base_url=base, timeout=60) as c:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    if c.get("/readyz").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if server.poll() is not None or time.monotonic() > deadline:
+                    print("doppel: the server did not come up", file=sys.stderr)
+                    return 1
+                time.sleep(0.3)
+            print(f"doppel: uploading {clip} to {base}", file=sys.stderr)
+            with open(clip, "rb") as f:
+                r = c.post("/v1/jobs", files={"files": (clip.name, f)},
+                           data={"options": json.dumps({"kind": args.kind})})
+            if r.status_code != 202:
+                print(f"doppel: upload refused: {r.status_code} {r.text}", file=sys.stderr)
+                return 1
+            job = r.json()
+            while job["state"] in ("queued", "running"):
+                time.sleep(0.5)
+                job = c.get(f"/v1/jobs/{job['id']}").json()
+                print(progress_line(job.get("stage") or job["state"], job["stage_progress"],
+                                    job["progress"], job.get("eta_s")),
+                      end="", file=sys.stderr, flush=True)
+            print(file=sys.stderr)
+            if job["state"] != "succeeded":
+                print(f"doppel: job {job['state']}: {json.dumps(job.get('error'))}",
+                      file=sys.stderr)
+                return 1
+            for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]:
+                resp = c.get(a["url"], follow_redirects=True)
+                (out / a["name"]).write_bytes(resp.content)
+            (out / "job.json").write_text(json.dumps(job, indent=1))
+    finally:
+        server.terminate()
+        try:
+            server.wait(20)
+        except subprocess.TimeoutExpired:
+            server.kill()
+    print(f"doppel: job {job['id']} succeeded in {time.monotonic() - t0:.1f} s; "
+          f"artifacts in {out.resolve()}:")
+    for p in sorted(out.iterdir()):
+        print(f"  {p.name:<20} {p.stat().st_size:>10} bytes")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
+    from api_schemas.errors import DoppelError
+    from api_schemas.jobs import JOB_OPTIONS
+    from worker.context import JobContext
+    from worker.local import ConsoleReporter
+    from worker.pipeline import AVAILABLE_KINDS, run_pipeline
+
+    opts = json.loads(args.options) | {"kind": args.kind}
+    options = JOB_OPTIONS.validate_python(opts)
+    if options.kind not in AVAILABLE_KINDS:
+        print(f"doppel: {options.kind} jobs are not available yet "
+              f"(available: {', '.join(sorted(AVAILABLE_KINDS))})", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    workdir = Path(tempfile.mkdtemp(prefix="doppel-run-"))
+    try:
+        inputs = []
+        for i, f in enumerate(args.files):
+            dst = workdir / "inputs" / f"{i:02d}_{Path(f).name}"
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(f, dst)
+            inputs.append(dst)
+        ctx = JobContext(job_id="local", options=options, inputs=inputs, workdir=workdir,
+                         settings=settings, reporter=ConsoleReporter(out))
+        try:
+            run_pipeline(ctx, options.kind)
+        except DoppelError as e:
+            print(f"\ndoppel: failed: {e.info.code}: {e.info.message} ({e.info.hint})",
+                  file=sys.stderr)
+            return 1
+        print(file=sys.stderr)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    for w in ctx.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"artifacts in {out.resolve()}:")
+    for p in sorted(out.iterdir()):
+        print(f"  {p.name:<20} {p.stat().st_size:>10} bytes")
+    return 0
+
+
+def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
+    from service.keys import KeyRing, hash_token
+
+    if args.keys_command == "hash":
+        print(hash_token(args.token))
+        return 0
+    from doppel import queue as q
+
+    ring = KeyRing(q.connect(settings), settings)
+    if args.keys_command == "create":
+        print(ring.create(args.name, args.max_jobs_in_flight, args.max_stored_upload_bytes))
+    elif args.keys_command == "list":
+        for k in ring.list():
+            print(json.dumps(k))
+    elif args.keys_command == "revoke":
+        if not ring.revoke(args.name):
+            print(f"no key named {args.name}", file=sys.stderr)
+            return 1
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
+    if args.bench_command == "generate":
+        from worker.bench.generate import generate
+
+        generate(Path(args.out), preset=args.preset, seed=args.seed)
+        return 0
+    from worker.bench.runner import run_bench
+
+    return run_bench(Path(args.cases), Path(args.out), settings)

@@ -1,0 +1,83 @@
+"""Every default of Doppel in one place, each with the reason for its value.
+
+`doppel.settings.Settings` reads these as its defaults; environment variables
+(prefix ``DOPPEL_``) override them.
+"""
+
+# --- Network -----------------------------------------------------------------
+# The embedded default binds to loopback only: without API keys nothing else may listen.
+HOST = "127.0.0.1"
+PORT = 8000
+
+# --- Redis and RQ ------------------------------------------------------------
+# Empty means "embedded": `doppel serve` starts its own redis-server on a free port.
+REDIS_URL = ""
+QUEUE_NAME = "doppel"
+# RQ's own default of 180 s is far too short for a reconstruction.
+JOB_TIMEOUT_S = 4 * 3600
+# RQ's default result_ttl of 500 s would drop the RQ job soon after it ends; our own job
+# record is the source of truth, but keep RQ's for a week for debugging.
+RESULT_TTL_S = 7 * 24 * 3600
+FAILURE_TTL_S = 30 * 24 * 3600
+# Our job records live this long after the job ends (then the job's objects stay until
+# DELETE; the record is what the API lists).
+RECORD_TTL_S = 90 * 24 * 3600
+# Transient failures (storage or Redis hiccups) are retried this many times, after these
+# waits in seconds. Bad input is never retried.
+RETRY_MAX = 3
+RETRY_INTERVALS_S = (5, 30, 120)
+# A running job writes a liveness key every HEARTBEAT_S; the key expires after
+# HEARTBEAT_TTL_S. The reaper (in every API process and worker) checks every REAPER_S, so a
+# job whose worker died shows `failed` (worker_lost) at most HEARTBEAT_TTL_S + REAPER_S
+# after the last beat.
+HEARTBEAT_S = 2.0
+HEARTBEAT_TTL_S = 10
+REAPER_S = 3.0
+
+# --- Storage -----------------------------------------------------------------
+# "local" (a directory) or "s3".
+STORAGE_BACKEND = "local"
+STORAGE_DIR = "var/store"
+S3_ENDPOINT_URL = ""
+S3_BUCKET = "doppel"
+S3_REGION = "us-east-1"
+S3_ACCESS_KEY = ""
+S3_SECRET_KEY = ""
+# Presigned download URLs expire after this many seconds.
+PRESIGN_TTL_S = 900
+# Uploads are spooled here while they are probed, then moved to the store.
+SPOOL_DIR = "var/spool"
+# Workers keep a job's local working copy here while it runs.
+WORK_DIR = "var/work"
+
+# --- Limits ------------------------------------------------------------------
+# One upload (all files of one job together).
+MAX_UPLOAD_BYTES = 2 * 1024**3
+# Per API key: jobs queued or running at once, and input bytes stored over all its jobs.
+MAX_JOBS_IN_FLIGHT = 8
+MAX_STORED_UPLOAD_BYTES = 20 * 1024**3
+MAX_FILES_PER_JOB = 64
+# Idempotency keys are remembered this long.
+IDEMPOTENCY_TTL_S = 24 * 3600
+# Clients are told to poll again after this many seconds.
+RETRY_AFTER_S = 2
+
+# --- Video ingest ------------------------------------------------------------
+# Videos shorter than this are refused: too little to fit a body over time.
+MIN_VIDEO_S = 1.0
+# At most this many frames are sampled from a video for perception.
+MAX_FRAMES = 120
+# Frames are scaled so their longer side is at most this, for perception and fitting.
+MAX_FRAME_SIDE = 1280
+# A frame whose variance of the Laplacian (on the 512 px downscale) is under this is blurred.
+BLUR_THRESHOLD = 12.0
+# A person is "found" in a frame if at least this share of the 33 landmarks is visible.
+MIN_VISIBLE_LANDMARKS = 0.5
+# The job fails when the person is found in fewer than this share of the sampled frames.
+MIN_DETECTION_RATE = 0.3
+
+# --- Compute -----------------------------------------------------------------
+# "auto" uses CUDA when present, CPU otherwise.
+DEVICE = "auto"
+# Torch threads per job. 0 means all cores.
+TORCH_THREADS = 0

@@ -1,0 +1,275 @@
+"""Telling what an uploaded file really is, by its bytes and by decoding it.
+
+Used by the API at upload time (so bad media is refused before it is queued) and by the
+worker's ingest stage (which decodes the frames).
+"""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from api_schemas.errors import DoppelError, ErrorCode
+
+VIDEO_TYPES = {"video/mp4", "video/quicktime", "video/webm", "video/x-msvideo", "image/gif"}
+IMAGE_TYPES = {"image/png", "image/jpeg"}
+ARCHIVE_TYPES = {"application/zip"}
+TEXT_TYPES = {"application/json", "text/plain", "application/yaml"}
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+
+
+def sniff(path: Path) -> str:
+    """The media type from the file's first bytes (never its name).
+
+    Returns "application/octet-stream" when nothing matches.
+    """
+    with open(path, "rb") as f:
+        head = f.read(64)
+    if len(head) >= 12 and head[4:8] == b"ftyp":
+        brand = head[8:12]
+        return "video/quicktime" if brand == b"qt  " else "video/mp4"
+    if head[4:8] in (b"moov", b"mdat", b"wide", b"free"):
+        return "video/quicktime"
+    if head.startswith(b"\x1a\x45\xdf\xa3"):
+        return "video/webm"
+    if head.startswith(b"RIFF") and head[8:12] == b"AVI ":
+        return "video/x-msvideo"
+    if head.startswith((b"GIF87a", b"GIF89a")):
+        return "image/gif"
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return "image/png"
+    if head.startswith(b"\xff\xd8\xff"):
+        return "image/jpeg"
+    if head.startswith(b"PK\x03\x04"):
+        return "application/zip"
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        return "application/octet-stream"
+    stripped = text.lstrip()
+    if stripped.startswith(("{", "[")):
+        return "application/json"
+    if stripped.startswith(("%YAML", "---")) or ":" in text:
+        return "application/yaml"
+    return "text/plain"
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """frames: decodable frames (counted, not the header's claim); fps: frames a second;
+    width, height: pixels; duration_s: frames / fps."""
+
+    frames: int
+    fps: float
+    width: int
+    height: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.frames / self.fps if self.fps > 0 else 0.0
+
+
+def probe_video(path: Path, name: str = "") -> VideoInfo:
+    """Open the video and decode every frame's packet; raise `DoppelError` when it is not
+    a decodable video. Frame counts come from decoding, so a truncated file shows as short
+    or undecodable rather than trusting its header."""
+    label = name or Path(path).name
+    if Path(path).stat().st_size == 0:
+        raise DoppelError(ErrorCode.empty_file, f"{label} is empty", "upload the file again")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise DoppelError(
+                ErrorCode.undecodable_media,
+                f"{label} could not be opened as a video",
+                "the file may be truncated or damaged; export it again (MP4/H.264 works best)",
+            )
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        ok, frame = cap.read()
+        if not ok or frame is None:
+            raise DoppelError(
+                ErrorCode.undecodable_media,
+                f"{label} has no decodable frame",
+                "the file may be truncated or damaged; export it again",
+            )
+        h, w = frame.shape[:2]
+        n = 1
+        while cap.grab():
+            n += 1
+    finally:
+        cap.release()
+    if not (0 < fps < 1000):
+        fps = 30.0
+    return VideoInfo(frames=n, fps=fps, width=w, height=h)
+
+
+def probe_image(path: Path, name: str = "") -> tuple[int, int]:
+    """(width, height) of a decodable PNG/JPEG, else `DoppelError`."""
+    label = name or Path(path).name
+    if Path(path).stat().st_size == 0:
+        raise DoppelError(ErrorCode.empty_file, f"{label} is empty", "upload the file again")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DoppelError(ErrorCode.undecodable_media, f"{label} is not a decodable image",
+                          "the file may be truncated; export it again as PNG or JPEG")
+    return img.shape[1], img.shape[0]
+
+
+def zip_images(path: Path) -> list[str]:
+    """Names of the image members of a zip, in natural order."""
+    import re
+
+    def natural(s: str) -> list:
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+    with zipfile.ZipFile(path) as z:
+        names = [
+            n for n in z.namelist()
+            if n.lower().endswith(IMAGE_EXTS) and not n.startswith("__MACOSX")
+        ]
+    return sorted(names, key=natural)
+
+
+def probe_zip(path: Path, name: str = "") -> int:
+    """How many frames a zip of images holds; `DoppelError` when it holds none or is bad."""
+    label = name or Path(path).name
+    try:
+        names = zip_images(path)
+        if not names:
+            raise DoppelError(ErrorCode.unsupported_media, f"{label} holds no PNG or JPEG frames",
+                              "zip the frames as frame_0001.png, frame_0002.png, ...")
+        with zipfile.ZipFile(path) as z:
+            data = np.frombuffer(z.read(names[0]), np.uint8)
+        if cv2.imdecode(data, cv2.IMREAD_COLOR) is None:
+            raise DoppelError(ErrorCode.undecodable_media, f"{label}: {names[0]} is not an image")
+    except zipfile.BadZipFile as e:
+        raise DoppelError(ErrorCode.undecodable_media, f"{label} is not a readable zip",
+                          "the archive may be truncated; zip the frames again") from e
+    return len(names)
+
+
+def probe(path: Path, name: str = "") -> str:
+    """Sniff and decode the upload; returns its media type or raises `DoppelError`
+    (empty_file, unsupported_media, undecodable_media)."""
+    label = name or Path(path).name
+    if Path(path).stat().st_size == 0:
+        raise DoppelError(ErrorCode.empty_file, f"{label} is empty", "upload the file again")
+    media_type = sniff(path)
+    if media_type in VIDEO_TYPES:
+        probe_video(path, label)
+    elif media_type in IMAGE_TYPES:
+        probe_image(path, label)
+    elif media_type in ARCHIVE_TYPES:
+        probe_zip(path, label)
+    elif media_type in TEXT_TYPES:
+        pass  # calibration files: checked by the kind's own parser
+    else:
+        raise DoppelError(
+            ErrorCode.unsupported_media,
+            f"{label} is not a video, image, zip of frames or calibration file",
+            "upload MP4, MOV, WebM, AVI, animated GIF, PNG/JPEG, or a zip of frames",
+        )
+    return media_type
+
+
+# What each kind of job accepts, by sniffed media type.
+VIDEO_OR_FRAMES = VIDEO_TYPES | ARCHIVE_TYPES
+ACCEPTED_MEDIA: dict[str, frozenset[str]] = {
+    "monocular": frozenset(VIDEO_OR_FRAMES),
+    "multi_person": frozenset(VIDEO_OR_FRAMES),
+    "parts": frozenset(VIDEO_OR_FRAMES),
+    "multiview": frozenset(VIDEO_OR_FRAMES | IMAGE_TYPES | TEXT_TYPES),
+    "image": frozenset(IMAGE_TYPES),
+}
+
+
+@dataclass
+class Frames:
+    """Frames sampled from a video or a zip of images.
+
+    images: list of (H, W, 3) uint8 RGB, scaled so the longer side is <= the asked maximum.
+    indices: (N,) int, each frame's index in the source.
+    fps: the source's frames per second (of the sampled sequence: fps / step).
+    source_size: (width, height) of the source in pixels; scale: image px per source px.
+    total: frames in the source.
+    """
+
+    images: list[np.ndarray]
+    indices: np.ndarray
+    fps: float
+    source_fps: float
+    source_size: tuple[int, int]
+    scale: float
+    total: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        h, w = self.images[0].shape[:2]
+        return w, h
+
+    @property
+    def times_s(self) -> np.ndarray:
+        return self.indices / self.source_fps
+
+
+def _fit(img: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
+    h, w = img.shape[:2]
+    s = min(1.0, max_side / max(h, w))
+    if s < 1.0:
+        img = cv2.resize(img, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+    return img, s
+
+
+def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
+                fps_hint: float = 30.0) -> Frames:
+    """Decode the frames of a video (or zip of images), keeping at most `max_frames`
+    evenly spaced ones. Frames are decoded in order (no seeking), so any container OpenCV
+    reads works, and a truncated tail just ends the sequence."""
+    if media_type in ARCHIVE_TYPES:
+        names = zip_images(path)
+        total = len(names)
+        step = max(1, -(-total // max_frames))
+        keep = list(range(0, total, step))[:max_frames]
+        imgs, scale, size = [], 1.0, (0, 0)
+        with zipfile.ZipFile(path) as z:
+            for i in keep:
+                bgr = cv2.imdecode(np.frombuffer(z.read(names[i]), np.uint8), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise DoppelError(ErrorCode.undecodable_media, f"{names[i]} is not an image")
+                size = (bgr.shape[1], bgr.shape[0])
+                img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
+                imgs.append(img)
+        return Frames(imgs, np.array(keep), fps_hint / step, fps_hint, size, scale, total)
+
+    info = probe_video(path)
+    step = max(1, -(-info.frames // max_frames))
+    cap = cv2.VideoCapture(str(path))
+    imgs, idx, scale = [], [], 1.0
+    i = 0
+    try:
+        while len(imgs) < max_frames:
+            if i % step == 0:
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
+                imgs.append(img)
+                idx.append(i)
+            elif not cap.grab():
+                break
+            i += 1
+    finally:
+        cap.release()
+    return Frames(imgs, np.array(idx), info.fps / step, info.fps, (info.width, info.height),
+                  scale, info.frames)
+
+
+def sharpness(img: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image at 512 px: low means blurred."""
+    g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    g, _ = _fit(g, 512)
+    return float(cv2.Laplacian(g, cv2.CV_64F).var())

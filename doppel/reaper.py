@@ -1,0 +1,65 @@
+"""Finding jobs whose worker died: a running job whose heartbeat lapsed is failed with
+``worker_lost`` (inputs kept). Runs as a thread in every API process and every worker.
+
+Bound: a job shows ``failed`` at most ``heartbeat_ttl_s + reaper_s`` seconds after its
+worker's last beat (13 s with the defaults).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from datetime import UTC, datetime
+
+import redis
+
+from api_schemas.jobs import JobState
+from doppel.records import Records, now_iso
+
+log = logging.getLogger("doppel.reaper")
+
+
+def reap_once(recs: Records, grace_s: float) -> list[str]:
+    """Fail every running job without a heartbeat; returns their ids. A job that started
+    less than `grace_s` ago is left alone (its first beat may be on the way)."""
+    lost = []
+    for job_id in recs.running_ids():
+        if recs.alive(job_id):
+            continue
+        rec = recs.get(job_id)
+        if rec is None or rec["state"] != JobState.running:
+            continue
+        started = datetime.fromisoformat(rec.get("updated_at") or rec["created_at"])
+        if (datetime.now(UTC) - started).total_seconds() < grace_s:
+            continue
+        done = recs.update(
+            job_id, expect=(JobState.running,), state=JobState.failed, finished_at=now_iso(),
+            eta_s=None,
+            error={"code": "worker_lost",
+                   "message": f"the worker running this job ({rec.get('worker')}) stopped "
+                              "answering in the middle of it",
+                   "hint": "the inputs are kept: submit the job again"},
+        )
+        if done:
+            log.warning("job %s: worker %s lost", job_id, rec.get("worker"))
+            lost.append(job_id)
+    return lost
+
+
+class Reaper(threading.Thread):
+    """Calls `reap_once` every `every_s` seconds until `stop()`."""
+
+    def __init__(self, recs: Records, every_s: float, grace_s: float) -> None:
+        super().__init__(daemon=True, name="doppel-reaper")
+        self.recs, self.every_s, self.grace_s = recs, every_s, grace_s
+        self._stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop_event.wait(self.every_s):
+            try:
+                reap_once(self.recs, self.grace_s)
+            except redis.RedisError as e:
+                log.warning("reaper: %s", e)
+
+    def stop(self) -> None:
+        self._stop_event.set()

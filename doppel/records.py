@@ -1,0 +1,183 @@
+"""Job records in Redis: the source of truth for a job's state, as the API shows it.
+
+RQ moves the work; these records say where a job stands. Layout (prefix ``doppel:``):
+
+- ``job:<id>``: the record, a hash of JSON-encoded fields (those of `api_schemas.jobs.Job`
+  plus ``owner``, ``idempotency`` and ``inputs_bytes``).
+- ``jobs:<owner>``: sorted set of the owner's job ids by creation time.
+- ``running``: set of job ids in state running (the reaper looks at these).
+- ``alive:<id>``: the running job's heartbeat, expiring after ``heartbeat_ttl_s``.
+- ``cancel:<id>``: set when a cancel was asked for.
+- ``idem:<owner>:<key>``: ``<body digest> <job id>`` of an Idempotency-Key.
+- ``usage:<owner>``: input bytes stored over the owner's live jobs.
+- ``stage_seconds`` / ``stage_count``: hashes of stage wall time, for /metrics.
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from typing import Any
+
+import redis
+
+from api_schemas.jobs import IN_FLIGHT_STATES, TERMINAL_STATES, JobState
+
+P = "doppel:"
+
+# Set the given fields unless the record is already terminal (then refused, unless
+# ARGV[1] == "force"), or its state is not in the ARGV[2] list (space separated, empty:
+# any). ARGV[3..] are field/value pairs, values JSON-encoded. Returns the new state or false.
+_UPDATE = """
+if redis.call('EXISTS', KEYS[1]) == 0 then return false end
+local state = cjson.decode(redis.call('HGET', KEYS[1], 'state'))
+local terminal = {succeeded=true, failed=true, cancelled=true}
+if terminal[state] and ARGV[1] ~= 'force' then return false end
+if ARGV[2] ~= '' then
+  local ok = false
+  for s in string.gmatch(ARGV[2], '%S+') do if s == state then ok = true end end
+  if not ok then return false end
+end
+for i = 3, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
+local new = cjson.decode(redis.call('HGET', KEYS[1], 'state'))
+if new == 'running' then redis.call('SADD', KEYS[2], KEYS[3])
+else redis.call('SREM', KEYS[2], KEYS[3]) end
+return new
+"""
+
+
+def now_iso() -> str:
+    return datetime.now(UTC).isoformat()
+
+
+class Records:
+    """Reads and writes job records; safe to share between threads."""
+
+    def __init__(self, conn: redis.Redis, record_ttl_s: int) -> None:
+        self.r = conn
+        self.record_ttl_s = record_ttl_s
+        self._update = conn.register_script(_UPDATE)
+
+    # --- records ---------------------------------------------------------------
+    def create(self, rec: dict[str, Any]) -> None:
+        key = P + "job:" + rec["id"]
+        pipe = self.r.pipeline()
+        pipe.hset(key, mapping={k: json.dumps(v) for k, v in rec.items()})
+        pipe.zadd(P + "jobs:" + rec["owner"], {rec["id"]: datetime.now(UTC).timestamp()})
+        pipe.incrby(P + "usage:" + rec["owner"], int(rec.get("inputs_bytes", 0)))
+        pipe.execute()
+
+    def get(self, job_id: str) -> dict[str, Any] | None:
+        raw = self.r.hgetall(P + "job:" + job_id)
+        return {k.decode(): json.loads(v) for k, v in raw.items()} if raw else None
+
+    def update(
+        self,
+        job_id: str,
+        *,
+        force: bool = False,
+        expect: tuple[JobState, ...] | None = None,
+        **patch: Any,
+    ) -> dict[str, Any] | None:
+        """Merge `patch` into the record. Refused (None) once the job is terminal unless
+        `force`, or when its state is not one of `expect`."""
+        patch["updated_at"] = now_iso()
+        if isinstance(patch.get("state"), JobState):
+            patch["state"] = str(patch["state"])
+        args: list[str] = ["force" if force else "", " ".join(str(s) for s in expect or ())]
+        for k, v in patch.items():
+            args += [k, json.dumps(v)]
+        new_state = self._update(keys=[P + "job:" + job_id, P + "running", job_id], args=args)
+        if not new_state:
+            return None
+        if new_state.decode() in TERMINAL_STATES:
+            self.r.expire(P + "job:" + job_id, self.record_ttl_s)
+        return self.get(job_id)
+
+    def delete(self, job_id: str) -> None:
+        rec = self.get(job_id)
+        if rec is None:
+            return
+        pipe = self.r.pipeline()
+        pipe.delete(P + "job:" + job_id, P + "alive:" + job_id, P + "cancel:" + job_id)
+        pipe.zrem(P + "jobs:" + rec["owner"], job_id)
+        pipe.srem(P + "running", job_id)
+        pipe.decrby(P + "usage:" + rec["owner"], int(rec.get("inputs_bytes", 0)))
+        if rec.get("idempotency"):
+            pipe.delete(P + "idem:" + rec["owner"] + ":" + rec["idempotency"])
+        pipe.execute()
+
+    def page(self, owner: str, offset: int, limit: int) -> tuple[list[dict[str, Any]], int]:
+        """The owner's jobs, newest first."""
+        key = P + "jobs:" + owner
+        total = int(self.r.zcard(key))
+        ids = self.r.zrevrange(key, offset, offset + limit - 1)
+        recs = [self.get(i.decode()) for i in ids]
+        return [r for r in recs if r is not None], total
+
+    def owner_ids(self, owner: str) -> list[str]:
+        return [i.decode() for i in self.r.zrange(P + "jobs:" + owner, 0, -1)]
+
+    def in_flight(self, owner: str) -> int:
+        n = 0
+        for job_id in self.owner_ids(owner):
+            rec = self.get(job_id)
+            if rec and rec["state"] in IN_FLIGHT_STATES:
+                n += 1
+        return n
+
+    def usage_bytes(self, owner: str) -> int:
+        return int(self.r.get(P + "usage:" + owner) or 0)
+
+    def all_ids(self) -> list[str]:
+        return [k.decode()[len(P + "job:") :] for k in self.r.scan_iter(P + "job:*")]
+
+    def count_by_state(self) -> dict[str, int]:
+        counts = {str(s): 0 for s in JobState}
+        for job_id in self.all_ids():
+            rec = self.get(job_id)
+            if rec:
+                counts[rec["state"]] = counts.get(rec["state"], 0) + 1
+        return counts
+
+    # --- idempotency ------------------------------------------------------------
+    def idempotent_lookup(self, owner: str, key: str) -> tuple[str, str] | None:
+        """(body digest, job id) remembered for this Idempotency-Key, if any."""
+        raw = self.r.get(P + "idem:" + owner + ":" + key)
+        if not raw:
+            return None
+        digest, job_id = raw.decode().split(" ", 1)
+        return digest, job_id
+
+    def idempotent_claim(self, owner: str, key: str, digest: str, job_id: str, ttl: int) -> bool:
+        """Remember the key; False when another request claimed it first."""
+        return bool(self.r.set(P + "idem:" + owner + ":" + key, f"{digest} {job_id}", nx=True,
+                               ex=ttl))
+
+    # --- liveness and cancel ------------------------------------------------------
+    def beat(self, job_id: str, ttl_s: int) -> None:
+        self.r.set(P + "alive:" + job_id, "1", ex=ttl_s)
+
+    def alive(self, job_id: str) -> bool:
+        return bool(self.r.exists(P + "alive:" + job_id))
+
+    def running_ids(self) -> list[str]:
+        return [i.decode() for i in self.r.smembers(P + "running")]
+
+    def request_cancel(self, job_id: str) -> None:
+        self.r.set(P + "cancel:" + job_id, "1", ex=self.record_ttl_s)
+
+    def cancel_requested(self, job_id: str) -> bool:
+        return bool(self.r.exists(P + "cancel:" + job_id))
+
+    # --- metrics -------------------------------------------------------------------
+    def add_stage_time(self, stage: str, seconds: float) -> None:
+        pipe = self.r.pipeline()
+        pipe.hincrbyfloat(P + "stage_seconds", stage, seconds)
+        pipe.hincrby(P + "stage_count", stage, 1)
+        pipe.execute()
+
+    def stage_times(self) -> dict[str, tuple[float, int]]:
+        secs = {k.decode(): float(v) for k, v in self.r.hgetall(P + "stage_seconds").items()}
+        cnt = {k.decode(): int(v) for k, v in self.r.hgetall(P + "stage_count").items()}
+        return {k: (secs[k], cnt.get(k, 0)) for k in secs}

@@ -1,0 +1,80 @@
+"""The one configuration class of Doppel.
+
+Every field is read from an environment variable named ``DOPPEL_<FIELD>`` (upper case),
+e.g. ``DOPPEL_REDIS_URL``; the defaults and their reasons live in `doppel.defaults`.
+The README lists every variable.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from doppel import defaults as d
+
+
+class Settings(BaseSettings):
+    """Configuration of the API, the workers and the CLI."""
+
+    model_config = SettingsConfigDict(env_prefix="DOPPEL_", extra="ignore")
+
+    host: str = Field(d.HOST, description="Address the API binds to.")
+    port: int = Field(d.PORT, description="Port the API listens on.")
+    public_url: str = Field("", description="Base URL clients reach the API at (for links).")
+
+    redis_url: str = Field(d.REDIS_URL, description="Redis URL; empty starts an embedded one.")
+    queue_name: str = Field(d.QUEUE_NAME, description="RQ queue the jobs go to.")
+    job_timeout_s: int = Field(d.JOB_TIMEOUT_S, description="Longest a job may run.")
+    result_ttl_s: int = Field(d.RESULT_TTL_S, description="How long RQ keeps a job's result.")
+    failure_ttl_s: int = Field(d.FAILURE_TTL_S, description="How long RQ keeps a failed job.")
+    record_ttl_s: int = Field(d.RECORD_TTL_S, description="How long a finished job's record lives.")
+    retry_max: int = Field(d.RETRY_MAX, description="Retries of a transient failure.")
+    retry_intervals_s: list[int] = Field(
+        list(d.RETRY_INTERVALS_S), description="Waits between retries (JSON list)."
+    )
+    heartbeat_s: float = Field(d.HEARTBEAT_S, description="A running job's liveness beat.")
+    heartbeat_ttl_s: int = Field(d.HEARTBEAT_TTL_S, description="A beat's lifetime.")
+    reaper_s: float = Field(d.REAPER_S, description="How often lost jobs are looked for.")
+
+    storage_backend: str = Field(d.STORAGE_BACKEND, description='"local" or "s3".')
+    storage_dir: Path = Field(Path(d.STORAGE_DIR), description="Root of the local store.")
+    s3_endpoint_url: str = Field(d.S3_ENDPOINT_URL, description="S3 endpoint (empty: AWS).")
+    s3_bucket: str = Field(d.S3_BUCKET, description="S3 bucket; created if missing.")
+    s3_region: str = Field(d.S3_REGION, description="S3 region.")
+    s3_access_key: str = Field(d.S3_ACCESS_KEY, description="S3 access key id.")
+    s3_secret_key: str = Field(d.S3_SECRET_KEY, description="S3 secret key.")
+    presign_ttl_s: int = Field(d.PRESIGN_TTL_S, description="Lifetime of presigned URLs.")
+    spool_dir: Path = Field(Path(d.SPOOL_DIR), description="Where uploads wait to be probed.")
+    work_dir: Path = Field(Path(d.WORK_DIR), description="Workers' local working copies.")
+
+    api_key_hashes: list[str] = Field(
+        default_factory=list,
+        description='SHA-256 hex digests of accepted API keys (JSON list); `doppel keys hash`.',
+    )
+    max_upload_bytes: int = Field(d.MAX_UPLOAD_BYTES, description="Largest upload, bytes.")
+    max_jobs_in_flight: int = Field(d.MAX_JOBS_IN_FLIGHT, description="Per key, queued+running.")
+    max_stored_upload_bytes: int = Field(
+        d.MAX_STORED_UPLOAD_BYTES, description="Per key, input bytes over all its jobs."
+    )
+    max_files_per_job: int = Field(d.MAX_FILES_PER_JOB, description="Files in one upload.")
+    idempotency_ttl_s: int = Field(d.IDEMPOTENCY_TTL_S, description="Idempotency-Key lifetime.")
+    retry_after_s: int = Field(d.RETRY_AFTER_S, description="Retry-After sent with 202.")
+
+    min_video_s: float = Field(d.MIN_VIDEO_S, description="Shortest accepted video, seconds.")
+    max_frames: int = Field(d.MAX_FRAMES, description="Frames sampled from a video.")
+    max_frame_side: int = Field(d.MAX_FRAME_SIDE, description="Longest frame side, pixels.")
+    blur_threshold: float = Field(d.BLUR_THRESHOLD, description="Laplacian variance floor.")
+    min_visible_landmarks: float = Field(d.MIN_VISIBLE_LANDMARKS, description="Share visible.")
+    min_detection_rate: float = Field(d.MIN_DETECTION_RATE, description="Share of frames.")
+
+    device: str = Field(d.DEVICE, description='"auto", "cpu" or "cuda".')
+    torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings, read once from the environment."""
+    return Settings()

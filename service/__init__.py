@@ -1,0 +1,1 @@
+"""The FastAPI front end: uploads, job status, artifacts, health and metrics."""

@@ -1,0 +1,94 @@
+"""API keys: bearer tokens, kept only as SHA-256 digests.
+
+Keys come from two places: ``DOPPEL_API_KEY_HASHES`` (settings) and the Redis hash
+``doppel:keys`` that `doppel keys create` writes. A job belongs to the key that made it
+(its owner is the key's name); another key never sees it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import secrets
+from dataclasses import dataclass
+
+import redis
+
+from doppel.settings import Settings
+
+KEYS = "doppel:keys"
+ANONYMOUS = "local"
+
+
+def hash_token(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def new_token() -> str:
+    return "dpl_" + secrets.token_urlsafe(32)
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling. owner: the name jobs are filed under; limits: per-key overrides."""
+
+    owner: str
+    max_jobs_in_flight: int
+    max_stored_upload_bytes: int
+
+
+class KeyRing:
+    def __init__(self, conn: redis.Redis, settings: Settings) -> None:
+        self.r, self.settings = conn, settings
+
+    def any_keys(self) -> bool:
+        return bool(self.settings.api_key_hashes) or bool(self.r.hlen(KEYS))
+
+    def create(self, name: str, max_jobs_in_flight: int | None = None,
+               max_stored_upload_bytes: int | None = None) -> str:
+        """A new key named `name`; returns the token (shown once, stored hashed)."""
+        if any(m["name"] == name for m in self.list()):
+            raise ValueError(f"a key named {name!r} exists already")
+        token = new_token()
+        meta = {"name": name, "max_jobs_in_flight": max_jobs_in_flight,
+                "max_stored_upload_bytes": max_stored_upload_bytes}
+        self.r.hset(KEYS, hash_token(token), json.dumps(meta))
+        return token
+
+    def list(self) -> list[dict]:
+        out = [json.loads(v) | {"hash": k.decode()[:12]} for k, v in self.r.hgetall(KEYS).items()]
+        out += [{"name": f"key-{h[:8]}", "hash": h[:12], "source": "settings"}
+                for h in self.settings.api_key_hashes]
+        return out
+
+    def revoke(self, name: str) -> bool:
+        for k, v in self.r.hgetall(KEYS).items():
+            if json.loads(v)["name"] == name:
+                self.r.hdel(KEYS, k)
+                return True
+        return False
+
+    def resolve(self, token: str | None) -> Principal | None:
+        """The principal for a bearer token; None when it is not a key. With no keys at all
+        (the loopback-only embedded default), everyone is the anonymous local owner."""
+        s = self.settings
+        if not self.any_keys():
+            return Principal(ANONYMOUS, s.max_jobs_in_flight, s.max_stored_upload_bytes)
+        if not token:
+            return None
+        h = hash_token(token)
+        if h in s.api_key_hashes:
+            return Principal(f"key-{h[:8]}", s.max_jobs_in_flight, s.max_stored_upload_bytes)
+        raw = self.r.hget(KEYS, h)
+        if raw is None:
+            return None
+        meta = json.loads(raw)
+        return Principal(
+            meta["name"],
+            meta.get("max_jobs_in_flight") or s.max_jobs_in_flight,
+            meta.get("max_stored_upload_bytes") or s.max_stored_upload_bytes,
+        )
+
+
+def is_loopback(host: str) -> bool:
+    return host in ("127.0.0.1", "localhost", "::1") or host.startswith("127.")

@@ -1,0 +1,323 @@
+"""A vectorised software rasterizer (numpy) with a z-buffer and shading helpers.
+
+Coverage follows the OpenCV pixel convention of `camera.py`: pixel (col, row) is covered by
+a triangle when its centre point (col, row) lies inside the projected triangle. Pixel centres
+exactly on an edge go to one triangle only (a top-left style tie rule evaluated in a canonical
+edge order), so a closed mesh covers each pixel of its silhouette exactly once, without
+cracks or double coverage. Both windings are drawn unless `cull_backfaces` is set.
+
+Depth is z in camera coordinates (metres along the optical axis, not ray length),
+interpolated perspective-correctly, as are the barycentric coordinates. Triangles with a
+vertex closer than `near` (or behind the camera) are dropped, not clipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from worker.render.camera import Camera
+
+_MAX_PAIRS = 1 << 22  # candidate (triangle, pixel) pairs processed at once
+
+
+@dataclass(frozen=True)
+class Fragments:
+    """Per-pixel rasterization result.
+
+    depth: (H, W) float32 z-depth, metres; inf where no triangle covers the pixel.
+    face_id: (H, W) int32 triangle index into `faces`; -1 for background.
+    bary: (H, W, 3) float32 perspective-correct barycentrics of the triangle's corners;
+        zeros for background.
+    """
+
+    depth: np.ndarray
+    face_id: np.ndarray
+    bary: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool, True where a triangle covers the pixel."""
+        return self.face_id >= 0
+
+
+def _edge_setup(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per-triangle edge data in a canonical vertex order.
+
+    xy: (V, 2) float64 pixels; faces: (F, 3) int64. Edge k is opposite corner k and runs from
+    corner k+1 to corner k+2. Returns (ax, ay, dx, dy, sign) each (F, 3) and the signed
+    double area (F,). `sign` makes the edge function computed from the lower-index endpoint
+    equal the one of the triangle's own edge order; shared edges are thus evaluated bitwise
+    identically by both neighbours.
+    """
+    i = faces[:, [1, 2, 0]]
+    j = faces[:, [2, 0, 1]]
+    swap = i > j
+    lo = np.where(swap, j, i)
+    hi = np.where(swap, i, j)
+    a = xy[lo]
+    b = xy[hi]
+    sign = np.where(swap, -1.0, 1.0)
+    p0, p1, p2 = xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]]
+    area2 = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (
+        p2[:, 0] - p0[:, 0])
+    return a[..., 0], a[..., 1], b[..., 0] - a[..., 0], b[..., 1] - a[..., 1], sign, area2
+
+
+def _edge_values(px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray,
+                 dx: np.ndarray, dy: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """Edge functions (N, 3) at points (N,) for gathered edge data (N, 3)."""
+    return sign * (dx * (py[:, None] - ay) - dy * (px[:, None] - ax))
+
+
+def _inside(e: np.ndarray, orient: np.ndarray, tie: np.ndarray) -> np.ndarray:
+    """Coverage test: e (N, 3) edge values, orient (N,) +-1, tie (N, 3) bool edge owns zeros."""
+    e = e * orient[:, None]
+    return np.all((e > 0) | ((e == 0) & tie), axis=1)
+
+
+def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
+              cull_backfaces: bool = False, near: float = 1e-3) -> Fragments:
+    """Rasterize a triangle mesh into per-pixel depth, triangle id and barycentrics.
+
+    vertices: (V, 3) world coordinates, metres. faces: (F, 3) integer vertex indices.
+    camera: the viewing `Camera` (image size taken from it). cull_backfaces: keep only
+    triangles whose right-hand-rule normal points towards the camera.
+    near: minimum z-depth in metres a triangle's corners must have to be drawn.
+    """
+    H, W = camera.height, camera.width
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    xy, z = camera.project(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
+    depth_buf = np.full(H * W, np.inf, dtype=np.float32)
+    fid_buf = np.full(H * W, -1, dtype=np.int32)
+    if len(faces) == 0:
+        return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W),
+                         np.zeros((H, W, 3), np.float32))
+
+    ok_v = (z > near) & np.all(np.isfinite(xy), axis=1)
+    xy = np.where(ok_v[:, None], xy, 0.0)
+    ax, ay, dx, dy, sign, area2 = _edge_setup(xy, faces)
+    orient = np.sign(area2)
+    # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
+    # triangles on either side of a shared edge never both own a centre lying on it).
+    ndx, ndy = dx * sign * orient[:, None], dy * sign * orient[:, None]
+    tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
+
+    fxy = xy[faces]  # (F, 3, 2)
+    xmin = np.ceil(fxy[..., 0].min(1)).clip(0, W)
+    xmax = np.floor(fxy[..., 0].max(1)).clip(-1, W - 1)
+    ymin = np.ceil(fxy[..., 1].min(1)).clip(0, H)
+    ymax = np.floor(fxy[..., 1].max(1)).clip(-1, H - 1)
+    bw = (xmax - xmin + 1).astype(np.int64)
+    bh = (ymax - ymin + 1).astype(np.int64)
+    keep = np.all(ok_v[faces], axis=1) & (area2 != 0) & (bw > 0) & (bh > 0)
+    if cull_backfaces:
+        # Outward (right-hand) normal towards the camera <=> clockwise on screen with y down
+        # <=> negative area2 in (col, row) coordinates.
+        keep &= area2 < 0
+    tri = np.nonzero(keep)[0]
+    counts = bw[tri] * bh[tri]
+    xmin_i = xmin.astype(np.int64)
+    ymin_i = ymin.astype(np.int64)
+    zf = z.astype(np.float64)
+
+    key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
+    start = 0
+    cum = np.cumsum(counts)
+    while start < len(tri):
+        base = cum[start - 1] if start > 0 else 0
+        stop = int(np.searchsorted(cum, base + _MAX_PAIRS, side="right"))
+        stop = max(stop, start + 1)
+        t_chunk = tri[start:stop]
+        c_chunk = counts[start:stop]
+        n = int(c_chunk.sum())
+        rep = np.repeat(np.arange(len(t_chunk)), c_chunk)
+        first = np.repeat(np.cumsum(c_chunk) - c_chunk, c_chunk)
+        off = np.arange(n, dtype=np.int64) - first
+        f = t_chunk[rep]
+        w_f = bw[f]
+        px = xmin_i[f] + off % w_f
+        py = ymin_i[f] + off // w_f
+        e = _edge_values(px.astype(np.float64), py.astype(np.float64),
+                         ax[f], ay[f], dx[f], dy[f], sign[f])
+        inside = _inside(e, orient[f], tie[f])
+        f, px, py, e = f[inside], px[inside], py[inside], e[inside]
+        b = e / e.sum(1, keepdims=True)
+        inv_z = (b / zf[faces[f]]).sum(1)
+        d = (1.0 / inv_z).astype(np.float32)
+        key = (d.view(np.int32).astype(np.int64) << 32) | f.astype(np.int64)
+        np.minimum.at(key_buf, py * W + px, key)
+        start = stop
+
+    hit = key_buf != np.iinfo(np.int64).max
+    fid_buf[hit] = (key_buf[hit] & 0xFFFFFFFF).astype(np.int32)
+    depth_buf[hit] = (key_buf[hit] >> 32).astype(np.int32).view(np.float32)
+
+    bary = np.zeros((H * W, 3), dtype=np.float32)
+    idx = np.nonzero(hit)[0]
+    if len(idx):
+        f = fid_buf[idx].astype(np.int64)
+        py, px = np.divmod(idx, W)
+        e = _edge_values(px.astype(np.float64), py.astype(np.float64),
+                         ax[f], ay[f], dx[f], dy[f], sign[f])
+        b = e / e.sum(1, keepdims=True)
+        wz = b / zf[faces[f]]
+        bary[idx] = (wz / wz.sum(1, keepdims=True)).astype(np.float32)
+    return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W), bary.reshape(H, W, 3))
+
+
+def silhouette(frags: Fragments) -> np.ndarray:
+    """(H, W) bool mask of covered pixels."""
+    return frags.mask
+
+
+def interpolate(frags: Fragments, corner_values: np.ndarray,
+                background: float = 0.0) -> np.ndarray:
+    """Interpolate per-corner attributes.
+
+    corner_values: (F, 3, C) values at each triangle's three corners.
+    Returns (H, W, C) float32; `background` where no triangle covers the pixel.
+    """
+    corner_values = np.asarray(corner_values)
+    H, W = frags.face_id.shape
+    C = corner_values.shape[-1]
+    out = np.full((H, W, C), background, dtype=np.float32)
+    m = frags.mask
+    vals = corner_values[frags.face_id[m]].astype(np.float32)  # (N, 3, C)
+    out[m] = np.einsum("nk,nkc->nc", frags.bary[m], vals)
+    return out
+
+
+def interpolate_vertex(frags: Fragments, faces: np.ndarray, vertex_values: np.ndarray,
+                       background: float = 0.0) -> np.ndarray:
+    """Interpolate per-vertex attributes (V, C) over faces (F, 3) -> (H, W, C) float32."""
+    vertex_values = np.asarray(vertex_values)
+    if vertex_values.ndim == 1:
+        vertex_values = vertex_values[:, None]
+    return interpolate(frags, vertex_values[np.asarray(faces)], background)
+
+
+def sample_bilinear(texture: np.ndarray, uv: np.ndarray, v_up: bool = True) -> np.ndarray:
+    """Bilinear texture lookup with clamp-to-edge.
+
+    texture: (Ht, Wt, C) or (Ht, Wt) any numeric dtype. uv: (N, 2) texture coordinates in
+    [0, 1]; u runs left to right; v runs bottom to top when `v_up` (OpenGL / anny / Blender
+    convention) else top to bottom (glTF convention). Texel centres sit at (i + 0.5) / size.
+    Returns (N, C) float32.
+    """
+    tex = np.asarray(texture)
+    if tex.ndim == 2:
+        tex = tex[..., None]
+    Ht, Wt = tex.shape[:2]
+    uv = np.asarray(uv, dtype=np.float64)
+    col = uv[:, 0] * Wt - 0.5
+    vv = (1.0 - uv[:, 1]) if v_up else uv[:, 1]
+    row = vv * Ht - 0.5
+    c0 = np.floor(col)
+    r0 = np.floor(row)
+    fc = (col - c0)[:, None]
+    fr = (row - r0)[:, None]
+    c0i = c0.astype(np.int64)
+    r0i = r0.astype(np.int64)
+    c1i = np.clip(c0i + 1, 0, Wt - 1)
+    r1i = np.clip(r0i + 1, 0, Ht - 1)
+    c0i = np.clip(c0i, 0, Wt - 1)
+    r0i = np.clip(r0i, 0, Ht - 1)
+    t = tex.astype(np.float32)
+    top = t[r0i, c0i] * (1 - fc) + t[r0i, c1i] * fc
+    bot = t[r1i, c0i] * (1 - fc) + t[r1i, c1i] * fc
+    return (top * (1 - fr) + bot * fr).astype(np.float32)
+
+
+def shade_texture(frags: Fragments, corner_uv: np.ndarray, texture: np.ndarray,
+                  v_up: bool = True, background: float = 0.0) -> np.ndarray:
+    """Textured colour image.
+
+    corner_uv: (F, 3, 2) texture coordinates of each triangle corner (for anny:
+    `texture_coordinates[face_texture_coordinate_indices]`). texture: (Ht, Wt, C).
+    Returns (H, W, C) float32 in the texture's value range; `background` elsewhere.
+    """
+    uv = interpolate(frags, corner_uv)
+    m = frags.mask
+    tex = np.asarray(texture)
+    C = 1 if tex.ndim == 2 else tex.shape[2]
+    out = np.full(frags.face_id.shape + (C,), background, dtype=np.float32)
+    out[m] = sample_bilinear(tex, uv[m], v_up=v_up)
+    return out
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit right-hand-rule normals (F, 3) float64 of triangles (zero for degenerate ones)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) float64 (right-hand rule winding)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def world_positions(frags: Fragments, camera: Camera) -> np.ndarray:
+    """World coordinates (H, W, 3) float64 metres of each covered pixel's surface point (nan
+    for background)."""
+    H, W = frags.face_id.shape
+    rows, cols = np.mgrid[0:H, 0:W]
+    pix = np.stack([cols, rows], axis=-1).astype(np.float64)
+    d = np.where(frags.mask, frags.depth, np.nan).astype(np.float64)
+    return camera.unproject(pix, d)
+
+
+def lambert(frags: Fragments, normals: np.ndarray, camera: Camera,
+            light_dir: np.ndarray, ambient: float = 0.3, two_sided: bool = True) -> np.ndarray:
+    """Lambertian intensity (H, W) float32 in [0, 1] (0 for background).
+
+    normals: (H, W, 3) interpolated world normals (need not be unit). light_dir: (3,) world
+    direction from the surface *towards* the light (a distant light). ambient: share of the
+    light that does not depend on orientation. two_sided: flip normals facing away from the
+    camera first (sheets, open garments).
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    if two_sided:
+        view = camera.center - world_positions(frags, camera)
+        flip = np.einsum("hwc,hwc->hw", n, np.nan_to_num(view)) < 0
+        n = np.where(flip[..., None], -n, n)
+    light = np.asarray(light_dir, dtype=np.float64)
+    light = light / np.linalg.norm(light)
+    diffuse = np.clip(n @ light, 0.0, 1.0)
+    out = ambient + (1.0 - ambient) * diffuse
+    return np.where(frags.mask, out, 0.0).astype(np.float32)
+
+
+def shade_vertex_colors(frags: Fragments, faces: np.ndarray, colors: np.ndarray,
+                        vertices: np.ndarray | None = None, camera: Camera | None = None,
+                        light_dir: np.ndarray | None = None, ambient: float = 0.3) -> np.ndarray:
+    """Per-vertex colour image (H, W, C) float32, optionally Lambert-lit.
+
+    colors: (V, C) per-vertex colours in any range. When `vertices` (V, 3) metres, `camera`
+    and `light_dir` (3,) are given, the colours are multiplied by `lambert` with
+    interpolated vertex normals.
+    """
+    img = interpolate_vertex(frags, faces, colors)
+    if light_dir is not None:
+        if vertices is None or camera is None:
+            raise ValueError("lighting needs vertices and camera")
+        n = interpolate_vertex(frags, faces, vertex_normals(vertices, faces))
+        img = img * lambert(frags, n, camera, light_dir, ambient)[..., None]
+    return img
+
+
+def composite(foreground: np.ndarray, mask: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Paste foreground (H, W, C) over background (H, W, C) where mask (H, W) is True."""
+    return np.where(np.asarray(mask)[..., None], foreground, background)

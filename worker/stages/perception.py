@@ -1,0 +1,184 @@
+"""Perception: MediaPipe Pose landmarks, world landmarks and the person mask per frame.
+
+Leaves ``ctx.data["perception"]`` (`Perception`), writes ``keypoints.json`` and
+``preview.png``, and stores the masks as the intermediate ``work/masks.npz``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from api_schemas.errors import DoppelError, ErrorCode
+from doppel.media import Frames
+from worker.context import JobContext
+
+# MediaPipe Pose's 33 landmarks, in its order.
+LANDMARK_NAMES = (
+    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye",
+    "right_eye_outer", "left_ear", "right_ear", "mouth_left", "mouth_right", "left_shoulder",
+    "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_pinky",
+    "right_pinky", "left_index", "right_index", "left_thumb", "right_thumb", "left_hip",
+    "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_heel",
+    "right_heel", "left_foot_index", "right_foot_index",
+)
+# Bones drawn in previews (MediaPipe's POSE_CONNECTIONS without the face).
+BONES = (
+    (11, 12), (11, 13), (13, 15), (12, 14), (14, 16), (11, 23), (12, 24), (23, 24),
+    (23, 25), (25, 27), (24, 26), (26, 28), (27, 29), (29, 31), (27, 31), (28, 30),
+    (30, 32), (28, 32), (15, 17), (15, 19), (16, 18), (16, 20), (0, 11), (0, 12),
+)
+VISIBLE = 0.5  # a landmark counts as seen above this visibility
+
+
+@dataclass
+class Perception:
+    """Per-frame detections of one person.
+
+    landmarks: (N, 33, 4) float32: x, y in pixels of the sampled frames, z (MediaPipe's
+        relative depth, pixel-scaled), visibility in 0..1; NaN where no person was found.
+    world: (N, 33, 3) float32 metres, hip-centred, MediaPipe's axes (y down); NaN if lost.
+    masks: (N, H, W) uint8, 1 where the person is (0 where lost).
+    found: (N,) bool, frames where the person was found.
+    """
+
+    landmarks: np.ndarray
+    world: np.ndarray
+    masks: np.ndarray
+    found: np.ndarray
+
+    @property
+    def detection_rate(self) -> float:
+        return float(self.found.mean()) if len(self.found) else 0.0
+
+
+def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
+    """Run MediaPipe Pose (video mode, segmentation on) over the frames in order."""
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    import mediapipe as mp
+
+    n = len(frames.images)
+    h, w = frames.images[0].shape[:2]
+    lm = np.full((n, 33, 4), np.nan, np.float32)
+    world = np.full((n, 33, 3), np.nan, np.float32)
+    masks = np.zeros((n, h, w), np.uint8)
+    found = np.zeros(n, bool)
+    with mp.solutions.pose.Pose(
+        static_image_mode=False, model_complexity=1, enable_segmentation=True,
+        min_detection_confidence=0.5, min_tracking_confidence=0.5,
+    ) as pose:
+        for i, img in enumerate(frames.images):
+            res = pose.process(img)
+            if res.pose_landmarks is not None:
+                marks = res.pose_landmarks.landmark
+                pts = np.array([(p.x * w, p.y * h, p.z * w, p.visibility) for p in marks],
+                               np.float32)
+                if (pts[:, 3] > VISIBLE).mean() >= min_visible:
+                    lm[i] = pts
+                    world[i] = [(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark]
+                    masks[i] = np.asarray(res.segmentation_mask) > 0.5
+                    found[i] = True
+            if progress:
+                progress((i + 1) / n)
+    return Perception(lm, world, masks, found)
+
+
+def draw(img: np.ndarray, landmarks: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """The frame with the mask tinted and the skeleton drawn; (H, W, 3) uint8 RGB."""
+    out = img.copy()
+    if mask is not None and mask.any():
+        tint = np.array([40, 160, 255], np.float32)
+        m = mask.astype(bool)
+        out[m] = (0.6 * out[m] + 0.4 * tint).astype(np.uint8)
+    if not np.isnan(landmarks).all():
+        r = max(2, round(max(img.shape[:2]) / 200))
+        for a, b in BONES:
+            if landmarks[a, 3] > VISIBLE and landmarks[b, 3] > VISIBLE:
+                pa = tuple(int(v) for v in landmarks[a, :2])
+                pb = tuple(int(v) for v in landmarks[b, :2])
+                cv2.line(out, pa, pb, (255, 255, 255), r, cv2.LINE_AA)
+        for x, y, _, v in landmarks:
+            if v > VISIBLE:
+                cv2.circle(out, (int(x), int(y)), r + 1, (255, 60, 60), -1, cv2.LINE_AA)
+    return out
+
+
+def contact_sheet(frames: Frames, per: Perception, count: int = 4, side: int = 384
+                  ) -> np.ndarray:
+    """Up to `count` evenly spaced frames with their detections, side by side; RGB."""
+    idx = np.flatnonzero(per.found)
+    if len(idx) == 0:
+        idx = np.arange(len(frames.images))
+    pick = idx[np.linspace(0, len(idx) - 1, min(count, len(idx))).round().astype(int)]
+    tiles = []
+    for i in pick:
+        tile = draw(frames.images[i], per.landmarks[i], per.masks[i])
+        s = side / tile.shape[0]
+        tiles.append(cv2.resize(tile, (round(tile.shape[1] * s), side),
+                                interpolation=cv2.INTER_AREA))
+    return np.concatenate(tiles, axis=1)
+
+
+def run(ctx: JobContext) -> None:
+    frames: Frames = ctx.data["frames"]
+    per = detect(frames, ctx.settings.min_visible_landmarks, ctx.progress)
+    n, hits = len(per.found), int(per.found.sum())
+    ctx.metrics["perception"] = {
+        "frames": n,
+        "frames_with_person": hits,
+        "frames_lost": n - hits,
+        "detection_rate": per.detection_rate,
+        "mean_visible_landmarks": float(np.nanmean((per.landmarks[..., 3] > VISIBLE).sum(-1)))
+        if hits else 0.0,
+        "mean_mask_area": float(per.masks[per.found].mean()) if hits else 0.0,
+    }
+    if per.detection_rate < ctx.settings.min_detection_rate:
+        raise DoppelError(
+            ErrorCode.no_person if hits == 0 else ErrorCode.person_not_in_view,
+            f"no person found in {n - hits} of {n} frames" if hits == 0 else
+            f"a person was found in only {hits} of {n} frames",
+            "check lighting and framing: the whole body should be in view",
+        )
+    if hits < n:
+        ctx.warn(f"the person was lost in {n - hits} of {n} frames; those frames are dropped")
+    ctx.data["perception"] = per
+    ctx.publish_json("keypoints.json", keypoints_doc(frames, per))
+    preview = ctx.workdir / "preview.png"
+    cv2.imwrite(str(preview), cv2.cvtColor(contact_sheet(frames, per), cv2.COLOR_RGB2BGR))
+    ctx.publish(preview.name, preview, "image/png")
+    masks_path = ctx.workdir / "masks.npz"
+    np.savez_compressed(masks_path, masks=per.masks, found=per.found)
+    ctx.save_work(masks_path.name, masks_path, "application/octet-stream")
+
+
+def keypoints_doc(frames: Frames, per: Perception) -> dict:
+    """The ``keypoints.json`` document: per frame, pixel landmarks of the sampled frames
+    (see ``image_size`` and ``scale`` to map back to the source) and world landmarks."""
+    out = []
+    for i, t in enumerate(frames.times_s):
+        f = {"index": int(frames.indices[i]), "time_s": round(float(t), 4),
+             "found": bool(per.found[i])}
+        if per.found[i]:
+            f["landmarks"] = np.round(per.landmarks[i], 2).tolist()
+            f["world_landmarks"] = np.round(per.world[i], 4).tolist()
+        out.append(f)
+    return {
+        "format": "mediapipe-pose-33",
+        "landmark_names": list(LANDMARK_NAMES),
+        "landmark_fields": ["x_px", "y_px", "z", "visibility"],
+        "world_fields": ["x_m", "y_m", "z_m"],
+        "image_size": list(frames.size),
+        "source_size": list(frames.source_size),
+        "scale": frames.scale,
+        "fps": frames.fps,
+        "frames": out,
+    }
+
+
+def load_masks(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    d = np.load(path)
+    return d["masks"], d["found"]
