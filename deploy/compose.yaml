@@ -8,6 +8,8 @@ x-doppel-env: &doppel-env
   DOPPEL_REDIS_URL: redis://redis:6379/0
   DOPPEL_STORAGE_BACKEND: s3
   DOPPEL_S3_ENDPOINT_URL: http://s3:8333
+  # presigned download URLs name the port published on the host
+  DOPPEL_S3_PUBLIC_ENDPOINT_URL: ${DOPPEL_S3_PUBLIC_ENDPOINT_URL:-http://127.0.0.1:8333}
   DOPPEL_S3_BUCKET: doppel
   DOPPEL_S3_REGION: us-east-1
   DOPPEL_S3_ACCESS_KEY: ${DOPPEL_S3_ACCESS_KEY:-doppel-dev-access-key}

@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -19,8 +20,10 @@ REAL_CLIP = Path("shared/data/real/self_rotation_iper/input.gif")
 
 
 def default_clip() -> Path | None:
-    """The real self-rotation clip in ../shared when present (searched upwards)."""
-    for base in [Path.cwd(), *Path.cwd().parents]:
+    """The real self-rotation clip in ../shared when present (searched upwards from here
+    and from the checkout)."""
+    here = Path(__file__).resolve().parents[1]
+    for base in [Path.cwd(), *Path.cwd().parents, here, *here.parents]:
         cand = base / REAL_CLIP
         if cand.is_file():
             return cand
@@ -105,11 +108,17 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
         print(f"doppel: embedded Redis at {embedded.url}", file=sys.stderr)
     settings = Settings(**(settings.model_dump() | {"redis_url": env["DOPPEL_REDIS_URL"]
                                                     if embedded else settings.redis_url}))
+    from doppel import queue as q
+
+    conn = q.connect(settings)
+    if not wait_for_redis(conn, settings.redis_url, 60):
+        if embedded:
+            embedded.stop()
+        return 2
     if not is_loopback(host):
-        from doppel import queue as q
         from service.keys import KeyRing
 
-        if not KeyRing(q.connect(settings), settings).any_keys():
+        if not KeyRing(conn, settings).any_keys():
             print("doppel: refusing to listen on a non-loopback address without API keys; "
                   "create one with `doppel keys create --name NAME` or set "
                   "DOPPEL_API_KEY_HASHES", file=sys.stderr)
@@ -119,23 +128,63 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     workers: list[subprocess.Popen] = []
     if embedded is not None and not args.no_embedded_worker:
         for _ in range(args.workers):
-            workers.append(subprocess.Popen([sys.executable, "-m", "doppel", "worker"], env=env))
+            workers.append(subprocess.Popen([sys.executable, "-m", "doppel", "worker"], env=env,
+                                            start_new_session=True))
     os.environ["DOPPEL_REDIS_URL"] = settings.redis_url
     from service.app import create_app
 
+    # uvicorn re-raises SIGTERM/SIGINT once it has shut down; with a Python handler in place
+    # that becomes SystemExit here, so the embedded worker and Redis below are stopped too.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
         uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
     finally:
         for w in workers:
-            w.terminate()
-        for w in workers:
-            try:
-                w.wait(10)
-            except subprocess.TimeoutExpired:
-                w.kill()
+            stop_group(w)
         if embedded:
             embedded.stop()
     return 0
+
+
+def wait_for_redis(conn, url: str, timeout_s: float) -> bool:
+    """Wait for Redis to answer (it may start after us in a cluster); False on time-out."""
+    import redis
+
+    deadline = time.monotonic() + timeout_s
+    said = False
+    while True:
+        try:
+            conn.ping()
+            return True
+        except redis.RedisError as e:
+            if time.monotonic() > deadline:
+                print(f"doppel: Redis at {url} is unreachable: {e}", file=sys.stderr)
+                return False
+            if not said:
+                print(f"doppel: waiting for Redis at {url} ...", file=sys.stderr)
+                said = True
+            time.sleep(1)
+
+
+def stop_group(proc: subprocess.Popen, timeout_s: float = 20.0) -> None:
+    """SIGTERM a child started in its own session and everything in its process group
+    (an RQ worker forks a scheduler), then SIGKILL what is left after `timeout_s`."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        proc.poll()
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:

@@ -39,6 +39,9 @@ REAPER_S = 3.0
 STORAGE_BACKEND = "local"
 STORAGE_DIR = "var/store"
 S3_ENDPOINT_URL = ""
+# Presigned URLs name the endpoint clients can reach, which inside a cluster may differ
+# from the one workers use (http://s3:8333 vs https://s3.example.com); empty: the same.
+S3_PUBLIC_ENDPOINT_URL = ""
 S3_BUCKET = "doppel"
 S3_REGION = "us-east-1"
 S3_ACCESS_KEY = ""

@@ -42,6 +42,10 @@ class Settings(BaseSettings):
     storage_backend: str = Field(d.STORAGE_BACKEND, description='"local" or "s3".')
     storage_dir: Path = Field(Path(d.STORAGE_DIR), description="Root of the local store.")
     s3_endpoint_url: str = Field(d.S3_ENDPOINT_URL, description="S3 endpoint (empty: AWS).")
+    s3_public_endpoint_url: str = Field(
+        d.S3_PUBLIC_ENDPOINT_URL,
+        description="Endpoint clients reach S3 at, for presigned URLs (empty: the same).",
+    )
     s3_bucket: str = Field(d.S3_BUCKET, description="S3 bucket; created if missing.")
     s3_region: str = Field(d.S3_REGION, description="S3 region.")
     s3_access_key: str = Field(d.S3_ACCESS_KEY, description="S3 access key id.")

@@ -103,8 +103,14 @@ def body_digest(options: dict, up: Upload) -> str:
     return h.hexdigest()
 
 
+def link(st: AppState, path: str) -> str:
+    """`path` under DOPPEL_PUBLIC_URL when set (absolute links), else as it is."""
+    return st.settings.public_url.rstrip("/") + path
+
+
 def accepted(st: AppState, job: Job, replayed: bool = False) -> JSONResponse:
-    headers = {"Location": f"/v1/jobs/{job.id}", "Retry-After": str(st.settings.retry_after_s)}
+    headers = {"Location": link(st, f"/v1/jobs/{job.id}"),
+               "Retry-After": str(st.settings.retry_after_s)}
     if replayed:
         headers["Idempotent-Replayed"] = "true"
     return JSONResponse(job.model_dump(mode="json"), status_code=202, headers=headers)
@@ -260,11 +266,11 @@ def delete_job(job_id: str, st: State, who: Who) -> Response:
 def list_artifacts(job_id: str, st: State, who: Who) -> ArtifactList:
     owned(st, who, job_id)
     prefix = artifact_key(job_id, "")
-    items = [
-        Artifact(name=o.key[len(prefix):], media_type=o.media_type, size=o.size,
-                 sha256=o.sha256, url=f"/v1/jobs/{job_id}/artifacts/{o.key[len(prefix):]}")
-        for o in st.store.list(prefix)
-    ]
+    items = []
+    for o in st.store.list(prefix):
+        name = o.key[len(prefix):]
+        items.append(Artifact(name=name, media_type=o.media_type, size=o.size, sha256=o.sha256,
+                              url=link(st, f"/v1/jobs/{job_id}/artifacts/{name}")))
     return ArtifactList(items=items)
 
 

@@ -15,6 +15,8 @@ data:
   # e.g. http://seaweedfs-s3.storage.svc:8333. Clients follow presigned download URLs to
   # this endpoint, so it must be reachable from them too.
   DOPPEL_S3_ENDPOINT_URL: ""
+  # the endpoint clients download presigned URLs from, when it differs (empty: the same)
+  DOPPEL_S3_PUBLIC_ENDPOINT_URL: ""
   DOPPEL_S3_BUCKET: doppel
   DOPPEL_S3_REGION: us-east-1
   # The base URL clients reach the API at (REPLACE with your Ingress host).

@@ -22,6 +22,7 @@ def open_store(settings: Settings) -> Store:
 
         return S3Store(
             endpoint_url=settings.s3_endpoint_url or None,
+            public_endpoint_url=settings.s3_public_endpoint_url or None,
             bucket=settings.s3_bucket,
             region=settings.s3_region,
             access_key=settings.s3_access_key or None,

@@ -30,25 +30,25 @@ class S3Store(Store):
         *,
         endpoint_url: str | None,
         bucket: str,
+        public_endpoint_url: str | None = None,
         region: str,
         access_key: str | None,
         secret_key: str | None,
     ) -> None:
         self.bucket = bucket
-        self.client = boto3.client(
-            "s3",
-            endpoint_url=endpoint_url,
-            region_name=region,
-            aws_access_key_id=access_key,
-            aws_secret_access_key=secret_key,
-            config=Config(
-                signature_version="s3v4",
-                s3={"addressing_style": "path"},
-                retries={"max_attempts": 3, "mode": "standard"},
-                connect_timeout=5,
-                read_timeout=60,
-            ),
+        config = Config(
+            signature_version="s3v4",
+            s3={"addressing_style": "path"},
+            retries={"max_attempts": 3, "mode": "standard"},
+            connect_timeout=5,
+            read_timeout=60,
         )
+        creds = {"region_name": region, "aws_access_key_id": access_key,
+                 "aws_secret_access_key": secret_key, "config": config}
+        self.client = boto3.client("s3", endpoint_url=endpoint_url, **creds)
+        # presigning makes no request: a client for the public endpoint only signs URLs
+        self.signer = (boto3.client("s3", endpoint_url=public_endpoint_url, **creds)
+                       if public_endpoint_url else self.client)
         self._bucket_ready = False
 
     def _ensure_bucket(self) -> None:
@@ -151,6 +151,6 @@ class S3Store(Store):
         params = {"Bucket": self.bucket, "Key": key}
         if filename:
             params["ResponseContentDisposition"] = f'attachment; filename="{filename}"'
-        return self.client.generate_presigned_url(
+        return self.signer.generate_presigned_url(
             "get_object", Params=params, ExpiresIn=int(expires_s)
         )

@@ -76,50 +76,81 @@ class Surface:
         tri = self.vertices[self.faces]
         self._tri = tri
         self._centroid = tri.mean(axis=1)
-        self._radius = np.linalg.norm(tri - self._centroid[:, None], axis=2).max()
-        self._tree = cKDTree(self._centroid)
+        self._radius = np.linalg.norm(tri - self._centroid[:, None], axis=2).max(axis=1)
+        # Index anchors: a barycentric grid on each triangle, fine enough that every surface
+        # point lies within `self._rho` of an anchor of its own triangle.
+        edge = np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2).max(axis=1)
+        target = max(float(np.median(edge)) * 0.5, 1e-9)
+        levels = np.maximum(1, np.ceil(edge / target)).astype(np.int64)
+        anchors, owner = [], []
+        for n in np.unique(levels):
+            sel = np.nonzero(levels == n)[0]
+            i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+            ok = i + j <= n
+            w = np.stack([n - i[ok] - j[ok], i[ok], j[ok]], axis=1) / n  # (A, 3)
+            anchors.append(np.einsum("ak,fkc->fac", w, tri[sel]).reshape(-1, 3))
+            owner.append(np.repeat(sel, len(w)))
+        # Merge coincident anchors (shared corners and edges) into one index point each,
+        # with the list of triangles owning it (CSR: _owner_ptr, _owner_face).
+        pts, inv = np.unique(np.concatenate(anchors), axis=0, return_inverse=True)
+        owner = np.concatenate(owner)
+        order = np.argsort(inv.ravel(), kind="stable")
+        self._owner_face = owner[order]
+        self._owner_ptr = np.concatenate([[0], np.cumsum(np.bincount(inv.ravel(),
+                                                                      minlength=len(pts)))])
+        self._rho = float((edge / levels).max())
+        self._tree = cKDTree(pts)
 
-    def closest(self, points: np.ndarray, k: int = 16) -> tuple[np.ndarray, np.ndarray,
-                                                               np.ndarray]:
+    def _candidates(self, anchors: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray,
+                                                                           np.ndarray]:
+        """Expand (row, anchor) pairs (sorted by row) to (row, face) pairs via the owners."""
+        start = self._owner_ptr[anchors]
+        cnt = self._owner_ptr[anchors + 1] - start
+        row = np.repeat(rows, cnt)
+        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        face = self._owner_face[np.repeat(start, cnt) + np.arange(int(cnt.sum())) - first]
+        return row, face
+
+    def _best(self, p: np.ndarray, row: np.ndarray, face: np.ndarray,
+              n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-row minimum over (row, face) pairs (rows sorted, every row 0..n-1 present)."""
+        pt = p[row]
+        tri = self._tri[face]
+        q = closest_point_on_triangles(pt, tri[:, 0], tri[:, 1], tri[:, 2])
+        d = np.linalg.norm(q - pt, axis=1)
+        starts = np.searchsorted(row, np.arange(n))
+        dmin = np.minimum.reduceat(d, starts)
+        hit = np.nonzero(d == dmin[row])[0]
+        hit = hit[np.r_[True, row[hit][1:] != row[hit][:-1]]]
+        return q[hit], d[hit], face[hit]
+
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact closest surface points.
 
         points: (N, 3) metres. Returns (closest (N, 3) metres, distance (N,) metres,
-        face index (N,) int64). Candidates come from the k nearest triangle centroids; any
-        point whose bound cannot rule out farther centroids is re-queried exhaustively
-        within the bound, so the result is exact.
+        face index (N,) int64). A first pass over the triangles owning the 4 nearest index
+        anchors bounds each distance by `ub`; every triangle nearer than `ub` owns an anchor
+        within `ub + rho`, so a second pass over those is exact.
         """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(p)
-        k = int(min(k, len(self.faces)))
-        cd, ci = self._tree.query(p, k=k)
-        cd = cd.reshape(n, k)
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
+        k = int(min(4, self._tree.n))
+        _, ci = self._tree.query(p, k=k)
         ci = ci.reshape(n, k)
-        best = np.full(n, np.inf)
-        best_pt = np.zeros((n, 3))
-        best_f = np.zeros(n, dtype=np.int64)
-        for j in range(k):
-            f = ci[:, j]
-            tri = self._tri[f]
-            q = closest_point_on_triangles(p, tri[:, 0], tri[:, 1], tri[:, 2])
-            d = np.linalg.norm(q - p, axis=1)
-            better = d < best
-            best[better] = d[better]
-            best_pt[better] = q[better]
-            best_f[better] = f[better]
-        # A triangle closer than `best` has its centroid within best + radius.
-        unsure = np.nonzero(cd[:, -1] < best + self._radius)[0] if k < len(self.faces) else []
-        for i in unsure:
-            cand = np.asarray(self._tree.query_ball_point(p[i], best[i] + self._radius))
-            if len(cand) == 0:
-                continue
-            tri = self._tri[cand]
-            pi = np.repeat(p[i][None], len(cand), axis=0)
-            q = closest_point_on_triangles(pi, tri[:, 0], tri[:, 1], tri[:, 2])
-            d = np.linalg.norm(q - pi, axis=1)
-            j = int(np.argmin(d))
-            if d[j] < best[i]:
-                best[i], best_pt[i], best_f[i] = d[j], q[j], cand[j]
-        return best_pt, best, best_f
+        row, face = self._candidates(ci.ravel(), np.repeat(np.arange(n), k))
+        _, ub, _ = self._best(p, row, face, n)
+        balls = self._tree.query_ball_point(p, ub * (1 + 1e-9) + self._rho + 1e-12,
+                                            return_sorted=False)
+        lens = np.fromiter((len(x) for x in balls), dtype=np.int64, count=n)
+        anchors = np.fromiter((i for x in balls for i in x), dtype=np.int64,
+                              count=int(lens.sum()))
+        row, face = self._candidates(anchors, np.repeat(np.arange(n), lens))
+        # cheap lower bound (distance to the triangle's bounding sphere) culls most pairs
+        lb = np.linalg.norm(p[row] - self._centroid[face], axis=1) - self._radius[face]
+        keep = lb <= ub[row] * (1 + 1e-9) + 1e-12
+        return self._best(p, row[keep], face[keep], n)
 
     def sample(self, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Area-uniform surface samples: (points (count, 3) metres, face index (count,))."""
@@ -202,7 +233,8 @@ class Alignment:
 def align_height_translation(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
                              gt_faces: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0),
                              region_faces: np.ndarray | None = None, iterations: int = 30,
-                             trim: float = 0.9, tol: float = 1e-6) -> Alignment:
+                             trim: float = 0.9, tol: float = 1e-6,
+                             max_points: int = 3000) -> Alignment:
     """Seed 000 Sec. 4.1.3 (after MonoClothCap): centre and scale the prediction by height,
     then ICP to the ground truth surface under translation only.
 
@@ -210,7 +242,8 @@ def align_height_translation(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
     gt_vertices (V, 3) metres, gt_faces (F, 3). up: (3,) the vertical axis; height = extent
     along it. region_faces: optional (F,) bool, the ground truth faces to register to (the
     "cloth region"); default all. trim: share of closest pairs (smallest distances) used per
-    ICP step, for robustness to parts the other surface lacks.
+    ICP step, for robustness to parts the other surface lacks. max_points: ICP runs on an
+    evenly strided subset of at most this many prediction points.
     """
     pred = np.asarray(pred_vertices, dtype=np.float64)
     gtv = np.asarray(gt_vertices, dtype=np.float64)
@@ -226,8 +259,9 @@ def align_height_translation(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
     faces = np.asarray(gt_faces)
     surf = Surface(gtv, faces if region_faces is None else faces[region_faces])
     al = Alignment(scale, center, trans.copy())
+    sub = pred[:: max(1, int(np.ceil(len(pred) / max_points)))]
     for _ in range(iterations):
-        p = al.apply(pred)
+        p = al.apply(sub)
         q, d, _ = surf.closest(p)
         keep = d <= np.quantile(d, trim)
         step = (q[keep] - p[keep]).mean(axis=0)

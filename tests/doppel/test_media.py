@@ -1,0 +1,56 @@
+"""Media probing goes by the bytes, never the name."""
+
+from __future__ import annotations
+
+import zipfile
+
+import cv2
+import pytest
+
+from api_schemas.errors import DoppelError
+from doppel import media
+from tests.conftest import SELF_ROTATION, WALK
+
+pytestmark = pytest.mark.real
+
+
+def test_real_footage_is_recognised_and_counted():
+    assert media.sniff(SELF_ROTATION) == "image/gif"
+    info = media.probe_video(SELF_ROTATION)
+    assert (info.frames, info.width, info.height) == (53, 512, 512)
+    assert 1.5 < info.duration_s < 1.7
+    assert media.sniff(WALK) == "video/mp4"
+    assert media.probe_video(WALK).frames == 230
+
+
+@pytest.mark.parametrize("clip, code", [("empty", "empty_file"),
+                                        ("truncated", "undecodable_media"),
+                                        ("png_as_mp4", None)])
+def test_probe_refuses_bad_files(clips, clip, code):
+    if code is None:  # a PNG named .mp4 is a PNG
+        assert media.probe(clips[clip]) == "image/png"
+        assert "image/png" not in media.ACCEPTED_MEDIA["monocular"]
+        return
+    with pytest.raises(DoppelError) as e:
+        media.probe(clips[clip])
+    assert e.value.code == code
+
+
+def test_read_frames_samples_evenly_and_scales():
+    f = media.read_frames(WALK, "video/mp4", max_frames=20, max_side=640)
+    assert len(f.images) == 20 and f.size == (640, 360)
+    assert f.indices[1] - f.indices[0] == 12 and f.fps == pytest.approx(2.5)
+    assert f.scale == pytest.approx(640 / 1768)
+
+
+def test_zip_of_frames(tmp_path):
+    cap = cv2.VideoCapture(str(SELF_ROTATION))
+    z = tmp_path / "frames.zip"
+    with zipfile.ZipFile(z, "w") as zf:
+        for i in range(12):
+            ok, img = cap.read()
+            zf.writestr(f"seq/frame_{i + 1}.png", cv2.imencode(".png", img)[1].tobytes())
+    assert media.probe(z) == "application/zip"
+    f = media.read_frames(z, "application/zip", max_frames=6, max_side=256)
+    assert len(f.images) == 6 and list(f.indices) == [0, 2, 4, 6, 8, 10]
+    assert f.images[0].shape == (256, 256, 3)

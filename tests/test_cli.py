@@ -1,0 +1,47 @@
+"""The `doppel` command: an in-process run and the demo through the real service."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.servers import ROOT
+
+pytestmark = pytest.mark.real
+
+
+def doppel(*args: str, cwd=ROOT, timeout=300) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DOPPEL_")}
+    return subprocess.run([sys.executable, "-m", "doppel", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_run_writes_the_artifacts_with_a_progress_bar(tmp_path, clips):
+    out = doppel("run", str(clips["real"]), "--kind", "monocular", "--options",
+                 '{"max_frames": 30}', "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "100.0%" in out.stderr and "perception" in out.stderr
+    names = {p.name for p in (tmp_path / "o").iterdir()}
+    assert {"keypoints.json", "preview.png", "metrics.json"} <= names
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["input"]["frames_sampled"] == 27  # 53 frames, every 2nd
+    assert m["perception"]["detection_rate"] > 0.9
+
+
+def test_run_reports_bad_input_with_its_code(tmp_path, clips):
+    out = doppel("run", str(clips["no_person"]), "--out", str(tmp_path / "o"))
+    assert out.returncode == 1
+    assert "no_person" in out.stderr and "lighting" in out.stderr
+
+
+def test_demo_runs_the_main_job_through_the_service(tmp_path):
+    out = doppel("demo", "--out", str(tmp_path / "demo"), cwd=tmp_path.parent)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "succeeded" in out.stdout
+    job = json.loads((tmp_path / "demo" / "job.json").read_text())
+    assert job["state"] == "succeeded" and job["worker"]
+    assert (tmp_path / "demo" / "keypoints.json").stat().st_size > 1000

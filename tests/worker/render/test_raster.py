@@ -1,0 +1,174 @@
+"""The software rasterizer and camera: exact coverage, depth, z-buffer, interpolation."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from worker.render import (
+    Camera,
+    interpolate_vertex,
+    intrinsics,
+    look_at,
+    look_at_camera,
+    rasterize,
+    sample_bilinear,
+    shade_texture,
+    silhouette,
+)
+
+
+def _screen_camera(width: int = 20, height: int = 20, f: float = 10.0) -> Camera:
+    """Identity pose, focal f, principal point (0, 0): a point (x, y, z) lands on
+    pixel (f x / z, f y / z)."""
+    K = np.array([[f, 0, 0], [0, f, 0], [0, 0, 1.0]])
+    return Camera(K, np.eye(3), np.zeros(3), width, height)
+
+
+def _at_pixels(px: np.ndarray, z: float, f: float = 10.0) -> np.ndarray:
+    """World points at depth z that project onto pixel coordinates px (N, 2)."""
+    px = np.asarray(px, dtype=np.float64)
+    return np.column_stack([px * z / f, np.full(len(px), z)])
+
+
+def test_triangle_coverage_and_depth_are_exact():
+    cam = _screen_camera()
+    v = _at_pixels([[1.5, 1.5], [10.0, 1.5], [1.5, 10.0]], z=2.0)
+    fr = rasterize(v, [[0, 1, 2]], cam)
+    cols, rows = np.meshgrid(np.arange(20), np.arange(20))
+    expected = (cols >= 2) & (rows >= 2) & (cols + rows <= 11)
+    assert expected.sum() == 36
+    np.testing.assert_array_equal(silhouette(fr), expected)
+    np.testing.assert_allclose(fr.depth[expected], 2.0, rtol=1e-6)
+    assert np.all(np.isinf(fr.depth[~expected]))
+    assert np.all(fr.face_id[expected] == 0) and np.all(fr.face_id[~expected] == -1)
+    np.testing.assert_allclose(fr.bary[expected].sum(-1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_shared_edge_through_pixel_centres_is_covered_exactly_once(flip):
+    cam = _screen_camera()
+    # square [2, 8] x [2, 8] in pixels, split along the diagonal through pixel centres
+    v = _at_pixels([[2, 2], [8, 2], [8, 8], [2, 8]], z=3.0)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    if flip:
+        faces = faces[:, ::-1]
+    a = rasterize(v, faces[:1], cam).mask
+    b = rasterize(v, faces[1:], cam).mask
+    both = rasterize(v, faces, cam).mask
+    assert not np.any(a & b)
+    np.testing.assert_array_equal(a | b, both)
+    # the union is the square with a top-left style rule: one of each pair of opposite
+    # boundary lines is included, so the count is 6 x 6
+    assert both.sum() == 36
+    diag = np.arange(2, 9)
+    assert np.all(both[diag[:-1] + 0, diag[:-1]] | both[diag[1:], diag[1:]])
+
+
+def test_cube_front_face_wins_the_z_buffer():
+    W = H = 100
+    K = intrinsics(W, H, focal=90.0)
+    cam = Camera(K, np.eye(3), np.zeros(3), W, H)
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    v = np.asarray(box.vertices) + [0.0, 0.0, 5.0]
+    f = np.asarray(box.faces)
+    fr = rasterize(v, f, cam)
+    # front face z = 4.5: half size 90 * 0.5 / 4.5 = 10 px around 49.5 -> columns 40..59
+    expected = np.zeros((H, W), bool)
+    expected[40:60, 40:60] = True
+    np.testing.assert_array_equal(fr.mask, expected)
+    np.testing.assert_allclose(fr.depth[expected], 4.5, rtol=1e-6)
+    centre = v[f].mean(1)
+    assert np.all(np.isclose(centre[fr.face_id[expected]][:, 2], 4.5))
+    # the box is wound outwards: culling back faces keeps exactly the same image
+    culled = rasterize(v, f, cam, cull_backfaces=True)
+    np.testing.assert_array_equal(culled.face_id, fr.face_id)
+    # culling with the faces flipped leaves only the inside of the far faces
+    inside = rasterize(v, f[:, ::-1], cam, cull_backfaces=True)
+    assert inside.mask.sum() > 0
+    assert np.all(inside.depth[inside.mask] > 4.5 + 1e-6)
+
+
+@pytest.mark.parametrize("order", [(0, 1), (1, 0)])
+def test_z_buffer_picks_the_nearer_triangle_in_any_order(order):
+    cam = _screen_camera()
+    near = _at_pixels([[0, 0], [15, 0], [0, 15]], z=2.0)
+    far = _at_pixels([[3, 3], [19, 3], [3, 19]], z=4.0)
+    tris = [near, far]
+    v = np.concatenate([tris[order[0]], tris[order[1]]])
+    fr = rasterize(v, [[0, 1, 2], [3, 4, 5]], cam)
+    near_id = order.index(0)
+    assert fr.face_id[4, 4] == near_id and fr.depth[4, 4] == pytest.approx(2.0)
+    assert fr.face_id[16, 4] == 1 - near_id and fr.depth[16, 4] == pytest.approx(4.0)
+
+
+def test_barycentrics_are_perspective_correct():
+    cam = look_at_camera([0.4, -2.0, 0.3], [0.0, 0.0, 0.0], 64, 48, fov_y_deg=50)
+    v = np.array([[-0.6, -0.3, -0.5], [0.7, 0.5, -0.4], [0.1, 0.2, 0.8]])
+    fr = rasterize(v, [[0, 1, 2]], cam)
+    m = fr.mask
+    assert m.sum() > 300
+    pts = interpolate_vertex(fr, [[0, 1, 2]], v)[m]
+    rows, cols = np.nonzero(m)
+    back = cam.unproject(np.column_stack([cols, rows]), fr.depth[m])
+    np.testing.assert_allclose(pts, back, atol=2e-6)
+    # the interpolated point lies on the pixel's ray: it projects back onto the pixel centre
+    pix, _ = cam.project(pts)
+    np.testing.assert_allclose(pix, np.column_stack([cols, rows]), atol=1e-3)
+
+
+def test_projection_round_trip_and_look_at():
+    rng = np.random.default_rng(0)
+    cam = look_at_camera([1.0, -3.0, 1.4], [0.0, 0.0, 0.9], 320, 240, fov_y_deg=45)
+    pts = rng.uniform(-0.5, 0.5, (100, 3)) + [0, 0, 0.9]
+    pix, depth = cam.project(pts)
+    np.testing.assert_allclose(cam.unproject(pix, depth), pts, atol=1e-12)
+    target, _ = cam.project(np.array([0.0, 0.0, 0.9]))
+    np.testing.assert_allclose(target, [159.5, 119.5], atol=1e-9)
+    above, _ = cam.project(np.array([0.0, 0.0, 1.2]))
+    assert above[1] < target[1]  # world up appears up in the image (smaller row)
+    np.testing.assert_allclose(cam.center, [1.0, -3.0, 1.4], atol=1e-12)
+    R, _ = look_at([0, -3, 1], [0, 0, 1])
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    again = Camera.from_dict(cam.to_dict("x"))
+    np.testing.assert_allclose(again.project(pts)[0], pix)
+
+
+def test_scaled_camera_keeps_pixel_centres():
+    cam = look_at_camera([0.0, -3.0, 1.0], [0.0, 0.0, 1.0], 64, 48)
+    p = np.array([[0.1, 0.0, 1.2]])
+    u1, _ = cam.project(p)
+    u2, _ = cam.scaled(2.0).project(p)
+    np.testing.assert_allclose(u2, 2.0 * (u1 + 0.5) - 0.5, atol=1e-9)
+
+
+def test_bilinear_texture_sampling_and_textured_quad():
+    tex = np.tile(np.arange(8, dtype=np.float32)[None, :, None], (4, 1, 3))  # value = column
+    uv = np.array([[(2 + 0.5) / 8, 0.5], [(3.25 + 0.5) / 8, 0.3], [0.0, 0.5]])
+    out = sample_bilinear(tex, uv)
+    np.testing.assert_allclose(out[:, 0], [2.0, 3.25, 0.0], atol=1e-5)
+    # quad facing the camera, UV u along x: image colour grows left to right
+    cam = _screen_camera(40, 40, f=20.0)
+    v = _at_pixels([[4, 4], [36, 4], [36, 36], [4, 36]], z=1.0, f=20.0)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    uvv = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], dtype=np.float64)
+    img = shade_texture(rasterize(v, faces, cam), uvv[faces], tex)
+    row = img[20, 5:36, 0]
+    assert np.all(np.diff(row) >= 0) and row[-1] - row[0] > 6.0
+
+
+def test_anny_sized_mesh_renders_fast():
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)  # 10k v, 20k faces
+    v = np.asarray(sphere.vertices) + [0, 0, 0]
+    f = np.asarray(sphere.faces)
+    cam = look_at_camera([0, -1.6, 0], [0, 0, 0], 512, 512, fov_y_deg=45)
+    rasterize(v, f, cam)
+    t = time.perf_counter()
+    fr = rasterize(v, f, cam)
+    elapsed = time.perf_counter() - t
+    assert fr.mask.sum() > 50000
+    assert elapsed < 1.0, f"{elapsed:.3f} s"

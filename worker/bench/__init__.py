@@ -1,0 +1,1 @@
+"""Synthetic benchmark: procedural clothed anny subjects, rendered cases, and scoring."""
