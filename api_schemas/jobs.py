@@ -46,6 +46,11 @@ class MonocularOptions(_Options):
         None, gt=0, description="Camera focal length in pixels, if known."
     )
     texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side, px.")
+    consensus_shape: bool = Field(True, description="Grow the clothed shape D (else the naked "
+                                  "fitted body is the result).")
+    frame_refinement: bool = Field(True, description="Refine each frame's surface on top of D.")
+    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
+                              "landmarks and masks only); all stages when empty.")
 
 
 class MultiviewOptions(_Options):

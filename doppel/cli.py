@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                                            "../shared, else a clip Doppel renders)")
     d.add_argument("--out", default="out/demo", help="where the artifacts go")
     d.add_argument("--kind", default="monocular")
+    d.add_argument("--options", default="{}", help="per-kind options as JSON")
 
     r = sub.add_parser("run", help="run one job in this process, without a server")
     r.add_argument("files", nargs="+", help="input files")
@@ -246,7 +247,8 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
             print(f"doppel: uploading {clip} to {base}", file=sys.stderr)
             with open(clip, "rb") as f:
                 r = c.post("/v1/jobs", files={"files": (clip.name, f)},
-                           data={"options": json.dumps({"kind": args.kind})})
+                           data={"options": json.dumps(json.loads(args.options)
+                                                       | {"kind": args.kind})})
             if r.status_code != 202:
                 print(f"doppel: upload refused: {r.status_code} {r.text}", file=sys.stderr)
                 return 1

@@ -93,6 +93,15 @@ def parse_options(raw: str | None) -> dict:
                           f"{opts.kind} jobs are not available in this version",
                           f"available kinds: {', '.join(sorted(AVAILABLE_KINDS))}",
                           field="options.kind")
+    until = getattr(opts, "until", None)
+    if until:
+        from worker.pipeline import PIPELINES
+
+        names = [st.name for st in PIPELINES[opts.kind]]
+        if until not in names:
+            raise DoppelError(ErrorCode.invalid_options, f"options.until: no stage {until!r}",
+                              f"stages of a {opts.kind} job: {', '.join(names)}",
+                              field="options.until")
     return opts.model_dump(mode="json")
 
 

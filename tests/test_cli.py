@@ -22,7 +22,7 @@ def doppel(*args: str, cwd=ROOT, timeout=300) -> subprocess.CompletedProcess:
 
 def test_run_writes_the_artifacts_with_a_progress_bar(tmp_path, clips):
     out = doppel("run", str(clips["real"]), "--kind", "monocular", "--options",
-                 '{"max_frames": 30}', "--out", str(tmp_path / "o"))
+                 '{"max_frames": 30, "until": "perception"}', "--out", str(tmp_path / "o"))
     assert out.returncode == 0, out.stderr[-3000:]
     assert "100.0%" in out.stderr and "perception" in out.stderr
     names = {p.name for p in (tmp_path / "o").iterdir()}
@@ -39,7 +39,8 @@ def test_run_reports_bad_input_with_its_code(tmp_path, clips):
 
 
 def test_demo_runs_the_main_job_through_the_service(tmp_path):
-    out = doppel("demo", "--out", str(tmp_path / "demo"), cwd=tmp_path.parent)
+    out = doppel("demo", "--out", str(tmp_path / "demo"), "--options", '{"until": "perception"}',
+                 cwd=tmp_path.parent)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "succeeded" in out.stdout
     job = json.loads((tmp_path / "demo" / "job.json").read_text())

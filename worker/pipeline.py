@@ -18,11 +18,16 @@ from worker.profiling import measure
 @dataclass(frozen=True)
 class Stage:
     """name: shown as the job's stage; module: `worker.stages.<module>` with ``run(ctx)``;
-    weight: its rough share of the job's wall time, for whole-job progress."""
+    weight: its rough share of the job's wall time, for whole-job progress; switch: the
+    boolean job option that turns the stage off, if any (for ablations and quick runs)."""
 
     name: str
     module: str
     weight: float
+    switch: str | None = None
+
+    def enabled(self, options: object) -> bool:
+        return self.switch is None or bool(getattr(options, self.switch, True))
 
     def load(self) -> Callable[[JobContext], None]:
         return importlib.import_module(f"worker.stages.{self.module}").run
@@ -30,8 +35,13 @@ class Stage:
 
 PIPELINES: dict[str, tuple[Stage, ...]] = {
     "monocular": (
-        Stage("ingest", "ingest", 0.1),
-        Stage("perception", "perception", 0.9),
+        Stage("ingest", "ingest", 0.02),
+        Stage("perception", "perception", 0.08),
+        Stage("body fit", "bodyfit", 0.35),
+        Stage("consensus shape", "shape", 0.2, switch="consensus_shape"),
+        Stage("frame refinement", "refine", 0.25, switch="frame_refinement"),
+        Stage("texture", "texture", 0.06),
+        Stage("export", "export", 0.04),
     ),
 }
 
@@ -40,7 +50,16 @@ AVAILABLE_KINDS = frozenset(PIPELINES)
 
 def run_pipeline(ctx: JobContext, kind: str) -> None:
     """Run every stage of `kind` in order, timing each; then publish ``metrics.json``."""
-    stages = PIPELINES[kind]
+    stages = [s for s in PIPELINES[kind] if s.enabled(ctx.options)]
+    until = getattr(ctx.options, "until", None)
+    if until:
+        names = [s.name for s in stages]
+        if until not in names:
+            from api_schemas.errors import DoppelError, ErrorCode
+
+            raise DoppelError(ErrorCode.invalid_options, f"no stage {until!r} in a {kind} job",
+                              f"stages: {', '.join(names)}", field="options.until")
+        stages = stages[: names.index(until) + 1]
     ctx._stage_weights = [(s.name, s.weight) for s in stages]
     timings = ctx.metrics.setdefault("stages", {})
     t0 = time.perf_counter()

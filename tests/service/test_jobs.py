@@ -12,6 +12,9 @@ from tests.servers import wait_state
 
 pytestmark = pytest.mark.real
 
+# The service tests need real but quick jobs: ingest and perception only.
+QUICK = {"kind": "monocular", "until": "perception"}
+
 
 def submit(client: httpx.Client, path, options: dict | None = None, name: str | None = None,
            headers: dict | None = None) -> httpx.Response:
@@ -19,7 +22,7 @@ def submit(client: httpx.Client, path, options: dict | None = None, name: str | 
         return client.post(
             "/v1/jobs",
             files={"files": (name or path.name, f)},
-            data={"options": json.dumps(options or {"kind": "monocular"})},
+            data={"options": json.dumps(options or QUICK)},
             headers=headers or {},
         )
 
@@ -71,7 +74,7 @@ def test_idempotent_resubmit(client, clips):
     assert a.status_code == b.status_code == 202
     assert a.json()["id"] == b.json()["id"]
     assert b.headers.get("idempotent-replayed") == "true"
-    other = submit(client, clips["small"], options={"kind": "monocular", "max_frames": 10},
+    other = submit(client, clips["small"], options=QUICK | {"max_frames": 10},
                    headers=h)
     assert other.status_code == 409
     assert other.json()["error"]["code"] == "conflict"
@@ -80,7 +83,7 @@ def test_idempotent_resubmit(client, clips):
 
 
 def test_cancel_running_job_stops_within_seconds(client, clips, api):
-    job = submit(client, clips["long"], options={"kind": "monocular", "max_frames": 1000}).json()
+    job = submit(client, clips["long"], options=QUICK | {"max_frames": 1000}).json()
     wait_state(client, job["id"], {"running"}, 60, stage="perception")
     r = client.post(f"/v1/jobs/{job['id']}/cancel")
     assert r.status_code == 200 and r.json()["state"] == "cancelled"
@@ -155,6 +158,8 @@ def test_wrong_options_name_the_field(client, clips):
     assert err["code"] == "invalid_options" and err["field"] == "options.monocular.max_frames"
     r = submit(client, clips["small"], options={"kind": "monocular", "colour": "red"})
     assert r.status_code == 422 and "colour" in r.json()["error"]["field"]
+    r = submit(client, clips["small"], options={"kind": "monocular", "until": "nap"})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "options.until"
     r = client.post("/v1/jobs", files={"files": ("a.mp4", b"x")}, data={"options": "{not json"})
     assert r.status_code == 422 and r.json()["error"]["field"] == "options"
 

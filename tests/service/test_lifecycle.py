@@ -11,6 +11,7 @@ import pytest
 
 from tests.conftest import stack_env
 from tests.servers import Api, Worker, wait_state
+from tests.service.test_jobs import QUICK
 
 pytestmark = pytest.mark.real
 
@@ -18,7 +19,7 @@ pytestmark = pytest.mark.real
 def submit(c: httpx.Client, path, options=None) -> dict:
     with open(path, "rb") as f:
         r = c.post("/v1/jobs", files={"files": (path.name, f)},
-                   data={"options": json.dumps(options or {"kind": "monocular"})})
+                   data={"options": json.dumps(options or QUICK)})
     assert r.status_code == 202, r.text
     return r.json()
 
@@ -57,7 +58,7 @@ def test_cancel_queued_job_never_runs(stack, root, clips):
 def test_worker_killed_mid_job_shows_worker_lost(stack, root, clips):
     env, _, c = stack
     w = Worker(env, root / "worker-kill.log", "w-doomed").start()
-    job = submit(c, clips["long"], {"kind": "monocular", "max_frames": 1000})
+    job = submit(c, clips["long"], QUICK | {"max_frames": 1000})
     running = wait_state(c, job["id"], {"running"}, 90, stage="perception")
     assert running["worker"] == "w-doomed"
     w.kill()  # SIGKILL the worker and its work horse

@@ -10,6 +10,7 @@ import httpx
 import pytest
 
 from tests.servers import wait_state
+from tests.service.test_jobs import QUICK
 
 pytestmark = pytest.mark.real
 
@@ -18,7 +19,7 @@ def test_round_trip_on_s3_with_presigned_download(s3_api, clips):
     with httpx.Client(base_url=s3_api.url, timeout=60) as c:
         with open(clips["real"], "rb") as f:
             r = c.post("/v1/jobs", files={"files": ("turn.gif", f)},
-                       data={"options": json.dumps({"kind": "monocular"})})
+                       data={"options": json.dumps(QUICK)})
         assert r.status_code == 202, r.text
         job = wait_state(c, r.json()["id"], {"succeeded"}, 120)
         arts = c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]

@@ -87,6 +87,59 @@ def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
     return Perception(lm, world, masks, found)
 
 
+# Landmarks that must be in view for "the whole body": nose, wrists, ankles.
+EXTREMITIES = (0, 15, 16, 27, 28)
+
+
+def fully_in_view(landmarks: np.ndarray, size: tuple[int, int], margin: float = 0.0
+                  ) -> np.ndarray:
+    """(N,) bool: frames whose head, wrists and ankles are visible and inside the image."""
+    w, h = size
+    p = landmarks[:, EXTREMITIES]
+    inside = (p[..., 0] >= -margin) & (p[..., 0] < w + margin) & (p[..., 1] >= -margin) & (
+        p[..., 1] < h + margin)
+    return np.all(inside & (p[..., 3] > VISIBLE), axis=1)
+
+
+def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
+    """How many of `probes` frames show a second person: the tracked person is painted
+    grey (dilated mask) and a fresh single-image Pose looks again; a second detection
+    counts when most of its landmarks are visible and it is at least a third the size of
+    the first."""
+    import mediapipe as mp
+
+    idx = np.flatnonzero(per.found)
+    if len(idx) == 0:
+        return 0
+    pick = idx[np.linspace(0, len(idx) - 1, min(probes, len(idx))).round().astype(int)]
+    hits = 0
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
+        for i in pick:
+            img = frames.images[i].copy()
+            m = cv2.dilate(per.masks[i], np.ones((25, 25), np.uint8)) > 0
+            img[m] = 127
+            res = pose.process(img)
+            if res.pose_landmarks is None:
+                continue
+            h, w = img.shape[:2]
+            pts = np.array([(p.x * w, p.y * h, p.visibility)
+                            for p in res.pose_landmarks.landmark])
+            if (pts[:, 2] > VISIBLE).mean() < 0.6:
+                continue
+            first = per.landmarks[i][per.landmarks[i][:, 3] > VISIBLE, :2]
+            second = pts[pts[:, 2] > VISIBLE, :2]
+            if _bbox_area(second) >= _bbox_area(first) / 3:
+                hits += 1
+    return hits
+
+
+def _bbox_area(pts: np.ndarray) -> float:
+    if len(pts) < 2:
+        return 0.0
+    span = pts.max(0) - pts.min(0)
+    return float(span[0] * span[1])
+
+
 def draw(img: np.ndarray, landmarks: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
     """The frame with the mask tinted and the skeleton drawn; (H, W, 3) uint8 RGB."""
     out = img.copy()
@@ -143,8 +196,23 @@ def run(ctx: JobContext) -> None:
             f"a person was found in only {hits} of {n} frames",
             "check lighting and framing: the whole body should be in view",
         )
+    full = fully_in_view(per.landmarks[per.found], frames.size)
+    ctx.metrics["perception"]["frames_fully_in_view"] = int(full.sum())
+    if full.sum() == 0:
+        raise DoppelError(
+            ErrorCode.person_not_in_view,
+            f"the person is never fully in view (head, hands and feet) in any of {hits} frames",
+            "step back or zoom out so the whole body, head to feet, is in the picture",
+        )
+    if full.mean() < 0.5:
+        ctx.warn(f"the whole body is in view in only {int(full.sum())} of {hits} frames")
     if hits < n:
         ctx.warn(f"the person was lost in {n - hits} of {n} frames; those frames are dropped")
+    crowd = other_people(frames, per)
+    ctx.metrics["perception"]["probes_with_another_person"] = crowd
+    if crowd >= 2:
+        ctx.warn("several people are in view; the most prominent tracked person is "
+                 "reconstructed")
     ctx.data["perception"] = per
     ctx.publish_json("keypoints.json", keypoints_doc(frames, per))
     preview = ctx.workdir / "preview.png"

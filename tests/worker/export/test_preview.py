@@ -1,0 +1,83 @@
+"""Previews: the fit over the frames (MP4) and the textured turntable (PNG)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from tests.worker.test_texture import render_frames, synthetic_avatar
+from worker.export.preview import (
+    overlay_frames,
+    overlay_video,
+    turntable,
+    turntable_cameras,
+    write_png,
+)
+from worker.render.raster import rasterize
+
+
+def _frames():
+    av = synthetic_avatar()
+    tex = np.full((64, 64, 3), 90, np.uint8)
+    return av, render_frames(av, tex, background=(20, 20, 20))
+
+
+def test_overlay_draws_the_fit_only_where_the_mesh_is(tmp_path):
+    av, (images, _) = _frames()
+    out = overlay_frames(av, images)
+    assert len(out) == av.num_frames
+    for t, (o, img) in enumerate(zip(out, images, strict=True)):
+        assert o.shape == img.shape and o.dtype == np.uint8
+        mask = rasterize(av.posed(t), av.faces, av.camera).mask
+        np.testing.assert_array_equal(o[~mask], img[~mask])
+        # the fit is bluish: blue rises inside the mesh
+        assert o[mask][:, 2].astype(float).mean() > img[mask][:, 2].astype(float).mean() + 40
+    path = tmp_path / "overlay.mp4"
+    codec = overlay_video(av, images, path)
+    assert codec in ("vp09", "mp4v")
+    assert path.read_bytes()[4:8] == b"ftyp"
+    cap = cv2.VideoCapture(str(path))
+    assert cap.get(cv2.CAP_PROP_FPS) == av.fps
+    got = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        got.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
+    assert len(got) == av.num_frames
+    mse = np.mean((got[3].astype(float) - out[3].astype(float)) ** 2)
+    assert 10 * np.log10(255 ** 2 / mse) > 28  # lossy, but the same picture
+
+
+def test_overlay_downscales_large_frames():
+    av, (images, _) = _frames()
+    out = overlay_frames(av, images, max_side=192)
+    assert out[0].shape == (192, 128, 3)
+
+
+def test_turntable_shows_the_textured_body_front_side_back(tmp_path):
+    av = dataclasses.replace(synthetic_avatar(), texture=np.zeros((32, 32, 3), np.uint8))
+    av.texture[:] = (200, 40, 40)
+    img = turntable(av, height=384)
+    assert img.shape == (384, 3 * 192, 3)
+    bg = np.all(img == 236, axis=-1)
+    body = ~bg
+    assert bg[0, 0] and bg[-1, -1]
+    assert np.all(img[body][:, 0] > 2 * img[body][:, 1])  # red texture, lit
+    views = [body[:, i * 192:(i + 1) * 192] for i in range(3)]
+    width = [np.ptp(np.flatnonzero(v.any(0))) for v in views]
+    assert width[1] < 0.6 * width[0] and abs(width[2] - width[0]) < 0.1 * width[0]  # side narrower
+    # front and back: nearly mirror images (perspective differs a little)
+    assert (views[0] & views[2][:, ::-1]).sum() > 0.9 * views[0].sum()
+    for v, cam in zip(views, turntable_cameras(av.clothed_rest, 384), strict=True):
+        np.testing.assert_array_equal(v, rasterize(av.clothed_rest, av.faces, cam).mask)
+    # the front camera looks at the body's front (-Y)
+    assert turntable_cameras(av.clothed_rest, 384)[0].center[1] < -1.0
+    # without a texture: grey
+    grey = turntable(dataclasses.replace(av, texture=None), height=384)
+    px = grey[~np.all(grey == 236, axis=-1)].astype(int)
+    assert np.abs(px[:, 0] - px[:, 1]).max() <= 1
+    path = write_png(tmp_path / "t.png", img)
+    np.testing.assert_array_equal(cv2.imread(str(path))[..., ::-1], img)

@@ -1,0 +1,89 @@
+"""What the monocular pipeline builds, handed from stage to stage and to the exporters.
+
+`Avatar` is one person: the anny body (phenotype-shaped rest mesh, skeleton, skinning)
+plus a clothed offset field D in the rest pose, per-frame poses and refinements, and the
+camera that saw them. All 3D quantities are in anny's world frame (metres, Z up); the
+camera maps that world into the image (`worker.render.camera.Camera`, OpenCV convention).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from worker.body import lbs
+from worker.render.camera import Camera
+
+
+@dataclass
+class Avatar:
+    """One captured person.
+
+    rest_vertices: (V, 3) float32 metres, the shaped body in its rest pose (no offsets).
+    offsets: (V, 3) float32 metres, the consensus clothed offsets D (rest pose).
+    faces: (F, 3) int64 triangles.
+    uv: (U, 2) float32 texture coordinates (v up, anny's convention); face_uv: (F, 3) int64
+        UV index per triangle corner (UVs are indexed separately from vertices).
+    skin_indices, skin_weights: (V, K) int64 / float32 bone influences (rows sum to 1).
+    bone_labels: B names; bone_parents: (B,) int64, -1 for the root.
+    rest_bone_poses: (B, 4, 4) float64 world transforms of the bones at rest.
+    bone_poses: (T, B, 4, 4) float64 world transforms of the bones in each used frame.
+    frame_offsets: (T, V, 3) float32 metres, per-frame refinement on top of D (rest pose),
+        or None.
+    camera: the camera of the video (world -> camera; fixed for a static camera).
+    frame_indices: (T,) int64, each used frame's index in the source video.
+    sample_indices: (T,) int64, each used frame's index into the sampled frames
+        (``ctx.data["frames"].images`` and the perception arrays).
+    fps: frames a second of the used frames (for the animation).
+    phenotype: (6,) float32 anny phenotype (gender, age, muscle, weight, height,
+        proportions) in 0..1.
+    texture: (S, S, 3) uint8 RGB baked texture, or None before the texture stage.
+    """
+
+    rest_vertices: np.ndarray
+    offsets: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    face_uv: np.ndarray
+    skin_indices: np.ndarray
+    skin_weights: np.ndarray
+    bone_labels: list[str]
+    bone_parents: np.ndarray
+    rest_bone_poses: np.ndarray
+    bone_poses: np.ndarray
+    camera: Camera
+    frame_indices: np.ndarray
+    sample_indices: np.ndarray
+    fps: float
+    phenotype: np.ndarray
+    frame_offsets: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.bone_poses.shape[0])
+
+    @property
+    def clothed_rest(self) -> np.ndarray:
+        """(V, 3) float32 metres: rest pose plus D."""
+        return (self.rest_vertices + self.offsets).astype(np.float32)
+
+    def posed(self, t: int | None = None, refined: bool = True,
+              with_offsets: bool = True) -> np.ndarray:
+        """Vertices in frame t ((V, 3)) or in every frame ((T, V, 3)), metres.
+
+        refined: add the frame's own offsets; with_offsets: add D (False: the naked body).
+        """
+        frames = range(self.num_frames) if t is None else [t]
+        out = []
+        for i in frames:
+            rest = self.rest_vertices.astype(np.float64)
+            if with_offsets:
+                rest = rest + self.offsets
+                if refined and self.frame_offsets is not None:
+                    rest = rest + self.frame_offsets[i]
+            out.append(lbs(rest, self.skin_indices, self.skin_weights, self.bone_poses[i],
+                           self.rest_bone_poses))
+        return out[0] if t is not None else np.stack(out)

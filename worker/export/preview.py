@@ -1,0 +1,164 @@
+"""Previews of a fitted avatar: the mesh over the input frames, and a textured turntable.
+
+`overlay_video`: every used frame with the refined, Lambert-shaded fit drawn
+semi-transparently over it, at the avatar's fps. The file is an MP4 with VP9 video
+('vp09', which browsers play) when this OpenCV build can write it, else MPEG-4 Part 2
+('mp4v', which most desktop players but not all browsers play); H.264 ('avc1') has no
+encoder in the opencv-python wheels.
+
+`turntable`: front, side (the body's left, +X) and back views of the textured avatar in
+its rest pose plus D, side by side on a plain background.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from worker.avatar import Avatar
+from worker.render.camera import Camera, look_at_camera
+from worker.render.raster import (
+    interpolate_vertex,
+    lambert,
+    rasterize,
+    shade_texture,
+    vertex_normals,
+)
+
+FIT_COLOR = (110.0, 190.0, 255.0)  # RGB of the drawn fit
+CODECS = ("vp09", "mp4v")  # tried in this order
+
+
+def shaded_fit(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
+               color: Sequence[float] = FIT_COLOR) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh as seen by camera, one colour, lit from the camera and a little above.
+
+    vertices: (V, 3) metres (world); faces: (F, 3). Returns (image (H, W, 3) float32 RGB
+    0-255, mask (H, W) bool).
+    """
+    frags = rasterize(vertices, faces, camera, cull_backfaces=True)  # closed mesh: 2x faster
+    n = interpolate_vertex(frags, faces, vertex_normals(vertices, faces))
+    centre = np.asarray(vertices, np.float64).mean(0)
+    to_cam = camera.center - centre
+    light = to_cam / np.linalg.norm(to_cam) + np.array([0.0, 0.0, 0.6])
+    shade = lambert(frags, n, camera, light, ambient=0.35, two_sided=False)
+    img = shade[..., None] * np.asarray(color, np.float32)
+    return img, frags.mask
+
+
+def overlay_frames(avatar: Avatar, images: Sequence[np.ndarray], alpha: float = 0.55,
+                   max_side: int = 720,
+                   progress: Callable[[float], None] | None = None) -> list[np.ndarray]:
+    """The fit drawn over each used frame.
+
+    images: the sampled frames (H, W, 3) uint8 RGB, indexed by `avatar.sample_indices`.
+    alpha: opacity of the mesh. max_side: frames with a longer side are downscaled first
+    (pixels). Returns T images (h, w, 3) uint8 RGB.
+    """
+    cam = avatar.camera
+    scale = min(1.0, max_side / max(cam.width, cam.height))
+    rcam = cam.scaled(scale) if scale < 1.0 else cam
+    out = []
+    T = avatar.num_frames
+    for t in range(T):
+        img = np.asarray(images[int(avatar.sample_indices[t])])
+        if scale < 1.0:
+            img = cv2.resize(img, (rcam.width, rcam.height), interpolation=cv2.INTER_AREA)
+        fit, mask = shaded_fit(avatar.posed(t), avatar.faces, rcam)
+        blend = img.astype(np.float32)
+        blend[mask] = (1.0 - alpha) * blend[mask] + alpha * fit[mask]
+        out.append(np.clip(np.rint(blend), 0, 255).astype(np.uint8))
+        if progress is not None:
+            progress((t + 1) / T)
+    return out
+
+
+def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: float,
+                codecs: Sequence[str] = CODECS) -> str:
+    """Write RGB frames (H, W, 3) uint8 as an MP4; returns the codec (FourCC) used.
+
+    Each codec is tried in order; one counts when the writer opens and the file reads back
+    with every frame. Raises RuntimeError when none works.
+    """
+    path = Path(path)
+    h, w = frames[0].shape[:2]
+    for fourcc in codecs:
+        vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
+        if not vw.isOpened():
+            vw.release()
+            continue
+        for f in frames:
+            vw.write(cv2.cvtColor(np.asarray(f, np.uint8), cv2.COLOR_RGB2BGR))
+        vw.release()
+        cap = cv2.VideoCapture(str(path))
+        n = 0
+        while cap.read()[0]:
+            n += 1
+        cap.release()
+        if n == len(frames):
+            return fourcc
+    raise RuntimeError(f"no MP4 codec of {list(codecs)} could write {path}")
+
+
+def overlay_video(avatar: Avatar, images: Sequence[np.ndarray], path: str | Path,
+                  alpha: float = 0.55, max_side: int = 720,
+                  progress: Callable[[float], None] | None = None) -> str:
+    """Write `overlay_frames` to path at avatar.fps; returns the codec used."""
+    frames = overlay_frames(avatar, images, alpha, max_side, progress)
+    return write_video(path, frames, avatar.fps)
+
+
+def turntable_cameras(vertices: np.ndarray, height: int = 768,
+                      fov_y_deg: float = 30.0) -> list[Camera]:
+    """Front (-Y), side (+X, the body's left) and back (+Y) cameras framing the mesh.
+
+    vertices: (V, 3) metres, anny world (Z up). Each view is (height / 2) x height pixels.
+    """
+    v = np.asarray(vertices, np.float64)
+    lo, hi = v.min(0), v.max(0)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * max(hi[2] - lo[2], 2.0 * max(hi[0] - lo[0], hi[1] - lo[1])) * 1.08
+    dist = half / np.tan(np.radians(fov_y_deg) / 2.0) + 0.5 * max(hi[1] - lo[1], hi[0] - lo[0])
+    width = height // 2
+    return [look_at_camera(centre + dist * np.asarray(d), centre, width, height, fov_y_deg)
+            for d in ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))]
+
+
+def render_textured(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                    face_uv: np.ndarray, texture: np.ndarray | None, camera: Camera,
+                    background: Sequence[float] = (236.0, 236.0, 236.0),
+                    ambient: float = 0.45) -> np.ndarray:
+    """The mesh with its texture (grey without one), Lambert-lit from the camera side and
+    above: (H, W, 3) uint8 RGB. vertices: (V, 3) metres; uv: (U, 2) v up; face_uv: (F, 3);
+    texture: (S, S, 3) uint8 in the baked convention (row 0 is v = 1)."""
+    frags = rasterize(vertices, faces, camera)
+    if texture is None:
+        albedo = np.full(frags.face_id.shape + (3,), 180.0, np.float32)
+    else:
+        albedo = shade_texture(frags, np.asarray(uv)[np.asarray(face_uv)], texture, v_up=True)
+    n = interpolate_vertex(frags, faces, vertex_normals(vertices, faces))
+    to_cam = camera.center - np.asarray(vertices, np.float64).mean(0)
+    light = to_cam / np.linalg.norm(to_cam) + np.array([0.3, 0.0, 0.8])
+    lit = albedo * lambert(frags, n, camera, light, ambient, two_sided=False)[..., None]
+    img = np.where(frags.mask[..., None], lit, np.asarray(background, np.float32))
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def turntable(avatar: Avatar, height: int = 768) -> np.ndarray:
+    """Front, side and back views of the textured rest pose + D side by side:
+    (height, 3 * (height // 2), 3) uint8 RGB."""
+    v = avatar.clothed_rest
+    views = [render_textured(v, avatar.faces, avatar.uv, avatar.face_uv, avatar.texture, c)
+             for c in turntable_cameras(v, height)]
+    return np.concatenate(views, axis=1)
+
+
+def write_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write an RGB (H, W, 3) uint8 image as PNG; returns the path."""
+    path = Path(path)
+    if not cv2.imwrite(str(path), cv2.cvtColor(np.asarray(image, np.uint8), cv2.COLOR_RGB2BGR)):
+        raise RuntimeError(f"cannot write {path}")
+    return path

@@ -1,0 +1,49 @@
+"""Matching MediaPipe's 33 pose landmarks to anny's 23 regressed keypoints.
+
+anny's `KeypointsRegressor.coco` gives 17 COCO points and 6 foot points; MediaPipe names
+the same places (left and right are the person's own in both). Each pair has a weight:
+the face points and hips are defined a little differently by the two, so they count less.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# anny keypoint index -> (MediaPipe landmark index, weight); -1: no MediaPipe counterpart.
+ANNY_TO_MEDIAPIPE: tuple[tuple[int, float], ...] = (
+    (0, 0.5),  # nose
+    (2, 0.5), (5, 0.5),  # eyes
+    (7, 0.5), (8, 0.5),  # ears
+    (11, 1.0), (12, 1.0),  # shoulders
+    (13, 1.0), (14, 1.0),  # elbows
+    (15, 1.0), (16, 1.0),  # wrists
+    (23, 0.7), (24, 0.7),  # hips
+    (25, 1.0), (26, 1.0),  # knees
+    (27, 1.0), (28, 1.0),  # ankles
+    (31, 0.6), (32, 0.6),  # big toes ~ foot index
+    (-1, 0.0), (-1, 0.0),  # small toes
+    (29, 0.6), (30, 0.6),  # heels
+)
+MP_INDEX = np.array([m for m, _ in ANNY_TO_MEDIAPIPE])
+WEIGHTS = np.array([w for _, w in ANNY_TO_MEDIAPIPE], np.float32)
+
+# Limb segments (parent point, child point) in anny keypoint indices, for 3D directions.
+SEGMENTS = ((5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16),
+            (5, 6), (11, 12), (5, 11), (6, 12))
+
+
+def targets(landmarks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """MediaPipe landmarks (T, 33, 4) -> anny-ordered 2D targets (T, 23, 2) pixels and
+    confidences (T, 23) = visibility x pair weight (0 where there is no counterpart)."""
+    idx = np.where(MP_INDEX >= 0, MP_INDEX, 0)
+    xy = landmarks[:, idx, :2].astype(np.float32)
+    conf = landmarks[:, idx, 3].astype(np.float32) * WEIGHTS[None]
+    conf[:, MP_INDEX < 0] = 0.0
+    return np.nan_to_num(xy), np.nan_to_num(conf)
+
+
+def world_targets(world: np.ndarray) -> np.ndarray:
+    """MediaPipe world landmarks (T, 33, 3) -> anny-ordered (T, 23, 3) metres, MediaPipe
+    axes (x right, y down, z away from the camera: the OpenCV camera's axes)."""
+    idx = np.where(MP_INDEX >= 0, MP_INDEX, 0)
+    return np.nan_to_num(world[:, idx].astype(np.float32))

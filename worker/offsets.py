@@ -1,0 +1,186 @@
+"""Clothed offsets on the body mesh: where they may grow, and the silhouette solver that
+both the consensus shape (seed 000 Sec. 3.3.2) and the frame refinement (Sec. 3.3.3) use.
+
+Offsets are D = d * n: a signed distance d per vertex along the rest-pose vertex normal n.
+A monocular silhouette only constrains motion across the viewing ray; normal offsets keep
+one degree of freedom per vertex, which the silhouettes of many frames can pin down, and
+stay smooth (Laplacian), left-right symmetric and zero where they must not grow (face,
+hands, eyes, mouth).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.spatial import cKDTree
+
+from worker import silhouette
+from worker.avatar import Avatar
+from worker.render.raster import vertex_normals
+
+
+@functools.lru_cache(maxsize=1)
+def face_parts() -> dict[str, np.ndarray]:
+    """Per-face part masks (F,) bool from anny's segmentation."""
+    from anny.face_segmentation import get_face_segmentation_mask
+
+    from worker import body
+
+    m = body.model()
+
+    def get(labels: list[str]) -> np.ndarray:
+        return get_face_segmentation_mask(m, labels).cpu().numpy().astype(bool)
+
+    return {
+        "head": get(["head"]),
+        "hands": get(["hand.L", "hand.R"]),
+        "inner": get(["eye_front.L", "eye_front.R", "eye_back.L", "eye_back.R",
+                      "eye_cavity.L", "eye_cavity.R", "mouth_cavity", "tongue"]),
+    }
+
+
+def face_to_vertex(mask: np.ndarray, faces: np.ndarray, n: int) -> np.ndarray:
+    out = np.zeros(n, bool)
+    out[faces[mask].ravel()] = True
+    return out
+
+
+@dataclass
+class Regions:
+    """Per-vertex masks (V,) bool: where offsets may grow, and which are face and hands."""
+
+    free: np.ndarray
+    face: np.ndarray
+    hands: np.ndarray
+
+
+def regions(rest: np.ndarray, faces: np.ndarray, allow_face: bool = False,
+            allow_hands: bool = False) -> Regions:
+    """Hands, the face (head vertices facing forward below the hairline) and the inner
+    mouth/eyes get no offsets unless allowed; hair may grow on the rest of the head."""
+    parts = face_parts()
+    n = len(rest)
+    head = face_to_vertex(parts["head"], faces, n)
+    hands = face_to_vertex(parts["hands"], faces, n)
+    inner = face_to_vertex(parts["inner"], faces, n)
+    normals = vertex_normals(rest, faces)
+    top = rest[head, 2].max()
+    face = head & (normals[:, 1] < -0.35) & (rest[:, 2] < top - 0.07)
+    free = ~inner
+    if not allow_face:
+        free &= ~face
+    if not allow_hands:
+        free &= ~hands
+    return Regions(free=free, face=face, hands=hands)
+
+
+def laplacian(faces: np.ndarray, n: int) -> torch.Tensor:
+    """Uniform graph Laplacian L = I - D^-1 A of the mesh, sparse (V, V)."""
+    i = np.concatenate([faces[:, 0], faces[:, 1], faces[:, 2]])
+    j = np.concatenate([faces[:, 1], faces[:, 2], faces[:, 0]])
+    a = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    deg = np.asarray(a.sum(1)).ravel()
+    lap = (sp.eye(n) - sp.diags(1 / np.maximum(deg, 1)) @ a).tocoo()
+    idx = torch.tensor(np.stack([lap.row, lap.col]), dtype=torch.int64)
+    return torch.sparse_coo_tensor(idx, torch.tensor(lap.data, dtype=torch.float32),
+                                   (n, n)).coalesce()
+
+
+def mirror_map(rest: np.ndarray) -> np.ndarray:
+    """(V,) index of each vertex's left-right mirror (x -> -x) in the rest mesh."""
+    flipped = rest * np.array([-1.0, 1.0, 1.0])
+    return cKDTree(rest).query(flipped)[1]
+
+
+@dataclass
+class Observation:
+    """Correspondences of one frame: vertices (M,) with their matched mask points (M, 2),
+    and per vertex its posed position without the solved offsets (M, 3) and the posed
+    direction of its offset (M, 3), both in anny's world."""
+
+    vertices: np.ndarray
+    targets: np.ndarray
+    base: np.ndarray
+    direction: np.ndarray
+
+
+def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normals: np.ndarray,
+            mask: np.ndarray, max_px: float, stride: int = 2) -> Observation:
+    """Render frame t of the rest mesh `base_rest` (V, 3) plus offsets d (V,) along
+    `normals`, and match its silhouette boundary to the person mask (Algorithm 1)."""
+    from worker.body import lbs
+
+    av = avatar
+    rest = base_rest.astype(np.float64) + d[:, None] * normals
+    posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
+    dirs = lbs_directions(normals, av, t)
+    rendered = silhouette.render_mask(posed, av.faces, av.camera)
+    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera)
+    tgt = silhouette.misaligned(rendered, mask, stride)
+    k, y = silhouette.correspondences(src, tgt)
+    keep = np.linalg.norm(src[k] - y, axis=1) < max_px
+    k, y = k[keep], y[keep]
+    v = vid[k]
+    return Observation(v, y, posed[v] - d[v, None] * dirs[v], dirs[v])
+
+
+def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
+    """Rest-pose directions (V, 3) rotated by each vertex's blended bone rotation."""
+    rel = av.bone_poses[t] @ np.linalg.inv(av.rest_bone_poses)
+    R = rel[:, :3, :3]
+    out = np.zeros_like(dirs, dtype=np.float64)
+    for k in range(av.skin_indices.shape[1]):
+        out += av.skin_weights[:, k, None] * np.einsum("vij,vj->vi", R[av.skin_indices[:, k]],
+                                                       dirs)
+    return out
+
+
+def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.Tensor,
+          mirror: np.ndarray | None, avatar: Avatar, weights: dict[str, float],
+          iters: int = 40, bounds: tuple[float, float] = (-0.03, 0.30)) -> np.ndarray:
+    """Signed normal offsets d (V,) metres minimising, over the observations, the squared
+    reprojection distance (px, normalised by the image diagonal) of each matched vertex to
+    its mask point, plus Laplacian smoothness, symmetry, a damping pull to d0 (the last
+    round's answer) and a small L2 pull to zero; clipped to `bounds` metres."""
+    cam = avatar.camera
+    R = torch.tensor(cam.R, dtype=torch.float32)
+    K = torch.tensor(cam.K, dtype=torch.float32)
+    diag = float(np.hypot(cam.width, cam.height))
+    d = torch.tensor(d0, dtype=torch.float32, requires_grad=True)
+    fmask = torch.tensor(free, dtype=torch.float32)
+    tensors = [(torch.tensor(o.vertices), torch.tensor(o.targets, dtype=torch.float32),
+                torch.tensor(o.base, dtype=torch.float32),
+                torch.tensor(o.direction, dtype=torch.float32)) for o in obs if len(o.vertices)]
+    n_obs = sum(len(t[0]) for t in tensors) or 1
+    mir = torch.tensor(mirror) if mirror is not None else None
+    d_prior = torch.tensor(d0, dtype=torch.float32)
+    opt = torch.optim.LBFGS([d], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        dd = d * fmask
+        e = torch.zeros(())
+        for v, y, base, dirn in tensors:
+            p = (base + dd[v, None] * dirn) @ R.T
+            z = p[:, 2].clamp(min=1e-3)
+            uv = torch.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]],
+                             -1)
+            e = e + (((uv - y) / diag) ** 2).sum()
+        e = e / n_obs * weights.get("data", 1e4)
+        lap_d = torch.sparse.mm(lap, dd[:, None])[:, 0]
+        e = e + weights["laplacian"] * (lap_d**2).sum()
+        if mir is not None:
+            e = e + weights["symmetry"] * ((dd - dd[mir]) ** 2).sum()
+        e = e + weights["step"] * ((dd - d_prior) ** 2).sum()
+        e = e + weights["l2"] * (dd**2).sum()
+        e.backward()
+        return e
+
+    opt.step(closure)
+    out = (d.detach() * fmask).numpy().astype(np.float64)
+    return np.clip(out, *bounds)

@@ -1,0 +1,103 @@
+"""Silhouette terms and correspondences between a rendered body and a person mask.
+
+`correspondences` is the 2D correspondence search of seed 000, Appendix A (Algorithm 1):
+the source set S is the boundary of the rendered silhouette, the target set T the pixels
+where rendered and observed silhouettes disagree; every target pixel votes for its
+closest source point, and each source point takes the farthest pixel that voted for it.
+Unlike closest-point matching this reaches pixels the rendered boundary does not face
+(a missing loose trouser leg, an arm hidden against the torso).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial import cKDTree
+
+from worker.render.camera import Camera
+from worker.render.raster import rasterize
+
+
+def outside_distance(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32: for pixels outside `mask` their distance (px) to it, 0 inside."""
+    m = (mask > 0).astype(np.uint8)
+    return cv2.distanceTransform(1 - m, cv2.DIST_L2, 5).astype(np.float32)
+
+
+def sample(maps: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+    """Bilinear lookup of maps (T, H, W) at pixel positions xy (T, N, 2) -> (T, N),
+    differentiable in xy; positions outside the image read the border."""
+    _, h, w = maps.shape
+    gx = xy[..., 0] / (w - 1) * 2 - 1
+    gy = xy[..., 1] / (h - 1) * 2 - 1
+    grid = torch.stack([gx, gy], -1)[:, :, None]  # (T, N, 1, 2)
+    out = F.grid_sample(maps[:, None], grid, align_corners=True, padding_mode="border")
+    return out[:, 0, :, 0]
+
+
+def boundary_pixels(mask: np.ndarray) -> np.ndarray:
+    """(N, 2) float32 (x, y) pixels on the inner boundary of a mask."""
+    m = (mask > 0).astype(np.uint8)
+    edge = m - cv2.erode(m, np.ones((3, 3), np.uint8))
+    ys, xs = np.nonzero(edge)
+    return np.stack([xs, ys], 1).astype(np.float32)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a > 0, b > 0
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.ndarray:
+    """(H, W) bool silhouette of the mesh."""
+    return rasterize(vertices, faces, camera).mask
+
+
+def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices on the rendered silhouette's boundary.
+
+    Returns (vertex ids (S,), their projections (S, 2) px): for every boundary pixel of
+    the rendered mask, the corner of the covering triangle that projects closest to it.
+    """
+    frags = rasterize(vertices, faces, camera)
+    m = frags.mask.astype(np.uint8)
+    edge = m - cv2.erode(m, np.ones((3, 3), np.uint8))
+    ys, xs = np.nonzero(edge)
+    if len(xs) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
+    tri = faces[frags.face_id[ys, xs]]  # (P, 3)
+    xy, _ = camera.project(vertices)
+    corners = xy[tri]  # (P, 3, 2)
+    d = ((corners - np.stack([xs, ys], 1)[:, None]) ** 2).sum(-1)
+    vid = np.unique(tri[np.arange(len(tri)), d.argmin(1)])
+    return vid, xy[vid].astype(np.float32)
+
+
+def correspondences(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Seed 000, Algorithm 1. source: (S, 2) rendered-boundary points; target: (T, 2)
+    misaligned pixels. Returns (indices into source that got a match (M,), their matched
+    target points (M, 2)). Source points no target voted for get no correspondence."""
+    if len(source) == 0 or len(target) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
+    d, k = cKDTree(source).query(target)
+    order = np.lexsort((d, k))  # by source, then by distance: the last of each run is max
+    k_sorted = k[order]
+    last = np.r_[k_sorted[1:] != k_sorted[:-1], True]
+    pick = order[last]
+    return k[pick].astype(np.int64), target[pick].astype(np.float32)
+
+
+def misaligned(rendered: np.ndarray, observed: np.ndarray, stride: int = 1) -> np.ndarray:
+    """(N, 2) float32 pixels where the two silhouettes disagree (optionally subsampled on a
+    grid of `stride` px)."""
+    diff = np.logical_xor(rendered > 0, observed > 0)
+    if stride > 1:
+        keep = np.zeros_like(diff)
+        keep[::stride, ::stride] = True
+        diff &= keep
+    ys, xs = np.nonzero(diff)
+    return np.stack([xs, ys], 1).astype(np.float32)

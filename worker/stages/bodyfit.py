@@ -1,0 +1,302 @@
+"""Camera and body fit: one anny phenotype for the video, a pose and root translation per
+frame, and a perspective camera.
+
+Energy (seed 000 Sec. 3.2, with what we have instead of OpenPose/DensePose/POF):
+- confidence-weighted Geman-McClure reprojection of anny's 23 keypoints onto MediaPipe's;
+- 3D limb directions from MediaPipe's world landmarks (they settle what 2D cannot: depth
+  order of limbs, which way the body faces);
+- a silhouette term: every vertex projects inside the person mask (the distance transform
+  of the mask's outside, sampled at the projected vertices);
+- the pose prior of `worker.prior` and temporal smoothness of the 3D joints.
+Frames are batched; the fit runs in stages: root and translation first, then everything.
+The camera sits at the origin looking along anny's +Y; its focal length comes from the
+options when given, else a 50-degree field of view is assumed (reported in metrics).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+
+from doppel.media import Frames
+from worker import body, keypoints, prior, silhouette
+from worker.avatar import Avatar
+from worker.context import JobContext
+from worker.render.camera import Camera
+from worker.stages.perception import Perception
+
+DEFAULT_FOV_DEG = 50.0  # along the longer image side, when nothing better is known
+SIL_SIDE = 256  # silhouette maps are computed at most this large
+
+
+def camera_for(frames: Frames, focal_px: float | None) -> Camera:
+    """The video's camera in anny's world: at the origin, looking along +Y, Z up."""
+    w, h = frames.size
+    if focal_px is None:
+        f = 0.5 * max(w, h) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    else:
+        f = focal_px * frames.scale  # the option is in source pixels
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+    return Camera(K, body.ANNY_TO_CAMERA, np.zeros(3), w, h)
+
+
+def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
+              hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame root rotation vectors (T, 3) and translations (T, 3) in anny's world, from
+    MediaPipe's world landmarks (which way the torso faces) and the 2D torso length
+    (how far away it is). hip_rest: (3,) the hips' midpoint at rest, anny world."""
+    T = len(world)
+    rv = np.zeros((T, 3))
+    tr = np.zeros((T, 3))
+    f = cam.K[0, 0]
+    for i in range(T):
+        w = world[i]
+        left = (w[5] + w[11]) - (w[6] + w[12])  # person's left, camera axes
+        up = (w[5] + w[6]) - (w[11] + w[12])
+        up = -up if up[1] > 0 else up  # camera y points down: up has negative y
+        a = left / (np.linalg.norm(left) + 1e-9)
+        u = up - a * (up @ a)
+        u /= np.linalg.norm(u) + 1e-9
+        R_cam = np.stack([a, np.cross(u, a), u], 1)  # anny X, Y, Z -> camera
+        R = body.ANNY_TO_CAMERA.T @ R_cam
+        rv[i] = roma.rotmat_to_rotvec(torch.tensor(R)).numpy()
+        sho = (xy[i, 5] + xy[i, 6]) / 2
+        hip = (xy[i, 11] + xy[i, 12]) / 2
+        px = max(np.linalg.norm(sho - hip), 1.0)
+        z = f * torso_m / px
+        c = np.array([(hip[0] - cam.K[0, 2]) * z / f, (hip[1] - cam.K[1, 2]) * z / f, z])
+        tr[i] = body.ANNY_TO_CAMERA.T @ c - R @ hip_rest
+    return rv, tr
+
+
+def gmof(r2: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Geman-McClure robust penalty of squared residuals."""
+    s2 = sigma**2
+    return s2 * r2 / (s2 + r2)
+
+
+class BodyModel(torch.nn.Module):
+    """anny with per-frame pose (fitted bones), root rotation and translation, and one
+    phenotype; `forward()` returns anny's output dict for all frames."""
+
+    def __init__(self, frames: int, root_rv: np.ndarray, transl: np.ndarray) -> None:
+        super().__init__()
+        self.m = body.model()
+        self.idx = [self.m.bone_labels.index(b) for b in body.FIT_BONES[1:]]
+        self.rv = torch.nn.Parameter(torch.zeros(frames, len(self.idx), 3))
+        self.root = torch.nn.Parameter(torch.tensor(root_rv, dtype=torch.float32))
+        self.transl = torch.nn.Parameter(torch.tensor(transl, dtype=torch.float32))
+        self.pheno = torch.nn.Parameter(torch.zeros(6))  # logits; sigmoid(0) = 0.5
+        self.frames = frames
+
+    def phenotype(self) -> torch.Tensor:
+        return torch.sigmoid(self.pheno)
+
+    def pose_parameters(self) -> torch.Tensor:
+        P = torch.eye(4).repeat(self.frames, len(self.m.bone_labels), 1, 1)
+        P[:, self.idx, :3, :3] = roma.rotvec_to_rotmat(self.rv)
+        P[:, 0, :3, :3] = roma.rotvec_to_rotmat(self.root)
+        P[:, 0, :3, 3] = self.transl
+        return P
+
+    def forward(self) -> dict[str, torch.Tensor]:
+        return self.m(pose_parameters=self.pose_parameters(),
+                      phenotype_kwargs=self.phenotype()[None].expand(self.frames, 6))
+
+
+def project(points: torch.Tensor, cam: Camera) -> tuple[torch.Tensor, torch.Tensor]:
+    """anny-world points (..., 3) -> pixels (..., 2) and depth (...,)."""
+    R = torch.tensor(cam.R, dtype=points.dtype)
+    K = torch.tensor(cam.K, dtype=points.dtype)
+    pc = points @ R.T
+    z = pc[..., 2].clamp(min=1e-3)
+    return torch.stack([K[0, 0] * pc[..., 0] / z + K[0, 2], K[1, 1] * pc[..., 1] / z + K[1, 2]],
+                       -1), z
+
+
+def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
+        iters: tuple[int, int] = (60, 140), progress=None) -> tuple[BodyModel, dict]:
+    """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
+    torch.manual_seed(0)
+    xy_np, conf_np = keypoints.targets(per.landmarks[used])
+    world_np = keypoints.world_targets(per.world[used])
+    T = len(used)
+    w, h = frames.size
+    reg = body.keypoint_regressor()
+    m = body.model()
+    with torch.no_grad():
+        rest = m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1))
+        kp_rest = reg(rest)[0].numpy()
+    torso_m = float(np.linalg.norm((kp_rest[5] + kp_rest[6]) / 2 - (kp_rest[11] + kp_rest[12]) / 2))
+    root_rv, transl = init_root(world_np, xy_np, cam, torso_m,
+                                (kp_rest[11] + kp_rest[12]) / 2)
+    model = BodyModel(T, root_rv, transl)
+
+    xy = torch.tensor(xy_np)
+    conf = torch.tensor(conf_np)
+    world = torch.tensor(world_np)
+    sigma = 0.05 * max(w, h)
+    seg = torch.tensor(keypoints.SEGMENTS)
+    s = min(1.0, SIL_SIDE / max(w, h))
+    dist = torch.tensor(np.stack([
+        silhouette.outside_distance(cv2_resize(per.masks[i], s)) for i in used]))
+    bnd, bnd_ok = boundary_samples(per.masks, used, s)
+    limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
+    R_cam = torch.tensor(cam.R, dtype=torch.float32)
+    sub = torch.arange(0, m.template_vertices.shape[-2], 5)
+    torso = torch.tensor([5, 6, 11, 12])
+    history = []
+
+    def energy(stage: int) -> tuple[torch.Tensor, dict]:
+        out = model()
+        kp = reg(out)
+        uv, _ = project(kp, cam)
+        r2 = ((uv - xy) ** 2).sum(-1)
+        c = conf if stage else conf * torch.isin(torch.arange(23), torso)
+        e2d = (c * gmof(r2, sigma)).sum() / (c.sum() + 1e-6) / sigma**2
+        # 3D limb directions, compared in camera axes (MediaPipe world ~ camera axes)
+        kc = kp @ R_cam.T
+        d_fit = kc[:, seg[:, 1]] - kc[:, seg[:, 0]]
+        d_mp = world[:, seg[:, 1]] - world[:, seg[:, 0]]
+        cs = torch.nn.functional.cosine_similarity(d_fit, d_mp, dim=-1)
+        cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
+        e3d = (cseg * (1 - cs)).sum() / (cseg.sum() + 1e-6)
+        terms = {"kp2d": e2d, "dir3d": e3d}
+        total = e2d + 0.5 * e3d
+        if stage:
+            v = out["vertices"][:, sub]
+            pv, _ = project(v, cam)
+            d = silhouette.sample(dist, pv * s)
+            esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
+            # the mask's boundary is covered: each boundary point near some vertex
+            near = torch.cdist(bnd, pv[:, ::2] * s).min(-1).values
+            ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
+                SIL_SIDE * 0.02) ** 2
+            eprior = prior.pose_prior(model.rv, limits, pull)
+            j = out["bone_poses"][:, :, :3, 3]
+            eacc = ((j[2:] - 2 * j[1:-1] + j[:-2]) ** 2).sum(-1).mean() if T > 2 else j.sum() * 0
+            epheno = ((model.phenotype() - 0.5) ** 2).sum()
+            terms |= {"sil": esil, "cover": ecov, "prior": eprior, "accel": eacc,
+                      "pheno": epheno}
+            total = total + 0.3 * esil + 0.1 * ecov + 0.01 * eprior + 200.0 * eacc \
+                + 0.05 * epheno
+        return total, terms
+
+    plan = [(0, iters[0], [model.root, model.transl], 0.03),
+            (1, iters[1], list(model.parameters()), 0.02)]
+    done, n_total = 0, sum(p[1] for p in plan)
+    for stage, n, params, lr in plan:
+        opt = torch.optim.Adam(params, lr=lr)
+        for _ in range(n):
+            opt.zero_grad()
+            loss, terms = energy(stage)
+            loss.backward()
+            opt.step()
+            done += 1
+            if progress:
+                progress(done / n_total)
+        history.append({k: float(v.detach()) for k, v in terms.items()})
+    return model, {"energy": history, "torso_m": torso_m}
+
+
+def boundary_samples(masks: np.ndarray, used: np.ndarray, s: float, n: int = 160
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to n boundary pixels of each used mask at scale s: (T, n, 2) and validity (T, n)."""
+    rng = np.random.default_rng(0)
+    pts = np.zeros((len(used), n, 2), np.float32)
+    ok = np.zeros((len(used), n), np.float32)
+    for i, f in enumerate(used):
+        b = silhouette.boundary_pixels(cv2_resize(masks[f], s))
+        if len(b):
+            pick = rng.choice(len(b), size=min(n, len(b)), replace=False)
+            pts[i, : len(pick)] = b[pick]
+            ok[i, : len(pick)] = 1.0
+    return torch.tensor(pts), torch.tensor(ok)
+
+
+def cv2_resize(mask: np.ndarray, s: float) -> np.ndarray:
+    import cv2
+
+    if s >= 1.0:
+        return mask
+    h, w = mask.shape
+    return cv2.resize(mask, (round(w * s), round(h * s)), interpolation=cv2.INTER_NEAREST)
+
+
+def to_avatar(model: BodyModel, frames: Frames, used: np.ndarray, cam: Camera) -> Avatar:
+    m = model.m
+    with torch.no_grad():
+        out = model()
+    return Avatar(
+        rest_vertices=out["rest_vertices"][0].numpy().astype(np.float32),
+        offsets=np.zeros_like(out["rest_vertices"][0].numpy(), dtype=np.float32),
+        faces=m.faces.numpy().astype(np.int64),
+        uv=m.texture_coordinates.numpy().astype(np.float32),
+        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
+        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
+        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
+        bone_labels=list(m.bone_labels),
+        bone_parents=np.asarray(m.bone_parents, np.int64),
+        rest_bone_poses=out["rest_bone_poses"][0].double().numpy(),
+        bone_poses=out["bone_poses"].double().numpy(),
+        camera=cam,
+        frame_indices=frames.indices[used].astype(np.int64),
+        sample_indices=np.asarray(used, np.int64),
+        fps=float(frames.fps),
+        phenotype=model.phenotype().detach().numpy().astype(np.float32),
+        extras={"pose_parameters": model.pose_parameters().detach().numpy()},
+    )
+
+
+def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera) -> dict:
+    """Per-frame keypoint error (px, visible points) and naked-body mask IoU."""
+    xy, conf = keypoints.targets(per.landmarks[avatar.sample_indices])
+    with torch.no_grad():
+        kp = body.keypoint_regressor()(model())
+        uv, _ = project(kp, cam)
+    err = np.linalg.norm(uv.numpy() - xy, axis=-1)
+    vis = conf > 0.5 * keypoints.WEIGHTS[None]
+    per_frame = [float(err[t][vis[t]].mean()) if vis[t].any() else float("nan")
+                 for t in range(len(err))]
+    verts = avatar.posed(with_offsets=False)
+    ious = [silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cam),
+                           per.masks[avatar.sample_indices[t]]) for t in range(len(verts))]
+    return {"keypoint_error_px": per_frame, "mask_iou": ious}
+
+
+def jitter_mm(avatar: Avatar) -> float:
+    """Mean joint speed change between frames (mm/frame): |J(t+1) - 2J(t) + J(t-1)|."""
+    j = avatar.bone_poses[:, :, :3, 3]
+    if len(j) < 3:
+        return 0.0
+    return float(np.linalg.norm(j[2:] - 2 * j[1:-1] + j[:-2], axis=-1).mean() * 1000)
+
+
+def run(ctx: JobContext) -> None:
+    frames: Frames = ctx.data["frames"]
+    per: Perception = ctx.data["perception"]
+    used = np.flatnonzero(per.found)
+    cam = camera_for(frames, getattr(ctx.options, "focal_length_px", None))
+    model, info = fit(frames, per, used, cam, progress=lambda f: ctx.progress(0.95 * f))
+    avatar = to_avatar(model, frames, used, cam)
+    fm = frame_metrics(avatar, per, model, cam)
+    ctx.progress(1.0)
+    ctx.data["avatar"] = avatar
+    ctx.data["fit_model"] = model
+    err = np.array(fm["keypoint_error_px"])
+    ctx.metrics["body_fit"] = {
+        "frames_used": int(len(used)),
+        "frames_dropped": int(len(per.found) - len(used)),
+        "focal_px": float(cam.K[0, 0]),
+        "focal_source": "options" if getattr(ctx.options, "focal_length_px", None)
+        else f"assumed {DEFAULT_FOV_DEG:.0f} deg field of view",
+        "keypoint_error_px_mean": float(np.nanmean(err)),
+        "keypoint_error_px_p90": float(np.nanpercentile(err, 90)),
+        "naked_mask_iou_mean": float(np.mean(fm["mask_iou"])),
+        "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
+                              avatar.phenotype.round(3).tolist(), strict=True)),
+        "joint_jitter_mm_per_frame": jitter_mm(avatar),
+        "energy": info["energy"],
+        "per_frame": fm,
+    }
