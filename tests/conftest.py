@@ -130,7 +130,7 @@ def clips(root) -> dict[str, Path]:
     """Files to upload: the real clip, a long one (for cancel and kill), and bad ones."""
     d = root / "clips"
     d.mkdir()
-    out = {"real": SELF_ROTATION}
+    out = {"real": SELF_ROTATION, "walk": WALK}
     frames = gif_frames() if SELF_ROTATION.exists() else []
     if frames:
         # 14 turns of the real clip at 512 px: ~25 s of perception, time to cancel or kill

@@ -66,6 +66,7 @@ class SeaweedS3:
              f"-master.port={ports['master']}", f"-volume.port={ports['volume']}",
              f"-filer.port={ports['filer']}", f"-admin.port={ports['admin']}"],
             stdout=open(self.root / "weed.log", "wb"), stderr=subprocess.STDOUT,
+            start_new_session=True,  # so stop() can end it and its children as a group
         )
         wait_port(self.port, 60, self.proc)
         # the gateway listens before the filer is ready: wait for a real answer

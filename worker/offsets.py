@@ -88,7 +88,7 @@ def laplacian(faces: np.ndarray, n: int) -> torch.Tensor:
     lap = (sp.eye(n) - sp.diags(1 / np.maximum(deg, 1)) @ a).tocoo()
     idx = torch.tensor(np.stack([lap.row, lap.col]), dtype=torch.int64)
     return torch.sparse_coo_tensor(idx, torch.tensor(lap.data, dtype=torch.float32),
-                                   (n, n)).coalesce()
+                                   (n, n), check_invariants=False).coalesce()
 
 
 def mirror_map(rest: np.ndarray) -> np.ndarray:

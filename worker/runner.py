@@ -222,6 +222,12 @@ def headline(metrics: dict) -> dict:
     if "perception" in metrics:
         out["detection_rate"] = round(metrics["perception"]["detection_rate"], 4)
         out["frames"] = metrics["perception"]["frames"]
+    if "body_fit" in metrics:
+        out["keypoint_error_px"] = round(metrics["body_fit"]["keypoint_error_px_mean"], 2)
+    if metrics.get("consensus_shape", {}).get("iou_held_out") is not None:
+        out["iou_held_out"] = round(metrics["consensus_shape"]["iou_held_out"], 4)
+    if "frame_refinement" in metrics:
+        out["iou_refined"] = round(metrics["frame_refinement"]["iou_after"], 4)
     if "stages" in metrics:
         out["stage_wall_s"] = {k: v["wall_s"] for k, v in metrics["stages"].items()}
     if "total_wall_s" in metrics:

@@ -54,3 +54,20 @@ def test_zip_of_frames(tmp_path):
     f = media.read_frames(z, "application/zip", max_frames=6, max_side=256)
     assert len(f.images) == 6 and list(f.indices) == [0, 2, 4, 6, 8, 10]
     assert f.images[0].shape == (256, 256, 3)
+
+
+@pytest.mark.parametrize("ext, fourcc, media_type", [
+    (".mp4", "mp4v", "video/mp4"), (".mov", "mp4v", "video/quicktime"),
+    (".webm", "VP80", "video/webm"), (".avi", "MJPG", "video/x-msvideo"),
+])
+def test_every_accepted_container_decodes(tmp_path, ext, fourcc, media_type):
+    cap = cv2.VideoCapture(str(SELF_ROTATION))
+    path = tmp_path / f"clip{ext}"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30, (512, 512))
+    for _ in range(40):
+        ok, img = cap.read()
+        vw.write(img)
+    vw.release()
+    assert media.probe(path) == media_type
+    assert media_type in media.ACCEPTED_MEDIA["monocular"]
+    assert media.probe_video(path).frames == 40

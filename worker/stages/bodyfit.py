@@ -101,8 +101,9 @@ class BodyModel(torch.nn.Module):
         return P
 
     def forward(self) -> dict[str, torch.Tensor]:
+        # one phenotype for all frames: anny builds the rest model once and skins it T times
         return self.m(pose_parameters=self.pose_parameters(),
-                      phenotype_kwargs=self.phenotype()[None].expand(self.frames, 6))
+                      phenotype_kwargs=self.phenotype()[None])
 
 
 def project(points: torch.Tensor, cam: Camera) -> tuple[torch.Tensor, torch.Tensor]:

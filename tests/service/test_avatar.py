@@ -1,0 +1,73 @@
+"""The monocular job in full, through the service, on real footage: a valid, skinned,
+textured avatar whose skin replays the fitted frames, and a held-out silhouette IoU above
+the floor measured on these clips."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.servers import wait_state
+from tests.service.test_jobs import submit
+from tests.worker.export.test_gltf import accessor, animated_locals, load, skin_cpu, world_matrices
+from worker.export import validate
+
+pytestmark = pytest.mark.real
+
+# Held-out IoU floors, measured on this machine kind (see the issue notes): the self-rotation
+# clip gave 0.89 with the default options; the walk, with 40 frames, gave 0.80.
+FLOORS = {"real": 0.85, "walk": 0.70}
+ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
+             "texture.png", "metrics.json", "keypoints.json", "preview.png"}
+
+
+@pytest.mark.parametrize("clip, options", [
+    ("real", {"kind": "monocular"}),
+    ("walk", {"kind": "monocular", "max_frames": 40}),
+])
+def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
+    path = clips[clip]
+    r = submit(client, path, options=options)
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"succeeded"}, 1500)
+    arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+    assert ARTIFACTS <= set(arts)
+    assert arts["avatar.glb"]["media_type"] == "model/gltf-binary"
+    files = {}
+    for name in ("avatar.glb", "frames.glb", "metrics.json", "body.json"):
+        files[name] = tmp_path / name
+        files[name].write_bytes(client.get(arts[name]["url"]).content)
+    metrics = json.loads(files["metrics.json"].read_text())
+    body = json.loads(files["body.json"].read_text())
+
+    # Khronos validator: no errors
+    for name in ("avatar.glb", "frames.glb"):
+        assert validate.summary(validate.validate(files[name]))["errors"] == 0, name
+
+    # the avatar's skin, driven by its animation, replays the fitted frames: it lands on the
+    # refined per-frame surfaces up to their own (small) refinement offsets
+    g, blob = load(files["avatar.glb"])
+    fg, fblob = load(files["frames.glb"])
+    frame_meshes = [n.mesh for n in fg.nodes if n.mesh is not None]
+    T = len(frame_meshes)
+    assert T == metrics["body_fit"]["frames_used"] == len(body["frame_indices"]["value"])
+    prim = g.meshes[0].primitives[0]
+    for t in (0, T // 2, T - 1):
+        world = world_matrices(g, animated_locals(g, blob, 0, t))
+        skinned = skin_cpu(g, blob, prim, 0, world)
+        refined = accessor(fg, fblob, fg.meshes[frame_meshes[t]].primitives[0].attributes.POSITION)
+        gap = np.linalg.norm(skinned - refined, axis=1)
+        assert gap.mean() < 0.012 and gap.max() < 0.08, (t, gap.mean(), gap.max())
+
+    # honest numbers are there, and the held-out IoU clears the floor
+    cs = metrics["consensus_shape"]
+    assert cs["held_out_frames"] and cs["iou_held_out"] >= FLOORS[clip], cs["iou_held_out"]
+    bf = metrics["body_fit"]
+    assert bf["keypoint_error_px_mean"] < 20 and bf["keypoint_error_px_p90"] >= 0
+    assert bf["joint_jitter_mm_per_frame"] >= 0
+    assert metrics["texture"]["texels_seen_share"] > 0.5
+    for stage in ("body fit", "consensus shape", "frame refinement", "texture", "export"):
+        assert metrics["stages"][stage]["wall_s"] > 0
+    assert job["metrics"]["iou_held_out"] == pytest.approx(cs["iou_held_out"], abs=1e-4)
