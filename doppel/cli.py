@@ -15,19 +15,12 @@ from pathlib import Path
 
 from doppel.settings import Settings, get_settings
 
-# Where the real footage lies relative to a checkout (../shared/data/real).
-REAL_CLIP = Path("shared/data/real/self_rotation_iper/input.gif")
-
 
 def default_clip() -> Path | None:
-    """The real self-rotation clip in ../shared when present (searched upwards from here
-    and from the checkout)."""
-    here = Path(__file__).resolve().parents[1]
-    for base in [Path.cwd(), *Path.cwd().parents, here, *here.parents]:
-        cand = base / REAL_CLIP
-        if cand.is_file():
-            return cand
-    return None
+    """The real self-rotation clip in ../shared when present."""
+    from doppel.footage import SELF_ROTATION, find_real
+
+    return find_real(SELF_ROTATION)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -47,3 +47,55 @@ def world_targets(world: np.ndarray) -> np.ndarray:
     axes (x right, y down, z away from the camera: the OpenCV camera's axes)."""
     idx = np.where(MP_INDEX >= 0, MP_INDEX, 0)
     return np.nan_to_num(world[:, idx].astype(np.float32))
+
+
+# MediaPipe's left/right landmark pairs.
+MP_MIRROR = np.arange(33)
+for _a, _b in ((1, 4), (2, 5), (3, 6), (7, 8), (9, 10), (11, 12), (13, 14), (15, 16), (17, 18),
+               (19, 20), (21, 22), (23, 24), (25, 26), (27, 28), (29, 30), (31, 32)):
+    MP_MIRROR[_a], MP_MIRROR[_b] = _b, _a
+
+
+def facing_flips(world: np.ndarray, flip_cost: float = 0.3) -> np.ndarray:
+    """(T,) bool: frames where MediaPipe most likely took the back for the front.
+
+    Seen from behind, a person without a visible face is often labelled as if facing the
+    camera: left and right swap, which turns the torso's heading by 180 degrees. Headings
+    change smoothly over a video, so a two-state Viterbi pass (heading as labelled, or
+    turned by 180 degrees) picks the smoothest sequence; each flip costs `flip_cost`
+    radians so that, all else equal, MediaPipe's labels win.
+
+    world: (T, 33, 3) MediaPipe world landmarks (camera axes), NaN where lost.
+    """
+    w = np.nan_to_num(world)
+    left = (w[:, 11] + w[:, 23]) - (w[:, 12] + w[:, 24])
+    yaw = np.arctan2(left[:, 2], left[:, 0])
+    T = len(yaw)
+    if T < 2:
+        return np.zeros(T, bool)
+    cand = np.stack([yaw, yaw + np.pi], 1)  # (T, 2)
+
+    def dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.abs((a - b + np.pi) % (2 * np.pi) - np.pi)
+
+    cost = np.array([0.0, flip_cost])
+    back = np.zeros((T, 2), int)
+    for t in range(1, T):
+        trans = cost[:, None] + dist(cand[t - 1][:, None], cand[t][None, :])  # (from, to)
+        back[t] = trans.argmin(0)
+        cost = trans.min(0) + np.array([0.0, flip_cost])
+    states = np.zeros(T, int)
+    states[-1] = int(cost.argmin())
+    for t in range(T - 1, 0, -1):
+        states[t - 1] = back[t, states[t]]
+    return states.astype(bool)
+
+
+def unflip(landmarks: np.ndarray, world: np.ndarray, flips: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Swap left and right landmarks (pixel (T, 33, 4) and world (T, 33, 3)) of flipped
+    frames."""
+    lm, wd = landmarks.copy(), world.copy()
+    lm[flips] = lm[flips][:, MP_MIRROR]
+    wd[flips] = wd[flips][:, MP_MIRROR]
+    return lm, wd

@@ -120,8 +120,9 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         iters: tuple[int, int] = (60, 140), progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
     torch.manual_seed(0)
-    xy_np, conf_np = keypoints.targets(per.landmarks[used])
-    world_np = keypoints.world_targets(per.world[used])
+    lm, wl = oriented_landmarks(per, used)
+    xy_np, conf_np = keypoints.targets(lm)
+    world_np = keypoints.world_targets(wl)
     T = len(used)
     w, h = frames.size
     reg = body.keypoint_regressor()
@@ -216,6 +217,13 @@ def boundary_samples(masks: np.ndarray, used: np.ndarray, s: float, n: int = 160
     return torch.tensor(pts), torch.tensor(ok)
 
 
+def oriented_landmarks(per: Perception, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The used frames' landmarks (T, 33, 4) and world landmarks (T, 33, 3) with left and
+    right swapped where MediaPipe took the back for the front (`keypoints.facing_flips`)."""
+    flips = keypoints.facing_flips(per.world[used])
+    return keypoints.unflip(per.landmarks[used], per.world[used], flips)
+
+
 def cv2_resize(mask: np.ndarray, s: float) -> np.ndarray:
     import cv2
 
@@ -252,7 +260,7 @@ def to_avatar(model: BodyModel, frames: Frames, used: np.ndarray, cam: Camera) -
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera) -> dict:
     """Per-frame keypoint error (px, visible points) and naked-body mask IoU."""
-    xy, conf = keypoints.targets(per.landmarks[avatar.sample_indices])
+    xy, conf = keypoints.targets(oriented_landmarks(per, avatar.sample_indices)[0])
     with torch.no_grad():
         kp = body.keypoint_regressor()(model())
         uv, _ = project(kp, cam)
@@ -288,6 +296,7 @@ def run(ctx: JobContext) -> None:
     err = np.array(fm["keypoint_error_px"])
     ctx.metrics["body_fit"] = {
         "frames_used": int(len(used)),
+        "frames_turned_back": int(keypoints.facing_flips(per.world[used]).sum()),
         "frames_dropped": int(len(per.found) - len(used)),
         "focal_px": float(cam.K[0, 0]),
         "focal_source": "options" if getattr(ctx.options, "focal_length_px", None)

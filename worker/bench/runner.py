@@ -1,0 +1,430 @@
+"""`doppel bench run`: every generated case through the real pipeline, scored.
+
+For each case folder (with a case.json, see `worker.bench.generate`) the job kind is
+decided; kinds the pipeline does not have yet get a "not supported" row. Monocular cases
+run in this process in three variants on the same input:
+
+    full            every stage
+    no_refinement   without frame refinement (body + consensus shape D)
+    naked           without consensus shape and refinement (the fitted naked body)
+
+Variants differ only in their last stages, and the stages before the first switchable
+one are deterministic (body fit seeds torch), so by default those run once per clip and
+each variant continues from a copy of their result (`shared_prefix=False` runs each
+variant from scratch). Each variant is scored against the ground truth
+(`worker.bench.scoring`): surface P2S / Chamfer (mm) / normal consistency on a few evenly
+spaced frames, MPJPE / PA-MPJPE (mm) on all frames, silhouette IoU on the frames held out
+of the consensus shape, texture PSNR when the avatar has a texture, seconds per stage
+and peak memory (MiB).
+
+The real clips in ../shared/data/real (when present) run the full pipeline and report
+what needs no ground truth: held-out IoU against MediaPipe's masks, keypoint error (px),
+joint jitter (mm/frame), seconds per stage against the video's duration, peak memory.
+
+Written into `out`: scores.json / scores.md (synthetic cases, `report.write_report`),
+real.json / real.md, timings.md, report.md (all tables) and, per run,
+<case>/<variant>/ with the job's artifacts (metrics.json, keypoints.json, preview.png).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from api_schemas.jobs import MonocularOptions
+from doppel.footage import SELF_ROTATION, WALK, find_real
+from doppel.settings import Settings
+from worker.bench import report
+from worker.bench.scoring import (
+    SURFACE_SAMPLES,
+    GroundTruth,
+    joint_scores,
+    silhouette_scores,
+    spread,
+    surface_scores,
+    texture_psnr,
+)
+from worker.context import JobContext, Reporter
+from worker.pipeline import AVAILABLE_KINDS, PIPELINES, run_pipeline
+from worker.profiling import measure
+
+# Generated case name -> job kind (`api_schemas.jobs.JobKind` values).
+CASE_KINDS = {
+    "self_rotation": "monocular",
+    "walking": "monocular",
+    "multiview": "multiview",
+    "two_people": "multi_person",
+    "part_closeups": "parts",
+    "single_images": "image",
+}
+# Variant name -> MonocularOptions switches.
+VARIANTS: dict[str, dict[str, bool]] = {
+    "full": {},
+    "no_refinement": {"frame_refinement": False},
+    "naked": {"consensus_shape": False, "frame_refinement": False},
+}
+# Real clips (name -> path under shared/data/real), see `doppel.footage`.
+REAL_CLIPS = {"self_rotation_iper": SELF_ROTATION, "walk_sports2d": WALK}
+SURFACE_FRAMES = 5  # frames per run scored for the surface metrics
+
+
+class BenchReporter(Reporter):
+    """Quiet: no progress bar; artifacts are copied into `out`, warnings kept, and one
+    line per finished stage goes to stderr (prefixed with `label`)."""
+
+    def __init__(self, out: Path, label: str = "") -> None:
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.label = label
+        self.warnings: list[str] = []
+
+    def progress(self, stage: str, stage_progress: float, progress: float, eta_s: float | None,
+                 ) -> None:
+        pass
+
+    def artifact(self, name: str, path: Path, media_type: str) -> None:
+        dst = self.out / name
+        if Path(path).resolve() != dst.resolve():
+            shutil.copyfile(path, dst)
+
+    def warn(self, message: str) -> None:
+        self.warnings.append(message)
+
+    def stage_done(self, stage: str, wall_s: float) -> None:
+        print(f"bench: {self.label}: {stage} {wall_s:.1f} s", file=sys.stderr, flush=True)
+
+
+def case_kind(info: dict) -> str:
+    """The job kind a case needs: by its name, else from its layout (png inputs: image;
+    several cameras: multiview; several people: multi_person; several clips: parts)."""
+    if info.get("case") in CASE_KINDS:
+        return CASE_KINDS[info["case"]]
+    clips = info.get("clips", [])
+    inputs = [i for c in clips for i in c.get("inputs", [])]
+    if inputs and all(i.endswith(".png") for i in inputs):
+        return "image"
+    if any(len(c.get("cameras", [])) > 1 for c in clips):
+        return "multiview"
+    if any(len(c.get("people", [])) > 1 for c in clips):
+        return "multi_person"
+    return "parts" if len(clips) > 1 else "monocular"
+
+
+def find_cases(cases: Path) -> list[Path]:
+    """Case folders (those holding a case.json) directly under `cases`, sorted."""
+    return sorted(p.parent for p in Path(cases).glob("*/case.json"))
+
+
+def find_real_clips(names: dict[str, str] = REAL_CLIPS) -> dict[str, Path | None]:
+    """Each real clip's path (None where it is not found)."""
+    return {name: find_real(rel) for name, rel in names.items()}
+
+
+@dataclass
+class Run:
+    """One pipeline run: its context (None if it failed), error text, wall seconds."""
+
+    label: str
+    ctx: JobContext | None
+    error: str | None = None
+    stages: dict[str, dict] = field(default_factory=dict)
+
+
+def _context(inp: Path, out: Path, settings: Settings, options: MonocularOptions,
+             label: str) -> JobContext:
+    workdir = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
+    return JobContext(job_id=label.replace("/", "-"), options=options, inputs=[inp],
+                      workdir=workdir, settings=settings, reporter=BenchReporter(out, label))
+
+
+def _failed(label: str, out: Path, ctx: JobContext | None) -> Run:
+    tb = traceback.format_exc()
+    print(f"bench: {label}: the pipeline failed:\n{tb}", file=sys.stderr, flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "error.txt").write_text(tb)
+    return Run(label, None, tb.strip().splitlines()[-1])
+
+
+def run_variants(inp: Path, out: Path, settings: Settings, variants: Sequence[str],
+                 label: str, shared_prefix: bool = True,
+                 base: dict[str, Any] | None = None) -> list[Run]:
+    """Run the monocular pipeline on `inp` once per variant, artifacts into out/<variant>.
+
+    base: MonocularOptions fields common to all variants. With shared_prefix the stages
+    before the first switchable one run once (timed as `run_pipeline` does) and every
+    variant continues from a copy of their state; their timings appear in every variant.
+    """
+    base = base or {}
+    stages = PIPELINES["monocular"]
+    if not shared_prefix:
+        runs = []
+        for v in variants:
+            opts = MonocularOptions(**(base | VARIANTS[v]))
+            ctx = _context(inp, out / v, settings, opts, f"{label}/{v}")
+            try:
+                run_pipeline(ctx, "monocular")
+                runs.append(Run(f"{label}/{v}", ctx, stages=dict(ctx.metrics["stages"])))
+            except Exception:
+                runs.append(_failed(f"{label}/{v}", out / v, ctx))
+            finally:
+                shutil.rmtree(ctx.workdir, ignore_errors=True)
+        return runs
+    n_prefix = next(i for i, s in enumerate(stages) if s.switch is not None)
+    prefix = _context(inp, out / "shared", settings, MonocularOptions(**base), f"{label}")
+    prefix._stage_weights = [(s.name, s.weight) for s in stages]
+    try:
+        _run_stages(prefix, stages[:n_prefix], 0)
+    except Exception:
+        return [_failed(f"{label}/{v}", out / v, None) for v in variants]
+    finally:
+        shutil.rmtree(prefix.workdir, ignore_errors=True)
+    runs = []
+    for v in variants:
+        opts = MonocularOptions(**(base | VARIANTS[v]))
+        ctx = _context(inp, out / v, settings, opts, f"{label}/{v}")
+        ctx.data = dict(prefix.data)
+        ctx.data["avatar"] = copy.deepcopy(prefix.data["avatar"])
+        ctx.metrics = copy.deepcopy(prefix.metrics)
+        ctx.warnings = list(prefix.warnings)
+        tail = [s for s in stages[n_prefix:] if s.enabled(opts)]
+        ctx._stage_weights = [(s.name, s.weight) for s in stages[:n_prefix] + tuple(tail)]
+        try:
+            t0 = time.perf_counter()
+            _run_stages(ctx, tail, n_prefix)
+            st = ctx.metrics["stages"]
+            ctx.metrics["total_wall_s"] = round(sum(x["wall_s"] for x in st.values()), 3)
+            ctx.metrics["tail_wall_s"] = round(time.perf_counter() - t0, 3)
+            ctx.metrics["warnings"] = list(ctx.warnings)
+            ctx.metrics["device"] = ctx.device
+            ctx.publish_json("metrics.json", ctx.metrics)
+            runs.append(Run(f"{label}/{v}", ctx, stages=dict(st)))
+        except Exception:
+            runs.append(_failed(f"{label}/{v}", out / v, ctx))
+        finally:
+            shutil.rmtree(ctx.workdir, ignore_errors=True)
+    return runs
+
+
+def _run_stages(ctx: JobContext, stages: Sequence, first_index: int) -> None:
+    """Run stages in order, timing each into ctx.metrics["stages"] (as `run_pipeline`)."""
+    timings = ctx.metrics.setdefault("stages", {})
+    for i, stage in enumerate(stages):
+        fn = stage.load()
+        ctx.begin_stage(first_index + i)
+        with measure() as m:
+            fn(ctx)
+        timings[stage.name] = {"wall_s": round(m.wall_s, 3),
+                               "peak_rss_mb": round(m.peak_rss_mb, 1)}
+        ctx.reporter.stage_done(stage.name, m.wall_s)
+
+
+def held_out_frames(ctx: JobContext) -> list[int]:
+    """Avatar frames held out of the consensus shape: the shape stage's own split, or the
+    split it would make (`worker.stages.shape.split_frames`) when it did not run."""
+    held = ctx.metrics.get("consensus_shape", {}).get("held_out_frames")
+    if held is None:
+        from worker.stages.shape import split_frames
+
+        held = split_frames(ctx.data["avatar"].num_frames)[1].tolist()
+    return [int(t) for t in held]
+
+
+def peak_rss_mb(stages: dict[str, dict]) -> float | None:
+    """Highest sampled resident memory over the stages, MiB."""
+    vals = [float(s["peak_rss_mb"]) for s in stages.values() if "peak_rss_mb" in s]
+    return max(vals) if vals else None
+
+
+def score_run(ctx: JobContext, truth: GroundTruth, surface_frames: int = SURFACE_FRAMES,
+              surface_samples: int = SURFACE_SAMPLES) -> dict[str, Any]:
+    """Scores of one finished monocular run against the truth (keys as `report`, plus
+    per-frame detail, stage timings and peak_rss_mb). surface_frames: how many evenly
+    spaced frames get the surface metrics (0: none); surface_samples: area samples per
+    mesh for Chamfer and normal consistency."""
+    av = ctx.data["avatar"]
+    held = held_out_frames(ctx)
+    frames = ctx.data.get("frames")
+    score: dict[str, Any] = {}
+    score |= surface_scores(av, truth, spread(av.num_frames, surface_frames),
+                            samples=surface_samples)
+    score |= joint_scores(av, truth)
+    score |= silhouette_scores(av, truth, held)
+    if frames is not None:
+        score["psnr_db"] = texture_psnr(av, frames.images, truth, held)
+    stages = ctx.metrics.get("stages", {})
+    score["runtime_s"] = ctx.metrics.get("total_wall_s",
+                                         sum(s["wall_s"] for s in stages.values()))
+    score["peak_rss_mb"] = peak_rss_mb(stages)
+    score["stages_s"] = {k: s["wall_s"] for k, s in stages.items()}
+    score["video_s"] = ctx.metrics.get("input", {}).get("duration_s")
+    score["frames_used"] = int(av.num_frames)
+    return score
+
+
+def real_scores(ctx: JobContext) -> dict[str, Any]:
+    """What a run on real footage says without ground truth (units in the keys)."""
+    bf = ctx.metrics.get("body_fit", {})
+    cs = ctx.metrics.get("consensus_shape", {})
+    stages = ctx.metrics.get("stages", {})
+    return {
+        "frames_used": bf.get("frames_used"),
+        "iou_held_out_mediapipe": cs.get("iou_held_out"),
+        "keypoint_error_px_mean": bf.get("keypoint_error_px_mean"),
+        "keypoint_error_px_p90": bf.get("keypoint_error_px_p90"),
+        "joint_jitter_mm_per_frame": bf.get("joint_jitter_mm_per_frame"),
+        "runtime_s": ctx.metrics.get("total_wall_s"),
+        "video_s": ctx.metrics.get("input", {}).get("duration_s"),
+        "peak_rss_mb": peak_rss_mb(stages),
+        "stages_s": {k: s["wall_s"] for k, s in stages.items()},
+    }
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[Any]], decimals: int = 2) -> str:
+    """A Markdown table; floats printed with `decimals`, None / NaN as "-"."""
+    def cell(x: Any) -> str:
+        if x is None or (isinstance(x, float) and math.isnan(x)):
+            return "-"
+        return f"{x:.{decimals}f}" if isinstance(x, float) else str(x)
+
+    body = [[cell(x) for x in r] for r in rows]
+    widths = [max(len(r[i]) for r in [list(header)] + body) for i in range(len(header))]
+
+    def line(r: Sequence[str]) -> str:
+        return "| " + " | ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)) + " |"
+
+    sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(header), sep] + [line(r) for r in body])
+
+
+def timing_table(rows: Sequence[tuple[str, dict[str, Any]]]) -> str:
+    """Seconds per stage per run, total, video duration, ratio (total / duration: below 1
+    is faster than the video lasts) and peak memory. rows: (label, score dict with
+    stages_s, runtime_s, video_s, peak_rss_mb)."""
+    names: list[str] = []
+    for stage in (s.name for p in PIPELINES.values() for s in p):
+        if stage not in names:
+            names.append(stage)
+    names = [n for n in names if any(n in r.get("stages_s", {}) for _, r in rows)]
+    out = []
+    for label, r in rows:
+        total, video = r.get("runtime_s"), r.get("video_s")
+        ratio = total / video if total is not None and video else None
+        out.append([label] + [r.get("stages_s", {}).get(n) for n in names]
+                   + [total, video, ratio, r.get("peak_rss_mb")])
+    return table(["Run"] + [f"{n} s" for n in names]
+                 + ["Total s", "Video s", "Total / video", "Peak MiB"], out, decimals=1)
+
+
+def real_table(rows: Sequence[tuple[str, dict[str, Any] | str]]) -> str:
+    """Real clips: held-out IoU vs MediaPipe masks, keypoint error px, jitter, time."""
+    out = []
+    for name, r in rows:
+        if isinstance(r, str):
+            out.append([name, r] + [None] * 7)
+            continue
+        ratio = r["runtime_s"] / r["video_s"] if r.get("runtime_s") and r.get("video_s") \
+            else None
+        out.append([name, r.get("frames_used"), r.get("iou_held_out_mediapipe"),
+                    r.get("keypoint_error_px_mean"), r.get("keypoint_error_px_p90"),
+                    r.get("joint_jitter_mm_per_frame"), r.get("runtime_s"), r.get("video_s"),
+                    ratio])
+    return table(["Clip", "Frames", "Held-out IoU (MediaPipe)", "KP err px mean",
+                  "KP err px p90", "Jitter mm/frame", "Total s", "Video s", "Total / video"],
+                 out, decimals=3)
+
+
+def run_bench(cases: Path, out: Path, settings: Settings, *,
+              variants: Sequence[str] = tuple(VARIANTS),
+              real: dict[str, Path | None] | None = None, shared_prefix: bool = True,
+              surface_frames: int = SURFACE_FRAMES) -> int:
+    """Run and score every case under `cases` (and the real clips), tables to stdout,
+    reports into `out`. real: clip name -> path (None: not found); default: looked up
+    in ../shared (`find_real_clips`); {} skips them.
+
+    Returns 0, 1 when a pipeline run failed (its traceback is in <run>/error.txt), 2 when
+    `cases` holds no generated case.
+    """
+    cases, out = Path(cases), Path(out)
+    found = find_cases(cases) if cases.is_dir() else []
+    if not found:
+        print(f"doppel: no benchmark cases in {cases}; run `doppel bench generate --out "
+              f"{cases}` first", file=sys.stderr)
+        return 2
+    from worker.runner import set_torch_threads
+
+    set_torch_threads(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    scores: list[dict[str, Any]] = []
+    timings: list[tuple[str, dict[str, Any]]] = []
+    failures = 0
+    for case_dir in found:
+        info = json.loads((case_dir / "case.json").read_text())
+        name = info.get("case", case_dir.name)
+        kind = case_kind(info)
+        if kind not in AVAILABLE_KINDS:
+            scores.append({"case": name, "method": f"not supported ({kind})", "kind": kind})
+            continue
+        clip = info["clips"][0]
+        truth = GroundTruth.load(case_dir, clip)
+        for run in run_variants(case_dir / clip["inputs"][0], out / name, settings, variants,
+                                name, shared_prefix):
+            variant = run.label.split("/")[-1]
+            if run.ctx is None:
+                failures += 1
+                scores.append({"case": name, "method": f"{variant}: failed", "kind": kind,
+                               "error": run.error})
+                continue
+            t0 = time.perf_counter()
+            s = {"case": name, "method": variant, "kind": kind}
+            s |= score_run(run.ctx, truth, surface_frames)
+            s["scoring_s"] = round(time.perf_counter() - t0, 2)
+            s["warnings"] = list(run.ctx.warnings)
+            (out / name / variant / "scores.json").write_text(json.dumps(s, indent=1))
+            scores.append(s)
+            timings.append((f"{name}/{variant}", s))
+            run.ctx = None  # free the frames and fits before the next run
+    real_rows: list[tuple[str, dict[str, Any] | str]] = []
+    for clip_name, path in (find_real_clips() if real is None else real).items():
+        if path is None:
+            real_rows.append((clip_name, "not found"))
+            continue
+        (run,) = run_variants(Path(path), out / clip_name, settings, ["full"], clip_name,
+                              shared_prefix=False)
+        if run.ctx is None:
+            failures += 1
+            real_rows.append((clip_name, f"failed: {run.error}"))
+            continue
+        r = real_scores(run.ctx) | {"clip": clip_name, "path": str(path)}
+        real_rows.append((clip_name, r))
+        timings.append((f"{clip_name} (real)", r))
+    print("\n## Synthetic cases (vs ground truth)\n")
+    main = report.write_report(scores, out / "scores.json", out / "scores.md")
+    real_md = real_table(real_rows) if real_rows else ""
+    if real_md:
+        print("\n## Real clips (no ground truth)\n")
+        print(real_md)
+    (out / "real.md").write_text(real_md + "\n")
+    (out / "real.json").write_text(json.dumps(
+        {"units": {"*_px*": "pixels", "*_mm_per_frame": "mm/frame", "*_s": "seconds",
+                   "peak_rss_mb": "MiB"},
+         "clips": {n: r for n, r in real_rows}}, indent=1, allow_nan=True))
+    times = timing_table(timings)
+    print("\n## Seconds per stage\n")
+    print(times)
+    (out / "timings.md").write_text(times + "\n")
+    note = ("Shared stages (before the first switchable one) ran once per clip; their "
+            "times appear in each variant.\n\n" if shared_prefix else "")
+    (out / "report.md").write_text(
+        f"# Benchmark {time.strftime('%Y-%m-%d %H:%M')}\n\n## Synthetic cases\n\n{main}\n\n"
+        f"## Real clips\n\n{real_md or 'none'}\n\n## Seconds per stage\n\n{note}{times}\n")
+    return 1 if failures else 0
