@@ -77,10 +77,12 @@ def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
                 marks = res.pose_landmarks.landmark
                 pts = np.array([(p.x * w, p.y * h, p.z * w, p.visibility) for p in marks],
                                np.float32)
-                if (pts[:, 3] > VISIBLE).mean() >= min_visible:
+                mask = np.asarray(res.segmentation_mask) > 0.5
+                if (pts[:, 3] > VISIBLE).mean() >= min_visible and \
+                        mask_support(mask, pts) >= MIN_MASK_SUPPORT:
                     lm[i] = pts
                     world[i] = [(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark]
-                    masks[i] = np.asarray(res.segmentation_mask) > 0.5
+                    masks[i] = mask
                     found[i] = True
             if progress:
                 progress((i + 1) / n)
@@ -138,6 +140,22 @@ def _bbox_area(pts: np.ndarray) -> float:
         return 0.0
     span = pts.max(0) - pts.min(0)
     return float(span[0] * span[1])
+
+
+MIN_MASK_SUPPORT = 0.3  # share of the landmarks' box the person mask must fill
+
+
+def mask_support(mask: np.ndarray, pts: np.ndarray) -> float:
+    """Share of the visible landmarks' bounding box covered by the person mask: a
+    skeleton with no body under it is not a person."""
+    vis = pts[pts[:, 3] > VISIBLE, :2]
+    if len(vis) < 2:
+        return 0.0
+    h, w = mask.shape
+    x0, y0 = np.clip(vis.min(0).astype(int), 0, [w - 1, h - 1])
+    x1, y1 = np.clip(vis.max(0).astype(int) + 1, 1, [w, h])
+    box = mask[y0:y1, x0:x1]
+    return float(box.mean()) if box.size else 0.0
 
 
 def draw(img: np.ndarray, landmarks: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
