@@ -50,6 +50,7 @@ def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
     rv = np.zeros((T, 3))
     tr = np.zeros((T, 3))
     f = cam.K[0, 0]
+    depth = np.zeros(T)
     for i in range(T):
         w = world[i]
         left = (w[5] + w[11]) - (w[6] + w[12])  # person's left, camera axes
@@ -59,12 +60,18 @@ def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
         u = up - a * (up @ a)
         u /= np.linalg.norm(u) + 1e-9
         R_cam = np.stack([a, np.cross(u, a), u], 1)  # anny X, Y, Z -> camera
-        R = body.ANNY_TO_CAMERA.T @ R_cam
-        rv[i] = roma.rotmat_to_rotvec(torch.tensor(R)).numpy()
+        rv[i] = roma.rotmat_to_rotvec(torch.tensor(body.ANNY_TO_CAMERA.T @ R_cam)).numpy()
         sho = (xy[i, 5] + xy[i, 6]) / 2
         hip = (xy[i, 11] + xy[i, 12]) / 2
-        px = max(np.linalg.norm(sho - hip), 1.0)
-        z = f * torso_m / px
+        depth[i] = f * torso_m / max(np.linalg.norm(sho - hip), 1.0)
+    # a torso seen end-on or mislabelled gives an absurd depth: keep each frame's depth
+    # within a factor 1.5 of the video's median
+    med = np.median(depth)
+    depth = np.clip(depth, med / 1.5, med * 1.5)
+    for i in range(T):
+        R = roma.rotvec_to_rotmat(torch.tensor(rv[i])).numpy()
+        hip = (xy[i, 11] + xy[i, 12]) / 2
+        z = depth[i]
         c = np.array([(hip[0] - cam.K[0, 2]) * z / f, (hip[1] - cam.K[1, 2]) * z / f, z])
         tr[i] = body.ANNY_TO_CAMERA.T @ c - R @ hip_rest
     return rv, tr

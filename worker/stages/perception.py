@@ -56,13 +56,25 @@ class Perception:
         return float(self.found.mean()) if len(self.found) else 0.0
 
 
+PROBES = 12  # frames looked at on their own to find the most prominent person
+CROP_SIDE = 384  # pixels of the square crop the tracker sees
+
+
 def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
-    """Run MediaPipe Pose (video mode, segmentation on) over the frames in order."""
+    """MediaPipe Pose (video mode, segmentation on) over the frames, following the most
+    prominent person.
+
+    The tracker follows whoever it locked onto first, and on a wide frame that can be a
+    small bystander. So a few probe frames are first looked at on their own; the largest
+    person there sets a track (position and size, interpolated over time), and the
+    tracker then runs on a square crop around that track. Where no probe finds anyone,
+    it runs on the whole frames."""
     os.environ.setdefault("GLOG_minloglevel", "2")
     import mediapipe as mp
 
     n = len(frames.images)
     h, w = frames.images[0].shape[:2]
+    boxes = prominent_track(frames, min_visible)
     lm = np.full((n, 33, 4), np.nan, np.float32)
     world = np.full((n, 33, 3), np.nan, np.float32)
     masks = np.zeros((n, h, w), np.uint8)
@@ -72,21 +84,89 @@ def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
         min_detection_confidence=0.5, min_tracking_confidence=0.5,
     ) as pose:
         for i, img in enumerate(frames.images):
-            res = pose.process(img)
-            if res.pose_landmarks is not None:
-                marks = res.pose_landmarks.landmark
-                pts = np.array([(p.x * w, p.y * h, p.z * w, p.visibility) for p in marks],
-                               np.float32)
-                mask = np.asarray(res.segmentation_mask) > 0.5
+            if boxes is not None:
+                x0, y0, side = boxes[i]
+                got = _pose(pose, _crop(img, x0, y0, side, CROP_SIDE))
+                if got is not None:
+                    pts, mask, wl = got
+                    s = side / CROP_SIDE
+                    pts[:, 0] = pts[:, 0] * s + x0
+                    pts[:, 1] = pts[:, 1] * s + y0
+                    pts[:, 2] *= s
+                    got = pts, _uncrop(mask, x0, y0, side, w, h), wl
+            else:
+                got = _pose(pose, img)
+            if got is not None:
+                pts, mask, wl = got
                 if (pts[:, 3] > VISIBLE).mean() >= min_visible and \
                         mask_support(mask, pts) >= MIN_MASK_SUPPORT:
-                    lm[i] = pts
-                    world[i] = [(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark]
-                    masks[i] = mask
-                    found[i] = True
+                    lm[i], world[i], masks[i], found[i] = pts, wl, mask, True
             if progress:
                 progress((i + 1) / n)
     return Perception(lm, world, masks, found)
+
+
+def prominent_track(frames: Frames, min_visible: float) -> np.ndarray | None:
+    """Per frame (N, 3) x0, y0, side of a square crop following the most prominent person
+    of the probe frames, or None when no probe finds a person."""
+    import mediapipe as mp
+
+    n = len(frames.images)
+    h, w = frames.images[0].shape[:2]
+    probes = np.unique(np.linspace(0, n - 1, min(PROBES, n)).round().astype(int))
+    hits = []
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                enable_segmentation=True) as pose:
+        for i in probes:
+            got = _pose(pose, frames.images[i])
+            if got is None:
+                continue
+            pts, mask, _ = got
+            vis = pts[pts[:, 3] > VISIBLE, :2]
+            if (pts[:, 3] > VISIBLE).mean() < min_visible or \
+                    mask_support(mask, pts) < MIN_MASK_SUPPORT:
+                continue
+            lo, hi = vis.min(0), vis.max(0)
+            hits.append((i, (lo + hi) / 2, float(max(hi - lo))))
+    if not hits:
+        return None
+    biggest = max(size for _, _, size in hits)
+    keep = [(i, c, size) for i, c, size in hits if size >= 0.5 * biggest]
+    t = np.arange(n)
+    idx = np.array([i for i, _, _ in keep])
+    cx = np.interp(t, idx, [c[0] for _, c, _ in keep])
+    cy = np.interp(t, idx, [c[1] for _, c, _ in keep])
+    side = np.clip(np.interp(t, idx, [size for _, _, size in keep]) * 1.5, 64, 2 * max(w, h))
+    return np.stack([cx - side / 2, cy - side / 2, side], 1)
+
+
+def _pose(pose, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """One detection: landmarks (33, 4) px, mask (H, W) bool, world landmarks (33, 3)."""
+    res = pose.process(img)
+    if res.pose_landmarks is None:
+        return None
+    h, w = img.shape[:2]
+    pts = np.array([(p.x * w, p.y * h, p.z * w, p.visibility)
+                    for p in res.pose_landmarks.landmark], np.float32)
+    wl = np.array([(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark], np.float32)
+    return pts, np.asarray(res.segmentation_mask) > 0.5, wl
+
+
+def _crop(img: np.ndarray, x0: float, y0: float, side: float, out: int) -> np.ndarray:
+    """The square [x0, x0 + side) x [y0, y0 + side) of img (black outside), out x out."""
+    s = out / side
+    M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)
+    return cv2.warpAffine(img, M, (out, out), flags=cv2.INTER_AREA,
+                          borderMode=cv2.BORDER_CONSTANT)
+
+
+def _uncrop(mask: np.ndarray, x0: float, y0: float, side: float, w: int, h: int
+            ) -> np.ndarray:
+    """A crop's mask back in the frame, (h, w) bool."""
+    s = mask.shape[0] / side
+    M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)
+    return cv2.warpAffine(mask.astype(np.uint8), M, (w, h),
+                          flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
 
 
 # Landmarks that must be in view for "the whole body": nose, wrists, ankles.
@@ -95,12 +175,15 @@ EXTREMITIES = (0, 15, 16, 27, 28)
 
 def fully_in_view(landmarks: np.ndarray, size: tuple[int, int], margin: float = 0.0
                   ) -> np.ndarray:
-    """(N,) bool: frames whose head, wrists and ankles are visible and inside the image."""
+    """(N,) bool: frames whose head, wrists and ankles all lie inside the image (MediaPipe
+    extrapolates joints beyond the frame, so their coordinates show a cut-off body), with
+    the head and at least one ankle seen (a hand behind the body is not out of view)."""
     w, h = size
     p = landmarks[:, EXTREMITIES]
     inside = (p[..., 0] >= -margin) & (p[..., 0] < w + margin) & (p[..., 1] >= -margin) & (
         p[..., 1] < h + margin)
-    return np.all(inside & (p[..., 3] > VISIBLE), axis=1)
+    seen = (p[:, 0, 3] > VISIBLE) & (np.maximum(p[:, 3, 3], p[:, 4, 3]) > VISIBLE)
+    return np.all(inside, axis=1) & seen
 
 
 def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
