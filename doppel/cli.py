@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1, help="embedded workers to start")
     s.add_argument("--no-embedded-worker", action="store_true",
                    help="start no worker (workers run elsewhere)")
+    s.add_argument("--quiet", action="store_true",
+                   help="no access log; embedded workers log to var/worker-N.log")
 
     w = sub.add_parser("worker", help="run an RQ worker for the Doppel queue")
     w.add_argument("--name", help="worker name (default host.pid.random)")
@@ -121,9 +123,14 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
             return 2
     workers: list[subprocess.Popen] = []
     if embedded is not None and not args.no_embedded_worker:
-        for _ in range(args.workers):
+        for n in range(args.workers):
+            out = None
+            if args.quiet:
+                Path("var").mkdir(exist_ok=True)
+                out = open(f"var/worker-{n}.log", "ab")  # kept open for the child
             workers.append(subprocess.Popen([sys.executable, "-m", "doppel", "worker"], env=env,
-                                            start_new_session=True))
+                                            start_new_session=True, stdout=out,
+                                            stderr=subprocess.STDOUT if out else None))
     os.environ["DOPPEL_REDIS_URL"] = settings.redis_url
     from service.app import create_app
 
@@ -131,7 +138,8 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     # that becomes SystemExit here, so the embedded worker and Redis below are stopped too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
     try:
-        uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+        uvicorn.run(create_app(settings), host=host, port=port,
+                    log_level="warning" if args.quiet else "info", access_log=not args.quiet)
     finally:
         for w in workers:
             stop_group(w)
@@ -220,8 +228,8 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "DOPPEL_REDIS_URL"}
     env |= {"DOPPEL_HOST": "127.0.0.1", "DOPPEL_STORAGE_BACKEND": "local"}
-    server = subprocess.Popen([sys.executable, "-m", "doppel", "serve", "--port", str(port)],
-                              env=env)
+    server = subprocess.Popen([sys.executable, "-m", "doppel", "serve", "--port", str(port),
+                               "--quiet"], env=env)
     base = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
     try:
