@@ -148,8 +148,6 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     its mask point, plus Laplacian smoothness, symmetry, a damping pull to d0 (the last
     round's answer) and a small L2 pull to zero; clipped to `bounds` metres."""
     cam = avatar.camera
-    R = torch.tensor(cam.R, dtype=torch.float32)
-    K = torch.tensor(cam.K, dtype=torch.float32)
     diag = float(np.hypot(cam.width, cam.height))
     d = torch.tensor(d0, dtype=torch.float32, requires_grad=True)
     fmask = torch.tensor(free, dtype=torch.float32)
@@ -166,10 +164,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
         dd = d * fmask
         e = torch.zeros(())
         for v, y, base, dirn in tensors:
-            p = (base + dd[v, None] * dirn) @ R.T
-            z = p[:, 2].clamp(min=1e-3)
-            uv = torch.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]],
-                             -1)
+            uv, _ = cam.project_torch(base + dd[v, None] * dirn)
             e = e + (((uv - y) / diag) ** 2).sum()
         e = e / n_obs * weights.get("data", 1e4)
         lap_d = torch.sparse.mm(lap, dd[:, None])[:, 0]

@@ -71,6 +71,20 @@ class Camera:
             pix = uvw[..., :2] / z[..., None]
         return pix, z
 
+    def project_torch(self, points, min_depth: float = 1e-3):
+        """`project` for torch tensors, differentiable in `points` (..., 3) metres, world;
+        depth is clamped to `min_depth` so points behind the camera stay finite. Returns
+        (pixels (..., 2), depth (...,)) in the points' dtype."""
+        import torch
+
+        R = torch.as_tensor(self.R, dtype=points.dtype)
+        t = torch.as_tensor(self.t, dtype=points.dtype)
+        K = torch.as_tensor(self.K, dtype=points.dtype)
+        pc = points @ R.T + t
+        z = pc[..., 2].clamp(min=min_depth)
+        pix = (pc @ K.T)[..., :2] / z[..., None]
+        return pix, z
+
     def unproject(self, pixels: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) (col, row) with z-depth (...,) metres -> world points (..., 3)."""
         pixels = np.asarray(pixels, dtype=np.float64)

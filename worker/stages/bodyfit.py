@@ -113,16 +113,6 @@ class BodyModel(torch.nn.Module):
                       phenotype_kwargs=self.phenotype()[None])
 
 
-def project(points: torch.Tensor, cam: Camera) -> tuple[torch.Tensor, torch.Tensor]:
-    """anny-world points (..., 3) -> pixels (..., 2) and depth (...,)."""
-    R = torch.tensor(cam.R, dtype=points.dtype)
-    K = torch.tensor(cam.K, dtype=points.dtype)
-    pc = points @ R.T
-    z = pc[..., 2].clamp(min=1e-3)
-    return torch.stack([K[0, 0] * pc[..., 0] / z + K[0, 2], K[1, 1] * pc[..., 1] / z + K[1, 2]],
-                       -1), z
-
-
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         iters: tuple[int, int] = (60, 140), progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
@@ -160,7 +150,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
         out = model()
         kp = reg(out)
-        uv, _ = project(kp, cam)
+        uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
         c = conf if stage else conf * torch.isin(torch.arange(23), torso)
         e2d = (c * gmof(r2, sigma)).sum() / (c.sum() + 1e-6) / sigma**2
@@ -175,7 +165,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         total = e2d + 0.5 * e3d
         if stage:
             v = out["vertices"][:, sub]
-            pv, _ = project(v, cam)
+            pv, _ = cam.project_torch(v)
             d = silhouette.sample(dist, pv * s)
             esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
             # the mask's boundary is covered: each boundary point near some vertex
@@ -270,7 +260,7 @@ def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera
     xy, conf = keypoints.targets(oriented_landmarks(per, avatar.sample_indices)[0])
     with torch.no_grad():
         kp = body.keypoint_regressor()(model())
-        uv, _ = project(kp, cam)
+        uv, _ = cam.project_torch(kp)
     err = np.linalg.norm(uv.numpy() - xy, axis=-1)
     vis = conf > 0.5 * keypoints.WEIGHTS[None]
     per_frame = [float(err[t][vis[t]].mean()) if vis[t].any() else float("nan")

@@ -77,8 +77,7 @@ def polish_translation(av: Avatar, t: int, rest: np.ndarray, mask: np.ndarray,
         pc = cam.to_camera(obs.base + shift)
         z = pc[:, 2:3]
         f = np.array([cam.K[0, 0], cam.K[1, 1]])
-        uv = pc[:, :2] / z * f + cam.K[:2, 2]
-        r = (uv - obs.targets).ravel()
+        r = (cam.project(obs.base + shift)[0] - obs.targets).ravel()
         # d uv / d shift (camera frame), then to the world through R
         J = np.zeros((len(pc), 2, 3))
         J[:, 0, 0] = f[0] / z[:, 0]

@@ -172,3 +172,19 @@ def test_anny_sized_mesh_renders_fast():
     elapsed = time.perf_counter() - t
     assert fr.mask.sum() > 50000
     assert elapsed < 1.0, f"{elapsed:.3f} s"
+
+
+def test_project_torch_matches_project_and_is_differentiable():
+    import torch
+
+    from worker.render.camera import look_at_camera
+
+    cam = look_at_camera(np.array([0.3, -3.0, 1.2]), np.array([0.0, 0.0, 0.9]), 320, 240)
+    pts = np.random.default_rng(1).normal(size=(50, 3)) * 0.3 + [0, 0, 0.9]
+    want, zw = cam.project(pts)
+    x = torch.tensor(pts, requires_grad=True)
+    got, z = cam.project_torch(x)
+    np.testing.assert_allclose(got.detach().numpy(), want, atol=1e-9)
+    np.testing.assert_allclose(z.detach().numpy(), zw, atol=1e-12)
+    got.sum().backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
