@@ -33,6 +33,11 @@ class ErrorCode(StrEnum):
     too_blurry = "too_blurry"
     no_person = "no_person"
     person_not_in_view = "person_not_in_view"
+    # multi-view captures
+    invalid_calibration = "invalid_calibration"  # the calibration file cannot be read
+    calibration_mismatch = "calibration_mismatch"  # views and calibrated cameras differ
+    frame_count_mismatch = "frame_count_mismatch"  # the views are not the same length
+    inconsistent_calibration = "inconsistent_calibration"  # numbers that cannot be right
     # running
     cancelled = "cancelled"
     worker_lost = "worker_lost"
@@ -61,6 +66,10 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.too_blurry: 422,
     ErrorCode.no_person: 422,
     ErrorCode.person_not_in_view: 422,
+    ErrorCode.invalid_calibration: 422,
+    ErrorCode.calibration_mismatch: 422,
+    ErrorCode.frame_count_mismatch: 422,
+    ErrorCode.inconsistent_calibration: 422,
     ErrorCode.cancelled: 409,
     ErrorCode.worker_lost: 500,
     ErrorCode.timeout: 500,
