@@ -11,7 +11,7 @@ from doppel import queue as q
 from doppel.reaper import Reaper
 from doppel.settings import Settings, get_settings
 from doppel.storage import open_store
-from service import errors, health, jobs
+from service import errors, health, jobs, web
 from service.keys import KeyRing
 from service.state import AppState
 
@@ -44,4 +44,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
     app.include_router(health.router)
     app.include_router(jobs.router)
+    web.install(app)
     return app

@@ -1,0 +1,184 @@
+// The job page: polls GET /v1/jobs/{id} (the API a program uses) for state, stage,
+// progress and ETA; shows a failure's message and hint; cancels; and once the job has
+// succeeded shows the avatar, the overlay video, the metrics and every artifact.
+
+import { download, fetchBlob, getJson, request } from "./api.js";
+import { IN_FLIGHT, el, fmtBytes, fmtSeconds, fmtTime, jobSeconds, setupHeader,
+         showError } from "./ui.js";
+
+const POLL_MS = 1000;
+const jobId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop());
+const $ = (id) => document.getElementById(id);
+let resultShown = false;
+
+function renderJob(job) {
+  document.title = `Doppel · job ${job.id.slice(0, 8)} · ${job.state}`;
+  const badge = $("job-state");
+  badge.textContent = job.state;
+  badge.className = `badge state-${job.state}`;
+  badge.dataset.state = job.state;
+  $("job-stage").textContent = job.stage ? `stage: ${job.stage}` : "";
+  $("job-progress").value = job.progress;
+  const parts = [`${Math.round(job.progress * 100)} % done`];
+  if (job.state === "running" && job.stage) {
+    parts.push(`${job.stage} ${Math.round(job.stage_progress * 100)} %`);
+  }
+  if (IN_FLIGHT.has(job.state) && job.eta_s !== null) parts.push(`about ${fmtSeconds(job.eta_s)} left`);
+  if (job.state === "queued") parts.push("waiting for a worker");
+  $("job-progress-text").textContent = parts.join(" · ");
+
+  const times = [["kind", job.kind], ["created", fmtTime(job.created_at)],
+                 ["started", fmtTime(job.started_at)], ["finished", fmtTime(job.finished_at)],
+                 ["wall time", fmtSeconds(jobSeconds(job))]];
+  if (job.worker) times.push(["worker", job.worker]);
+  $("job-times").replaceChildren(...times.flatMap(([k, v]) => [el("dt", {}, k), el("dd", {}, v)]));
+
+  $("cancel").hidden = !IN_FLIGHT.has(job.state);
+  if (job.error && job.state !== "succeeded") {
+    showError($("job-error"), job.error);
+  } else {
+    $("job-error").hidden = true;
+  }
+  const warnings = $("job-warnings");
+  warnings.hidden = job.warnings.length === 0;
+  warnings.replaceChildren(...job.warnings.map((w) => el("li", {}, w)));
+}
+
+async function poll() {
+  let job;
+  try {
+    job = await getJson(`/v1/jobs/${encodeURIComponent(jobId)}`);
+  } catch (err) {
+    showError($("job-error"), err);
+    if (err.status === 0 || err.status >= 500) setTimeout(poll, POLL_MS * 3);
+    return;
+  }
+  renderJob(job);
+  if (IN_FLIGHT.has(job.state)) {
+    setTimeout(poll, POLL_MS);
+  } else if (!resultShown) {
+    resultShown = true;
+    showResult(job).catch((err) => showError($("job-error"), err));
+  }
+}
+
+async function cancel() {
+  $("cancel").disabled = true;
+  try {
+    renderJob(await getJson(`/v1/jobs/${encodeURIComponent(jobId)}/cancel`, { method: "POST" }));
+  } catch (err) {
+    showError($("job-error"), err);
+  } finally {
+    $("cancel").disabled = false;
+  }
+}
+
+/** metrics: the job's headline numbers (worker/runner.py headline) as table rows. */
+function metricRows(metrics) {
+  const rows = [];
+  const labels = {
+    frames: "frames used", detection_rate: "person found in (share of frames)",
+    keypoint_error_px: "keypoint error, mean (px)", iou_held_out: "silhouette IoU, held-out frames",
+    iou_refined: "silhouette IoU after refinement", total_wall_s: "total time (s)",
+  };
+  for (const [k, v] of Object.entries(metrics)) {
+    if (k === "stage_wall_s") {
+      for (const [stage, s] of Object.entries(v)) rows.push([`${stage} (s)`, s]);
+    } else if (typeof v !== "object") {
+      rows.push([labels[k] || k, v]);
+    }
+  }
+  return rows.map(([k, v]) => el("tr", {}, el("th", { scope: "row" }, k),
+                                 el("td", {}, typeof v === "number" ? String(+v.toFixed(4)) : String(v))));
+}
+
+function downloadButton(a) {
+  const status = el("span", { class: "small", role: "status" });
+  const button = el("button", {
+    type: "button", class: "download", dataset: { artifact: a.name },
+    onclick: async () => {
+      button.disabled = true;
+      status.textContent = "downloading…";
+      try {
+        await download(a.url, a.name);
+        status.textContent = "";
+      } catch (err) {
+        status.textContent = `failed: ${err.message}`;
+      } finally {
+        button.disabled = false;
+      }
+    },
+  }, `Download ${a.name}`);
+  return el("li", {}, button, el("span", { class: "small" }, ` ${a.media_type}, ${fmtBytes(a.size)}`),
+            status);
+}
+
+async function showResult(job) {
+  const arts = (await getJson(`/v1/jobs/${encodeURIComponent(jobId)}/artifacts`)).items;
+  if (!arts.length && job.state !== "succeeded") return;
+  $("result").hidden = false;
+  $("metrics").tBodies[0].replaceChildren(...metricRows(job.metrics));
+  $("downloads").replaceChildren(...arts.map(downloadButton));
+  const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
+  if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
+  if (byName["avatar.glb"]) await showViewer(byName["avatar.glb"]);
+  else $("viewer").replaceChildren(el("p", { class: "small" }, "this job made no avatar"));
+}
+
+async function showVideo(art) {
+  const video = $("overlay");
+  video.addEventListener("error", () => {
+    $("overlay-card").append(el("p", { class: "error-message" }, "this browser cannot play the overlay video"));
+  });
+  video.src = URL.createObjectURL(await fetchBlob(art.url));
+  $("overlay-card").hidden = false;
+}
+
+function toggle(button, initial, apply) {
+  let on = initial;
+  button.setAttribute("aria-pressed", String(on));
+  button.disabled = false;
+  button.addEventListener("click", () => {
+    on = !on;
+    apply(on);
+    button.setAttribute("aria-pressed", String(on));
+  });
+}
+
+async function showViewer(art) {
+  const box = $("viewer");
+  const status = $("viewer-status");
+  box.dataset.state = "loading";
+  status.textContent = `loading the avatar (${fmtBytes(art.size)})…`;
+  const glb = await (await request(art.url)).arrayBuffer();
+  let v;
+  try {
+    const { showAvatar } = await import("./viewer.js");
+    v = await showAvatar(box, glb);
+  } catch (err) {
+    box.dataset.state = "failed";
+    status.textContent = `the avatar could not be shown: ${err.message || err}`;
+    return;
+  }
+  const play = $("play");
+  if (v.hasAnimation) {
+    play.disabled = false;
+    play.addEventListener("click", () => {
+      v.setPlaying(!v.playing);
+      play.textContent = v.playing ? "Pause" : "Play";
+      play.setAttribute("aria-pressed", String(v.playing));
+    });
+  }
+  toggle($("texture"), true, (on) => v.setTexture(on));
+  toggle($("wireframe"), false, (on) => v.setWireframe(on));
+  $("reset-view").disabled = false;
+  $("reset-view").addEventListener("click", () => v.resetView());
+  box.dataset.state = "ready";
+  status.textContent = `${v.vertices} vertices` +
+    (v.hasAnimation ? `, ${v.duration.toFixed(1)} s of captured motion` : ", no animation");
+}
+
+setupHeader("job");
+$("job-id").textContent = jobId;
+$("cancel").addEventListener("click", cancel);
+poll();
