@@ -57,8 +57,17 @@ class MultiviewOptions(_Options):
     """Synchronized views from calibrated cameras."""
 
     kind: Literal["multiview"] = "multiview"
-    calibration: str | None = Field(None, description="File name of the calibration.")
-    max_frames: int = Field(30, ge=1, le=1000)
+    calibration: str | None = Field(None, description="File name of the calibration (when "
+                                    "the upload holds several text files).")
+    max_frames: int = Field(30, ge=1, le=1000, description="Frames sampled from each view.")
+    held_out_view: int | None = Field(None, ge=0, description="Index (in upload order) of a "
+                                      "view the fit does not use, scored instead.")
+    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Baked texture "
+                                                        "side, px.")
+    deformation: bool = Field(True, description="Deform the body to the views' silhouettes "
+                              "(else the fitted naked body is the result).")
+    until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
+                              "all stages when empty.")
 
 
 class PartsOptions(_Options):

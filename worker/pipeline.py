@@ -43,6 +43,14 @@ PIPELINES: dict[str, tuple[Stage, ...]] = {
         Stage("texture", "texture", 0.06),
         Stage("export", "export", 0.04),
     ),
+    "multiview": (
+        Stage("ingest", "multiview_ingest", 0.05),
+        Stage("perception", "multiview_perception", 0.2),
+        Stage("triangulation", "triangulate", 0.03),
+        Stage("body fit", "multiview_fit", 0.4),
+        Stage("texture", "multiview_texture", 0.15),
+        Stage("export", "export", 0.1),
+    ),
 }
 
 AVAILABLE_KINDS = frozenset(PIPELINES)

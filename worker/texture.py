@@ -348,23 +348,51 @@ def bake_texture(avatar: Avatar, images: Sequence[np.ndarray], masks: np.ndarray
         nonempty = np.array([bool(np.any(masks[i])) for i in sample])
         usable = nonempty if usable is None else usable & nonempty
     views = pick_views(avatar.num_frames, max_views, usable)
+    shots = [Shot(int(t), images[int(sample[t])],
+                  masks[sample[t]] if masks is not None else None, cam) for t in views]
+    return bake_shots(avatar, shots, S, erode_px, gutter_px, progress, t0)
 
+
+@dataclass(frozen=True)
+class Shot:
+    """One picture of the avatar for baking: frame (0..T-1, the avatar's pose), image
+    (H, W, 3) uint8 RGB, mask (H, W) person mask or None, and the camera that took it."""
+
+    frame: int
+    image: np.ndarray
+    mask: np.ndarray | None
+    camera: Camera
+
+
+def bake_shots(avatar: Avatar, shots: Sequence[Shot], size: int = 1024, erode_px: int = 2,
+               gutter_px: int | None = None,
+               progress: Callable[[float], None] | None = None,
+               t0: float | None = None) -> Bake:
+    """Bake the texture from any (pose, image, mask, camera) shots, e.g. the same frame seen
+    by several calibrated cameras. erode_px: mask / depth-edge trim in pixels; gutter_px:
+    texels the UV islands are extended by (default S / 128, at least 2). Returns a `Bake`
+    whose ``views`` are the shots' frames."""
+    t0 = time.perf_counter() if t0 is None else t0
+    S = int(size)
+    if gutter_px is None:
+        gutter_px = max(2, S // 128)
     faces = np.asarray(avatar.faces, np.int64)
     tm = texel_map(avatar.uv, avatar.face_uv, S)
     corners = faces[tm.face].astype(np.int32)  # (N, 3) vertex ids
     N = len(tm.index)
     acc = np.zeros((N, 3), np.float32)
     wsum = np.zeros(N, np.float32)
-    for k, t in enumerate(views):
-        verts = avatar.posed(int(t))
-        m = masks[sample[t]] if masks is not None else None
-        sel, w, x, y = view_weights(verts, faces, tm.face, corners, tm.bary, cam, m,
-                                    erode_px)
+    posed: dict[int, np.ndarray] = {}
+    for k, shot in enumerate(shots):
+        if shot.frame not in posed:
+            posed[shot.frame] = avatar.posed(shot.frame)
+        sel, w, x, y = view_weights(posed[shot.frame], faces, tm.face, corners, tm.bary,
+                                    shot.camera, shot.mask, erode_px)
         if len(sel):
-            acc[sel] += w[:, None] * _bilinear(images[int(sample[t])], x, y)
+            acc[sel] += w[:, None] * _bilinear(shot.image, x, y)
             wsum[sel] += w
         if progress is not None:
-            progress(0.9 * (k + 1) / max(len(views), 1))
+            progress(0.9 * (k + 1) / max(len(shots), 1))
 
     # colour for what no frame saw (and a prior for what few saw): diffuse over the mesh
     V = len(avatar.rest_vertices)
@@ -398,8 +426,8 @@ def bake_texture(avatar: Avatar, images: Sequence[np.ndarray], masks: np.ndarray
     if progress is not None:
         progress(1.0)
     tex = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    return Bake(tex, weight.reshape(S, S), tm.island.copy(), views,
-                time.perf_counter() - t0)
+    return Bake(tex, weight.reshape(S, S), tm.island.copy(),
+                np.array([sh.frame for sh in shots], np.int64), time.perf_counter() - t0)
 
 
 def texture_coverage(avatar: Avatar, masks: np.ndarray | None, size: int = 256,

@@ -83,7 +83,10 @@ def run(ctx: JobContext) -> None:
 
     def body_json():
         path = wd / "body.json"
-        path.write_text(json.dumps(body_record(avatar), separators=(",", ":")))
+        rec = body_record(avatar)
+        if "camera_records" in ctx.data:  # a multi-view capture: every calibrated camera
+            rec["cameras"] = ctx.data["camera_records"]
+        path.write_text(json.dumps(rec, separators=(",", ":")))
         return path
 
     timed("body.json", body_json, "application/json", 0.4)

@@ -1,0 +1,235 @@
+"""Multi-view body fit: one anny phenotype, a pose and root translation per fitted frame,
+against the triangulated skeleton and every fit view at once.
+
+Energy (seed 002's skeleton-driven fit, with anny in place of SMPL):
+- 3D joints: Geman-McClure distance of anny's 23 regressed keypoints to the triangulated
+  ones (metres);
+- bone lengths: anny's limb segment lengths against the median triangulated lengths (the
+  shape term: the skeleton is the same person in every frame);
+- reprojection: confidence-weighted Geman-McClure of the keypoints in every fit view (px,
+  over a scale of 5 % of the image side);
+- silhouette: the body's vertices project inside every fit view's person mask;
+- interpenetration: the hands and feet keep out of the torso (a capsule from pelvis to
+  neck, per frame);
+- the pose prior of `worker.prior`, a pull of the phenotype to the mean, temporal
+  smoothness of the joints.
+Root rotation and translation are initialised from the triangulated hips and shoulders,
+fitted alone first (Adam), then everything with L-BFGS (strong Wolfe).
+
+Leaves ``ctx.data["avatar"]`` (`Avatar`: T fitted frames, offsets zero, camera = the first
+fit view's) and ``["fit_model"]``; adds ``metrics["body_fit"]`` with the silhouette IoU and
+keypoint reprojection error per view, fit views and held-out view apart.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+
+from worker import body, keypoints, prior, silhouette
+from worker.context import JobContext
+from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, to_avatar
+
+SIL_SIDE = 256  # silhouette distance maps are computed at most this large
+TORSO_RADIUS_M = 0.12  # the torso capsule the hands and feet keep out of
+EXTREMITIES = (9, 10, 15, 16)  # wrists and ankles (anny keypoint indices)
+
+
+def init_root(skeleton: np.ndarray, hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame root rotation vectors (T, 3) and translations (T, 3) from the triangulated
+    skeleton (T, 23, 3) (anny world): its left is +X, its up +Z; hip_rest: (3,) metres."""
+    T = len(skeleton)
+    rv, tr = np.zeros((T, 3)), np.zeros((T, 3))
+    s = _fill(skeleton)
+    for i in range(T):
+        w = s[i]
+        left = (w[5] + w[11]) - (w[6] + w[12])
+        up = (w[5] + w[6]) - (w[11] + w[12])
+        a = left / (np.linalg.norm(left) + 1e-9)
+        u = up - a * (up @ a)
+        u /= np.linalg.norm(u) + 1e-9
+        R = np.stack([a, np.cross(u, a), u], 1)
+        rv[i] = roma.rotmat_to_rotvec(torch.tensor(R)).numpy()
+        tr[i] = (w[11] + w[12]) / 2 - R @ hip_rest
+    return rv, tr
+
+
+def _fill(skeleton: np.ndarray) -> np.ndarray:
+    """NaN joints replaced by the same joint's value in the nearest frame that has it (or
+    the skeleton's mean point)."""
+    s = skeleton.copy()
+    T = len(s)
+    for j in range(s.shape[1]):
+        ok = np.flatnonzero(np.isfinite(s[:, j]).all(-1))
+        if len(ok) == 0:
+            s[:, j] = np.nanmean(skeleton.reshape(-1, 3), 0)
+            continue
+        near = ok[np.abs(np.arange(T)[:, None] - ok[None]).argmin(1)]
+        s[:, j] = s[near, j]
+    return s
+
+
+def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
+    """(..., S) lengths of `keypoints.SEGMENTS` for keypoints (..., 23, 3)."""
+    seg = torch.tensor(keypoints.SEGMENTS)
+    return (kp[..., seg[:, 1], :] - kp[..., seg[:, 0], :]).norm(dim=-1)
+
+
+def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.ndarray,
+        iters: tuple[int, int] = (80, 40), progress=None) -> tuple[BodyModel, dict]:
+    """Fit the body to C fit views. xy: (C, T, 23, 2) px; conf: (C, T, 23); masks:
+    (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
+    the energy terms after each phase."""
+    torch.manual_seed(0)
+    C, T = conf.shape[:2]
+    m = body.model()
+    reg = body.keypoint_regressor()
+    with torch.no_grad():
+        kp_rest = reg(m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1)))[0]
+    root_rv, transl = init_root(skeleton, ((kp_rest[11] + kp_rest[12]) / 2).numpy())
+    model = BodyModel(T, root_rv, transl)
+    ok3 = torch.tensor(np.isfinite(skeleton).all(-1), dtype=torch.float32)  # (T, 23)
+    X = torch.tensor(np.nan_to_num(skeleton), dtype=torch.float32)
+    Lt = torch.tensor(np.nanmedian(segment_lengths(torch.tensor(skeleton)).numpy(), 0),
+                      dtype=torch.float32)
+    Lok = torch.isfinite(Lt)
+    Lt = torch.nan_to_num(Lt)
+    xy_t = torch.tensor(xy, dtype=torch.float32)
+    conf_t = torch.tensor(conf, dtype=torch.float32)
+    W, H = cams[0].width, cams[0].height
+    sigma = 0.05 * max(W, H)
+    s = min(1.0, SIL_SIDE / max(W, H))
+    dist = torch.tensor(np.stack([[silhouette.outside_distance(
+        cv2_resize(masks[c, t].astype(np.uint8), s)) for t in range(T)] for c in range(C)]))
+    limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
+    sub = torch.arange(0, m.template_vertices.shape[-2], 7)
+    torso = torch.tensor([5, 6, 11, 12])
+    ext = torch.tensor(EXTREMITIES)
+    history: list[dict] = []
+
+    def energy(stage: int) -> tuple[torch.Tensor, dict]:
+        out = model()
+        kp = reg(out)  # (T, 23, 3)
+        d2 = ((kp - X) ** 2).sum(-1)
+        w3 = ok3 if stage else ok3 * torch.isin(torch.arange(23), torso)
+        e3d = (w3 * gmof(d2, 0.1)).sum() / (w3.sum() + 1e-6) / 0.1**2
+        e2d = kp.new_zeros(())
+        for c, cam in enumerate(cams):
+            uv, _ = cam.project_torch(kp)
+            r2 = ((uv - xy_t[c]) ** 2).sum(-1)
+            cc = conf_t[c] if stage else conf_t[c] * torch.isin(torch.arange(23), torso)
+            e2d = e2d + (cc * gmof(r2, sigma)).sum() / (cc.sum() + 1e-6) / sigma**2 / C
+        terms = {"joints3d": e3d, "kp2d": e2d}
+        total = e3d + 0.5 * e2d
+        if stage:
+            L = segment_lengths(kp)
+            ebone = ((L - Lt) ** 2 * Lok).sum(-1).mean() / 0.02**2
+            v = out["vertices"][:, sub]
+            esil = kp.new_zeros(())
+            for c, cam in enumerate(cams):
+                pv, _ = cam.project_torch(v)
+                esil = esil + (silhouette.sample(dist[c], pv * s) ** 2).mean() / (
+                    SIL_SIDE * 0.02) ** 2 / C
+            eprior = prior.pose_prior(model.rv, limits, pull)
+            j = out["bone_poses"][:, :, :3, 3]
+            eacc = ((j[2:] - 2 * j[1:-1] + j[:-2]) ** 2).sum(-1).mean() if T > 2 \
+                else j.sum() * 0
+            epheno = ((model.phenotype() - 0.5) ** 2).sum()
+            # interpenetration: wrists and ankles stay out of the pelvis-neck capsule
+            a = (kp[:, 11] + kp[:, 12]) / 2
+            b = (kp[:, 5] + kp[:, 6]) / 2
+            ab = b - a
+            p = kp[:, ext]
+            h = (((p - a[:, None]) * ab[:, None]).sum(-1) / (ab * ab).sum(-1)[:, None]
+                 ).clamp(0, 1)
+            dcap = (p - (a[:, None] + h[..., None] * ab[:, None])).norm(dim=-1)
+            epen = (torch.relu(TORSO_RADIUS_M - dcap) ** 2).mean() / 0.02**2
+            terms |= {"bones": ebone, "sil": esil, "prior": eprior, "accel": eacc,
+                      "pheno": epheno, "penetration": epen}
+            total = total + 0.2 * ebone + 0.3 * esil + 0.01 * eprior + 200.0 * eacc \
+                + 0.05 * epheno + 0.5 * epen
+        return total, terms
+
+    n_total = iters[0] + iters[1]
+    opt = torch.optim.Adam([model.root, model.transl], lr=0.02)
+    for i in range(iters[0]):
+        opt.zero_grad()
+        loss, terms = energy(0)
+        loss.backward()
+        opt.step()
+        if progress:
+            progress((i + 1) / n_total)
+    history.append({k: float(v.detach()) for k, v in terms.items()})
+    lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=20,
+                              line_search_fn="strong_wolfe")
+    state = {"terms": {}}
+
+    def closure():
+        lbfgs.zero_grad()
+        loss, state["terms"] = energy(1)
+        loss.backward()
+        return loss
+
+    for k in range(max(1, iters[1] // 20)):
+        lbfgs.step(closure)
+        if progress:
+            progress((iters[0] + (k + 1) * 20) / n_total)
+    history.append({k: float(v.detach()) for k, v in state["terms"].items()})
+    return model, {"energy": history}
+
+
+def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
+                model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per view, the naked body's mask IoU (C, T) and mean keypoint error px (C,)."""
+    with torch.no_grad():
+        kp = body.keypoint_regressor()(model()).double().numpy()
+    verts = avatar.posed(with_offsets=False)
+    C, T = masks.shape[:2]
+    iou = np.array([[silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cams[c]),
+                                    masks[c, t]) for t in range(T)] for c in range(C)])
+    err = np.full(C, np.nan)
+    for c in range(C):
+        r = np.linalg.norm(cams[c].project(kp)[0] - xy[c], axis=-1)
+        ok = conf[c] > 0.5 * keypoints.WEIGHTS
+        if ok.any():
+            err[c] = float(r[ok].mean())
+    return iou, err
+
+
+def run(ctx: JobContext) -> None:
+    cams = ctx.data["cameras"]
+    fit_v = ctx.data["fit_views"]
+    names = ctx.data["view_names"]
+    fitted = ctx.data["fitted_frames"]
+    xy, conf = ctx.data["view_keypoints"], ctx.data["view_confidence"]
+    masks = ctx.data["view_masks"]
+    idx = np.flatnonzero(fit_v)
+    model, info = fit([cams[i] for i in idx], xy[idx], conf[idx], masks[idx],
+                      ctx.data["skeleton"], progress=lambda f: ctx.progress(0.9 * f))
+    first = int(idx[0])
+    frames = ctx.data["view_frames"][first]
+    avatar = to_avatar(model, frames, fitted, cams[first])
+    iou, err = view_scores(avatar, cams, xy, conf, masks, model)
+    ctx.data["avatar"] = avatar
+    ctx.data["fit_model"] = model
+    held = ~fit_v
+    ctx.metrics["body_fit"] = {
+        "frames_used": int(len(fitted)),
+        "views_fitted": [names[i] for i in idx],
+        "views_held_out": [names[i] for i in np.flatnonzero(held)],
+        "mask_iou_per_view": {n: round(float(iou[c].mean()), 4) for c, n in enumerate(names)},
+        "keypoint_error_px_per_view": {n: round(float(err[c]), 2)
+                                       for c, n in enumerate(names)},
+        "mask_iou_fit_views": round(float(iou[fit_v].mean()), 4),
+        "mask_iou_held_out": round(float(iou[held].mean()), 4) if held.any() else None,
+        "keypoint_error_px_fit_views": round(float(np.nanmean(err[fit_v])), 2),
+        "keypoint_error_px_held_out": round(float(np.nanmean(err[held])), 2)
+        if held.any() else None,
+        "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
+                              avatar.phenotype.round(3).tolist(), strict=True)),
+        "joint_jitter_mm_per_frame": jitter_mm(avatar, frames.times_s[fitted],
+                                               frames.source_fps),
+        "energy": info["energy"],
+    }
+    ctx.progress(1.0)
