@@ -89,7 +89,12 @@ function metricRows(metrics) {
     }
   }
   return rows.map(([k, v]) => el("tr", {}, el("th", { scope: "row" }, k),
-                                 el("td", {}, typeof v === "number" ? String(+v.toFixed(4)) : String(v))));
+                                 el("td", {}, typeof v === "number" ? fmtNumber(v) : String(v))));
+}
+
+/** 4 significant digits at most, no trailing zeros: 26.703 -> "26.7", 0.58612 -> "0.5861". */
+function fmtNumber(v) {
+  return Number.isInteger(v) ? String(v) : String(+v.toPrecision(4));
 }
 
 function downloadButton(a) {

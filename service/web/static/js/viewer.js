@@ -44,8 +44,10 @@ export async function showAvatar(container, glb) {
   const clip = gltf.animations[0] || null;
   if (clip) mixer.clipAction(clip).play();
   mixer.update(0); // the first captured pose
+  gltf.scene.updateMatrixWorld(true); // the bones too, before the skinned box is measured
 
-  // frame the body: the camera on +Z, looking at the box centre
+  // frame the body in its first pose (the captured root motion may move it later): the
+  // camera on +Z, looking at the box centre
   const box = new THREE.Box3().setFromObject(gltf.scene, true);
   const size = box.getSize(new THREE.Vector3());
   const centre = box.getCenter(new THREE.Vector3());

@@ -1,0 +1,349 @@
+"""The web app end to end, in a real headless Chromium (Playwright, WebGL on SwiftShader),
+against the real API, Redis and RQ worker processes of conftest.py: upload the real
+self-rotation clip through the upload page, watch the job page follow it, see the viewer draw
+the avatar and play its motion, download the .glb, find the job in the list; a bad upload's
+error on the page; cancel; an API key; phone width; no console errors anywhere.
+
+Screenshots of every page go to $DOPPEL_SCREENSHOT_DIR (default: a pytest tmp dir)."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from service.keys import hash_token
+from tests.servers import Api, wait_state
+from tests.service.test_jobs import QUICK, submit
+
+pytestmark = pytest.mark.real
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = Path("/usr/bin/chromium")
+# the flags of the field notes: headless, no sandbox (root in a container), SwiftShader WebGL
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic", "--enable-unsafe-swiftshader"]
+# fast but a whole avatar: ~25-30 s on this CPU with one torch thread
+FAST = {"max_frames": "10", "texture_size": "512"}
+PHONE = {"width": 390, "height": 844}
+BACKGROUND = np.array([233, 237, 242])  # the viewer's clear colour, 0xe9edf2
+TERMINAL = {"succeeded", "failed", "cancelled"}
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} missing: scripts/setup.sh installs it (apt-get install chromium)")
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def screens(tmp_path_factory) -> Path:
+    d = Path(os.environ.get("DOPPEL_SCREENSHOT_DIR") or tmp_path_factory.mktemp("screens"))
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+class Page:
+    """A fresh browser context and page that records console errors and uncaught
+    exceptions. `expected` lists substrings of the browser's own error lines a test provokes
+    on purpose (the network line of a refused upload)."""
+
+    def __init__(self, browser, base_url: str, screens: Path, **context) -> None:
+        self.ctx = browser.new_context(base_url=base_url, accept_downloads=True, **context)
+        self.page = self.ctx.new_page()
+        self.page.set_default_timeout(30_000)
+        self.screens = screens
+        self.errors: list[str] = []
+        self.expected: list[str] = []
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(f"uncaught: {e}"))
+
+    def shot(self, name: str) -> None:
+        self.page.screenshot(path=str(self.screens / f"{name}.png"), full_page=True)
+
+    def close(self) -> None:
+        unexpected = [e for e in self.errors if not any(x in e for x in self.expected)]
+        self.ctx.close()
+        assert not unexpected, f"console errors: {unexpected}"
+
+
+@pytest.fixture()
+def open_page(browser, api, screens):
+    pages = []
+
+    def make(base_url: str | None = None, **context) -> Page:
+        pages.append(Page(browser, base_url or api.url, screens, **context))
+        return pages[-1]
+
+    yield make
+    for p in pages:
+        p.close()
+
+
+def canvas(page) -> np.ndarray:
+    """The viewer's canvas as (H, W, 3) uint8 RGB (its drawing buffer is preserved)."""
+    url = page.evaluate("() => document.querySelector('#viewer canvas').toDataURL('image/png')")
+    png = base64.b64decode(url.split(",", 1)[1])
+    return cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR),
+                        cv2.COLOR_BGR2RGB)
+
+
+def covered(img: np.ndarray) -> float:
+    """Share of pixels the avatar covers: those far from the clear colour."""
+    return float((np.abs(img.astype(int) - BACKGROUND).max(axis=2) > 40).mean())
+
+
+def changed(a: np.ndarray, b: np.ndarray) -> float:
+    """Share of pixels that differ between two frames."""
+    return float((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 24).mean())
+
+
+def upload(p: Page, path: Path, options: dict[str, str] | None = None,
+           unchecked: tuple[str, ...] = ()) -> None:
+    pg = p.page
+    pg.goto("/")
+    pg.set_input_files("#files", str(path))
+    assert path.name in pg.inner_text("#file-list")
+    pg.select_option("#kind", "monocular")
+    for name, value in (options or {}).items():
+        sel = f"#opt-{name}"
+        if pg.eval_on_selector(sel, "e => e.tagName") == "SELECT":
+            pg.select_option(sel, value)
+        else:
+            pg.fill(sel, value)
+    for name in unchecked:
+        pg.uncheck(f"#opt-{name}")
+    pg.click("#submit")
+
+
+def job_id_of(pg) -> str:
+    pg.wait_for_url("**/jobs/*", timeout=60_000)
+    return pg.url.rstrip("/").rsplit("/", 1)[1]
+
+
+def follow(pg, timeout_s: float) -> list[str]:
+    """The states the job page shows until a terminal one, in order."""
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        s = pg.get_attribute("#job-state", "data-state") or ""
+        if s and (not seen or seen[-1] != s):
+            seen.append(s)
+        if s in TERMINAL:
+            return seen
+        time.sleep(0.2)
+    raise TimeoutError(f"job page still shows {seen} after {timeout_s} s")
+
+
+def no_overflow(pg) -> None:
+    w = pg.evaluate("() => [document.documentElement.scrollWidth, window.innerWidth]")
+    assert w[0] <= w[1], f"page is {w[0]} px wide in a {w[1]} px viewport"
+
+
+def tab_to(pg, selector: str, most: int = 60) -> None:
+    """Press Tab until `selector` has the focus (so it is reachable by keyboard)."""
+    for _ in range(most):
+        pg.keyboard.press("Tab")
+        if pg.evaluate("s => document.activeElement === document.querySelector(s)", selector):
+            return
+    raise AssertionError(f"{selector} not reached with {most} Tab presses")
+
+
+# the job the first test makes through the page, for the tests after it
+made: dict[str, str] = {}
+
+
+def test_upload_watch_view_download(open_page, client, clips):
+    p = open_page()
+    pg = p.page
+    pg.goto("/")
+    p.shot("upload")
+    upload(p, clips["real"], FAST, unchecked=("consensus_shape", "frame_refinement"))
+    job_id = job_id_of(pg)
+    made["job"] = job_id
+    pg.wait_for_selector("#job-state[data-state]:not([data-state=''])")
+    p.shot("job-running")
+    seen = follow(pg, 300)
+    assert seen[-1] == "succeeded", (seen, pg.inner_text("#status"))
+    assert len(seen) >= 2 and set(seen[:-1]) <= {"queued", "running"}, seen  # it changed
+    job = client.get(f"/v1/jobs/{job_id}").json()
+    assert job["state"] == "succeeded"
+    sent = {"kind": "monocular", "max_frames": 10, "texture_size": 512,
+            "consensus_shape": False, "frame_refinement": False}
+    assert {k: job["options"][k] for k in sent} == sent  # the form's options reached the API
+    assert "100 % done" in pg.inner_text("#job-progress-text")
+
+    # the viewer draws the avatar
+    pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    still = canvas(pg)
+    assert still.shape[0] > 200 and covered(still) > 0.03, covered(still)
+    time.sleep(0.4)
+    assert changed(still, canvas(pg)) == 0.0  # paused: the same picture
+
+    # play by keyboard: Tab to the button, Space; the picture moves; pause: it stops
+    tab_to(pg, "#play")
+    assert pg.evaluate("() => getComputedStyle(document.activeElement).outlineStyle") != "none"
+    pg.keyboard.press("Space")
+    assert pg.get_attribute("#play", "aria-pressed") == "true"
+    moving = []
+    for _ in range(6):
+        time.sleep(0.25)
+        moving.append(changed(still, canvas(pg)))
+    assert max(moving) > 0.002, moving
+    pg.click("#play")
+    assert pg.get_attribute("#play", "aria-pressed") == "false"
+    time.sleep(0.3)
+    a = canvas(pg)
+    time.sleep(0.4)
+    assert changed(a, canvas(pg)) == 0.0
+    # texture off and wireframe on both change a good part of the body's pixels
+    body = covered(a)
+    pg.click("#texture")
+    pg.wait_for_timeout(300)
+    bare = canvas(pg)
+    assert pg.get_attribute("#texture", "aria-pressed") == "false"
+    assert changed(a, bare) > 0.1 * body, (changed(a, bare), body)
+    pg.click("#wireframe")
+    pg.wait_for_timeout(300)
+    wire = canvas(pg)
+    assert changed(bare, wire) > 0.05 * body, (changed(bare, wire), body)
+    pg.click("#wireframe")
+    pg.click("#texture")
+
+    # the overlay video decodes (VP9 in MP4), the metrics table, one button per artifact
+    pg.wait_for_function("() => document.querySelector('#overlay').readyState >= 2")
+    assert pg.evaluate("() => document.querySelector('#overlay').videoWidth") > 0
+    metrics = pg.inner_text("#metrics")
+    assert "frames used" in metrics and "total time (s)" in metrics
+    arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job_id}/artifacts").json()["items"]}
+    buttons = pg.eval_on_selector_all("button.download", "bs => bs.map(b => b.dataset.artifact)")
+    assert sorted(buttons) == sorted(arts)
+    p.shot("job-succeeded")
+
+    with pg.expect_download() as dl:
+        pg.click('button[data-artifact="avatar.glb"]')
+    assert dl.value.suggested_filename == "avatar.glb"
+    glb = Path(dl.value.path()).read_bytes()
+    assert glb[:4] == b"glTF" and int.from_bytes(glb[4:8], "little") == 2
+    assert hashlib.sha256(glb).hexdigest() == arts["avatar.glb"]["sha256"]
+
+    # the job list shows it, with its thumbnail and timing
+    pg.click("nav >> text=Jobs")
+    item = pg.wait_for_selector(f'li.job-item[data-job-id="{job_id}"]')
+    assert item.get_attribute("data-state") == "succeeded"
+    pg.wait_for_function(
+        "id => { const i = document.querySelector(`li[data-job-id='${id}'] img`);"
+        " return i && i.complete && i.naturalWidth > 0; }", arg=job_id)
+    assert "wall time" in item.inner_text()
+    p.shot("jobs")
+
+
+def test_bad_upload_shows_its_error(open_page, clips):
+    p = open_page()
+    p.expected.append("status of 415")  # Chromium logs the refused POST itself
+    pg = p.page
+    upload(p, clips["png_as_mp4"])
+    box = pg.wait_for_selector("#upload-error:not([hidden])")
+    text = box.inner_text()
+    assert "unsupported_media" in text and "png.mp4 is image/png" in text
+    assert "upload MP4, MOV, WebM" in text  # the hint, in plain words
+    assert pg.is_enabled("#submit")
+    p.shot("upload-error")
+    # the refused file was kept as a failed job: its page says why
+    pg.click("#upload-error a")
+    pg.wait_for_selector("#job-state[data-state=failed]")
+    assert "png.mp4 is image/png" in pg.inner_text("#job-error")
+    assert pg.is_hidden("#cancel")
+    p.shot("job-failed")
+
+
+def test_upload_without_a_file_says_so(open_page):
+    p = open_page()
+    p.page.goto("/")
+    p.page.click("#submit")
+    assert "choose a file" in p.page.wait_for_selector("#upload-error:not([hidden])").inner_text()
+
+
+def test_cancel_from_the_job_page(open_page, clips, client):
+    p = open_page()
+    pg = p.page
+    upload(p, clips["long"])
+    job_id = job_id_of(pg)
+    pg.wait_for_selector("#cancel:not([hidden])")
+    pg.click("#cancel")
+    pg.wait_for_selector("#job-state[data-state=cancelled]", timeout=20_000)
+    assert "cancelled on request" in pg.inner_text("#job-error")
+    assert pg.is_hidden("#cancel")
+    assert wait_state(client, job_id, {"cancelled"}, 10)["state"] == "cancelled"
+
+
+def test_phone_width(open_page):
+    assert "job" in made, "needs the job of test_upload_watch_view_download"
+    p = open_page(viewport=PHONE)
+    pg = p.page
+    pg.goto("/")
+    no_overflow(pg)
+    p.shot("phone-upload")
+    pg.goto("/jobs")
+    pg.wait_for_selector(f'li.job-item[data-job-id="{made["job"]}"]')
+    no_overflow(pg)
+    p.shot("phone-jobs")
+    pg.goto(f"/jobs/{made['job']}")
+    pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    box = pg.eval_on_selector("#viewer canvas", "c => c.getBoundingClientRect().width")
+    assert 300 <= box <= PHONE["width"]
+    assert covered(canvas(pg)) > 0.03
+    no_overflow(pg)
+    p.shot("phone-job")
+
+
+@pytest.fixture(scope="module")
+def keyed_api(root, local_env, worker):
+    """A second API on the same Redis, store and worker, that wants a key."""
+    token = "dpl_web-test-0123456789abcdef"
+    env = local_env | {"DOPPEL_API_KEY_HASHES": json.dumps([hash_token(token)])}
+    a = Api(env, root / "api-web-keyed.log").start()
+    yield a, token
+    a.stop()
+
+
+def test_api_key_field(open_page, keyed_api, clips):
+    a, token = keyed_api
+    with httpx.Client(base_url=a.url, headers={"Authorization": f"Bearer {token}"},
+                      timeout=60) as c:
+        r = submit(c, clips["small"], QUICK)
+        assert r.status_code == 202, r.text
+        job = wait_state(c, r.json()["id"], {"succeeded"}, 120)
+        arts = {x["name"]: x for x in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+    p = open_page(a.url)
+    p.expected.append("status of 401")  # the list asked before the key was given
+    pg = p.page
+    pg.goto("/jobs")
+    assert "unauthorized" in pg.wait_for_selector("#jobs-error:not([hidden])").inner_text()
+    assert pg.get_attribute("#key-panel", "open") is not None  # opened to ask for the key
+    pg.fill("#api-key", token)
+    pg.press("#api-key", "Enter")
+    assert pg.inner_text("#key-status") == "key saved"
+    p.shot("jobs-api-key")
+    pg.reload()
+    item = pg.wait_for_selector(f'li.job-item[data-job-id="{job["id"]}"]')
+    assert item.get_attribute("data-state") == "succeeded"
+    pg.goto(f"/jobs/{job['id']}")
+    pg.wait_for_selector('button[data-artifact="keypoints.json"]')
+    with pg.expect_download() as dl:
+        pg.click('button[data-artifact="keypoints.json"]')
+    data = Path(dl.value.path()).read_bytes()
+    assert hashlib.sha256(data).hexdigest() == arts["keypoints.json"]["sha256"]
