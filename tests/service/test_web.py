@@ -134,18 +134,20 @@ def job_id_of(pg) -> str:
     return pg.url.rstrip("/").rsplit("/", 1)[1]
 
 
-def follow(pg, timeout_s: float) -> list[str]:
-    """The states the job page shows until a terminal one, in order."""
-    seen: list[str] = []
+def follow(pg, timeout_s: float, seen: list[str] | None = None) -> list[str]:
+    """The states the job page shows (after `seen`) until a terminal one, in order; with
+    timeout_s 0, just the state it shows now."""
+    seen = list(seen or [])
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while True:
         s = pg.get_attribute("#job-state", "data-state") or ""
         if s and (not seen or seen[-1] != s):
             seen.append(s)
-        if s in TERMINAL:
+        if s in TERMINAL or timeout_s == 0:
             return seen
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"job page still shows {seen} after {timeout_s} s")
         time.sleep(0.2)
-    raise TimeoutError(f"job page still shows {seen} after {timeout_s} s")
 
 
 def no_overflow(pg) -> None:
@@ -174,9 +176,15 @@ def test_upload_watch_view_download(open_page, client, clips):
     upload(p, clips["real"], FAST, unchecked=("consensus_shape", "frame_refinement"))
     job_id = job_id_of(pg)
     made["job"] = job_id
-    pg.wait_for_selector("#job-state[data-state]:not([data-state=''])")
+    # the page follows the stages, with progress and an ETA
+    pg.wait_for_function("() => document.querySelector('#job-stage').textContent"
+                         ".includes('body fit')", timeout=120_000)
+    seen = follow(pg, 0)
+    pg.wait_for_function("() => document.querySelector('#job-progress').value > 0.2")
+    text = pg.inner_text("#job-progress-text")
+    assert "body fit" in text and "left" in text, text
     p.shot("job-running")
-    seen = follow(pg, 300)
+    seen = follow(pg, 300, seen)
     assert seen[-1] == "succeeded", (seen, pg.inner_text("#status"))
     assert len(seen) >= 2 and set(seen[:-1]) <= {"queued", "running"}, seen  # it changed
     job = client.get(f"/v1/jobs/{job_id}").json()
@@ -270,11 +278,17 @@ def test_bad_upload_shows_its_error(open_page, clips):
     p.shot("job-failed")
 
 
-def test_upload_without_a_file_says_so(open_page):
+def test_upload_page_by_keyboard(open_page):
     p = open_page()
-    p.page.goto("/")
-    p.page.click("#submit")
-    assert "choose a file" in p.page.wait_for_selector("#upload-error:not([hidden])").inner_text()
+    pg = p.page
+    pg.goto("/")
+    tab_to(pg, "#files")  # the hidden file input still takes the focus; its zone shows it
+    assert pg.eval_on_selector("#drop-zone", "z => getComputedStyle(z).outlineStyle") == "solid"
+    for sel in ("#kind", "#opt-max_frames", "#opt-consensus_shape", "#submit"):
+        tab_to(pg, sel, most=8)
+        assert pg.evaluate("() => getComputedStyle(document.activeElement).outlineStyle") != "none"
+    pg.keyboard.press("Enter")  # no file chosen: said in words, nothing sent
+    assert "choose a file" in pg.wait_for_selector("#upload-error:not([hidden])").inner_text()
 
 
 def test_cancel_from_the_job_page(open_page, clips, client):
