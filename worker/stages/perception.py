@@ -169,6 +169,66 @@ def _uncrop(mask: np.ndarray, x0: float, y0: float, side: float, w: int, h: int
                           flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP) > 0
 
 
+# How far the tracked person may plausibly move from where their last two detections
+# predict: a margin for pose changes plus a speed, both in body heights.
+TRACK_GATE = 0.35  # body heights
+TRACK_SPEED = 1.0  # body heights a second beyond constant velocity
+TRACK_FIRST_SPEED = 4.0  # body heights a second, before a velocity is known (a sprint)
+
+
+def identity_segments(landmarks: np.ndarray, found: np.ndarray, times_s: np.ndarray
+                      ) -> np.ndarray:
+    """Split the found frames into runs of one person each: (N,) int64 segment id per frame
+    (-1 where not found). Crop tracking and MediaPipe's own tracker can hand over to
+    somebody else after the person leaves or is lost; a detection far from where the
+    previous two predict (constant velocity, `TRACK_GATE` + `TRACK_SPEED` x time, in body
+    heights; `TRACK_FIRST_SPEED` while only one is known) or of a very different size
+    starts a new segment.
+
+    landmarks: (N, 33, 4) pixels; found: (N,) bool; times_s: (N,) seconds."""
+    seg = np.full(len(found), -1, np.int64)
+    prev: list[tuple[float, np.ndarray, float]] = []  # (time, hip centre, body height)
+    sid = -1
+    for i in np.flatnonzero(found):
+        pts = landmarks[i]
+        vis = pts[pts[:, 3] > VISIBLE, :2]
+        if len(vis) < 2:
+            vis = pts[:, :2]
+        c = (pts[23, :2] + pts[24, :2]) / 2
+        size = float(max(np.ptp(vis[:, 1]), np.ptp(vis[:, 0]), 1.0))
+        t = float(times_s[i])
+        same = False
+        if prev:
+            t1, c1, s1 = prev[-1]
+            guess, speed = c1, TRACK_FIRST_SPEED
+            if len(prev) > 1 and t1 > prev[-2][0]:
+                t0, c0, _ = prev[-2]
+                guess, speed = c1 + (c1 - c0) * (t - t1) / (t1 - t0), TRACK_SPEED
+            gate = (TRACK_GATE + speed * (t - t1)) * s1
+            same = np.linalg.norm(c - guess) <= gate and 0.6 <= size / s1 <= 1.6
+        if not same:
+            sid += 1
+            prev = []
+        prev.append((t, c, size))
+        seg[i] = sid
+    return seg
+
+
+def keep_one_person(per: Perception, times_s: np.ndarray) -> int:
+    """Keep only the most prominent identity segment (largest summed mask area) in `per`,
+    in place; returns how many found frames showed somebody else and were dropped."""
+    seg = identity_segments(per.landmarks, per.found, times_s)
+    if seg.max() <= 0:
+        return 0
+    area = np.array([per.masks[seg == k].sum() for k in range(seg.max() + 1)], np.float64)
+    other = per.found & (seg != int(area.argmax()))
+    per.found[other] = False
+    per.landmarks[other] = np.nan
+    per.world[other] = np.nan
+    per.masks[other] = 0
+    return int(other.sum())
+
+
 # Landmarks that must be in view for "the whole body": nose, wrists, ankles.
 EXTREMITIES = (0, 15, 16, 27, 28)
 
@@ -280,6 +340,7 @@ def contact_sheet(frames: Frames, per: Perception, count: int = 4, side: int = 3
 def run(ctx: JobContext) -> None:
     frames: Frames = ctx.data["frames"]
     per = detect(frames, ctx.settings.min_visible_landmarks, ctx.progress)
+    switched = keep_one_person(per, frames.times_s)
     n, hits = len(per.found), int(per.found.sum())
     ctx.metrics["perception"] = {
         "frames": n,
@@ -289,6 +350,7 @@ def run(ctx: JobContext) -> None:
         "mean_visible_landmarks": float(np.nanmean((per.landmarks[..., 3] > VISIBLE).sum(-1)))
         if hits else 0.0,
         "mean_mask_area": float(per.masks[per.found].mean()) if hits else 0.0,
+        "frames_of_another_person": switched,
     }
     if per.detection_rate < ctx.settings.min_detection_rate:
         raise DoppelError(
@@ -307,6 +369,9 @@ def run(ctx: JobContext) -> None:
         )
     if full.mean() < 0.5:
         ctx.warn(f"the whole body is in view in only {int(full.sum())} of {hits} frames")
+    if switched:
+        ctx.warn(f"the tracker followed somebody else in {switched} frames; those frames "
+                 "are dropped")
     if hits < n:
         ctx.warn(f"the person was lost in {n - hits} of {n} frames; those frames are dropped")
     crowd = other_people(frames, per)
