@@ -8,6 +8,7 @@ camera (x right, y down, z forward) and `ANNY_TO_GLTF` into glTF's Y-up frame.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -62,3 +63,72 @@ def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.nd
         m = rel[:, skin_indices[:, k]]  # (T, V, 4, 4)
         out += skin_weights[None, :, k, None] * np.einsum("tvij,vj->tvi", m[..., :3, :], hom)
     return (out[0] if single else out).astype(np.float32)
+
+
+KEYPOINT_SUPPORT = 64  # vertices kept per regressed keypoint (< 0.3 mm from the dense one)
+
+
+@functools.lru_cache(maxsize=1)
+def sparse_keypoints() -> tuple[torch.Tensor, torch.Tensor]:
+    """anny's COCO regressor cut to its `KEYPOINT_SUPPORT` heaviest vertices per keypoint:
+    vertex indices (23, k) int64 and weights (23, k) float32 summing to 1 per keypoint.
+    Lets a fit skin a few thousand vertices instead of all 13718."""
+    w = keypoint_regressor().regression_weights
+    top = w.abs().topk(KEYPOINT_SUPPORT, dim=1).indices
+    picked = w.gather(1, top)
+    return top, picked / picked.sum(1, keepdim=True)
+
+
+def lbs_torch(rest_vertices: torch.Tensor, bone_weights: torch.Tensor,
+              bone_transforms: torch.Tensor) -> torch.Tensor:
+    """Linear blend skinning in torch (differentiable), one matrix product over all bones.
+
+    rest_vertices: (S, 3) metres; bone_weights: (S, B) dense weights (rows sum to 1);
+    bone_transforms: (T, B, 4, 4), each bone's pose times the inverse of its rest pose.
+    Returns (T, S, 3) metres."""
+    blend = torch.einsum("sb,tbij->tsij", bone_weights, bone_transforms[..., :3, :])
+    return (blend[..., :3] * rest_vertices[:, None, :]).sum(-1) + blend[..., 3]
+
+
+def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
+                vertex_ids: torch.Tensor) -> dict[str, torch.Tensor]:
+    """anny posed, skinning only some vertices (differentiable).
+
+    pose_parameters: (T, B, 4, 4) anny's local pose parameters; phenotype: (6,) in 0..1;
+    vertex_ids: (S,) int64. Returns "vertices" (T, S, 3) metres of those vertices,
+    "bone_poses" (T, B, 4, 4), "rest_vertices" (1, V, 3) and "rest_bone_poses"."""
+    m = model()
+    _, pheno, local, face = m.get_tensor_inputs(pose_parameters, phenotype[None], None, None)
+    rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(pheno, local, face))
+    transforms, bone_poses = m.get_bone_transforms(pose_parameters, rest["rest_bone_poses"])
+    verts = lbs_torch(rest["rest_vertices"][0, vertex_ids],
+                      m.dense_vertex_bone_weights[vertex_ids], transforms)
+    return {"vertices": verts,
+            "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
+            "rest_bone_poses": rest["rest_bone_poses"]}
+
+
+@dataclass(frozen=True)
+class VertexSubset:
+    """The vertices a fit skins: some surface vertices plus the keypoints' support.
+
+    ids: (S,) int64 anny vertex indices, sorted; surface: (N,) int64 positions in `ids` of
+    the surface vertices asked for; kp_pos: (23, k) positions in `ids` of each keypoint's
+    support, kp_weights: (23, k) float32."""
+
+    ids: torch.Tensor
+    surface: torch.Tensor
+    kp_pos: torch.Tensor
+    kp_weights: torch.Tensor
+
+    def keypoints(self, vertices: torch.Tensor) -> torch.Tensor:
+        """anny's 23 COCO keypoints (T, 23, 3) from the subset's posed vertices (T, S, 3)."""
+        return torch.einsum("ks,tksd->tkd", self.kp_weights, vertices[:, self.kp_pos])
+
+
+def vertex_subset(surface_ids: torch.Tensor) -> VertexSubset:
+    """A `VertexSubset` of the given surface vertices (N,) int64 and the keypoints."""
+    kid, kw = sparse_keypoints()
+    ids = torch.unique(torch.cat([surface_ids, kid.flatten()]))
+    return VertexSubset(ids, torch.searchsorted(ids, surface_ids),
+                        torch.searchsorted(ids, kid), kw)

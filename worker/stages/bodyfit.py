@@ -28,6 +28,22 @@ from worker.stages.perception import Perception
 
 DEFAULT_FOV_DEG = 50.0  # along the longer image side, when nothing better is known
 SIL_SIDE = 256  # silhouette maps are computed at most this large
+# Smoothness: weight per (m/s^2)^2 of joint acceleration: 200 per squared metre of the
+# second difference at 33 frames a second (200 / 33.3^4, tuned on the real GIF); in
+# physical units so that a
+# sparsely sampled walk is not frozen by the large steps between its samples.
+ACCEL_WEIGHT = 1.6e-4
+
+
+def acceleration(joints, times_s):
+    """Second derivative of joint positions over unevenly spaced samples.
+
+    joints: (T, J, 3) metres (numpy or torch); times_s: (T,) seconds, increasing.
+    Returns (T - 2, J, 3) m/s^2 (empty when T < 3)."""
+    t = times_s
+    dt = t[1:] - t[:-1]
+    v = (joints[1:] - joints[:-1]) / dt[:, None, None]
+    return 2 * (v[1:] - v[:-1]) / (t[2:] - t[:-2])[:, None, None]
 
 
 def camera_for(frames: Frames, focal_px: float | None) -> Camera:
@@ -112,11 +128,16 @@ class BodyModel(torch.nn.Module):
         return self.m(pose_parameters=self.pose_parameters(),
                       phenotype_kwargs=self.phenotype()[None])
 
+    def forward_subset(self, subset: body.VertexSubset) -> dict[str, torch.Tensor]:
+        """Like `forward` but skinning only `subset.ids` ("vertices": (T, S, 3))."""
+        return body.pose_subset(self.pose_parameters(), self.phenotype(), subset.ids)
+
 
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         iters: tuple[int, int] = (60, 140), progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
     torch.manual_seed(0)
+    times = torch.tensor(frames.times_s[used], dtype=torch.float32)
     lm, wl = oriented_landmarks(per, used)
     xy_np, conf_np = keypoints.targets(lm)
     world_np = keypoints.world_targets(wl)
@@ -143,13 +164,13 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     bnd, bnd_ok = boundary_samples(per.masks, used, s)
     limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
     R_cam = torch.tensor(cam.R, dtype=torch.float32)
-    sub = torch.arange(0, m.template_vertices.shape[-2], 5)
+    subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
     torso = torch.tensor([5, 6, 11, 12])
     history = []
 
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
-        out = model()
-        kp = reg(out)
+        out = model.forward_subset(subset)
+        kp = subset.keypoints(out["vertices"])
         uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
         c = conf if stage else conf * torch.isin(torch.arange(23), torso)
@@ -164,21 +185,24 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         terms = {"kp2d": e2d, "dir3d": e3d}
         total = e2d + 0.5 * e3d
         if stage:
-            v = out["vertices"][:, sub]
+            v = out["vertices"][:, subset.surface]
             pv, _ = cam.project_torch(v)
             d = silhouette.sample(dist, pv * s)
             esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
             # the mask's boundary is covered: each boundary point near some vertex
-            near = torch.cdist(bnd, pv[:, ::2] * s).min(-1).values
+            cand = pv[:, ::2] * s
+            with torch.no_grad():  # the nearest vertex per boundary point; grads via gather
+                nn = torch.cdist(bnd, cand).argmin(-1)
+            near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
             ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
                 SIL_SIDE * 0.02) ** 2
             eprior = prior.pose_prior(model.rv, limits, pull)
             j = out["bone_poses"][:, :, :3, 3]
-            eacc = ((j[2:] - 2 * j[1:-1] + j[:-2]) ** 2).sum(-1).mean() if T > 2 else j.sum() * 0
+            eacc = (acceleration(j, times) ** 2).sum(-1).mean() if T > 2 else j.sum() * 0
             epheno = ((model.phenotype() - 0.5) ** 2).sum()
             terms |= {"sil": esil, "cover": ecov, "prior": eprior, "accel": eacc,
                       "pheno": epheno}
-            total = total + 0.3 * esil + 0.1 * ecov + 0.01 * eprior + 200.0 * eacc \
+            total = total + 0.3 * esil + 0.1 * ecov + 0.01 * eprior + ACCEL_WEIGHT * eacc \
                 + 0.05 * epheno
         return total, terms
 
@@ -271,12 +295,15 @@ def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera
     return {"keypoint_error_px": per_frame, "mask_iou": ious}
 
 
-def jitter_mm(avatar: Avatar) -> float:
-    """Mean joint speed change between frames (mm/frame): |J(t+1) - 2J(t) + J(t-1)|."""
+def jitter_mm(avatar: Avatar, times_s: np.ndarray, fps: float) -> float:
+    """Mean joint speed change between frames at the video's own rate (mm/frame):
+    |J(t+1) - 2J(t) + J(t-1)| with the acceleration of the used (possibly sparse)
+    samples scaled to one source frame step. times_s: (T,) seconds of the used frames."""
     j = avatar.bone_poses[:, :, :3, 3]
     if len(j) < 3:
         return 0.0
-    return float(np.linalg.norm(j[2:] - 2 * j[1:-1] + j[:-2], axis=-1).mean() * 1000)
+    a = np.linalg.norm(acceleration(j, np.asarray(times_s, np.float64)), axis=-1)
+    return float(a.mean() / fps**2 * 1000)
 
 
 def run(ctx: JobContext) -> None:
@@ -303,7 +330,8 @@ def run(ctx: JobContext) -> None:
         "naked_mask_iou_mean": float(np.mean(fm["mask_iou"])),
         "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
                               avatar.phenotype.round(3).tolist(), strict=True)),
-        "joint_jitter_mm_per_frame": jitter_mm(avatar),
+        "joint_jitter_mm_per_frame": jitter_mm(avatar, frames.times_s[used],
+                                                frames.source_fps),
         "energy": info["energy"],
         "per_frame": fm,
     }
