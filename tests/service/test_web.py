@@ -112,9 +112,11 @@ def changed(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def upload(p: Page, path: Path, options: dict[str, str] | None = None,
-           unchecked: tuple[str, ...] = ()) -> None:
+           unchecked: tuple[str, ...] = (), reload: bool = True) -> None:
+    """Fill the upload page (opened afresh unless `reload` is False) and submit it."""
     pg = p.page
-    pg.goto("/")
+    if reload:
+        pg.goto("/")
     pg.set_input_files("#files", str(path))
     assert path.name in pg.inner_text("#file-list")
     pg.select_option("#kind", "monocular")
@@ -262,13 +264,25 @@ def test_upload_watch_view_download(open_page, client, clips):
 def test_bad_upload_shows_its_error(open_page, clips):
     p = open_page()
     p.expected.append("status of 415")  # Chromium logs the refused POST itself
+    p.expected.append("status of 404")  # the job page of a job that does not exist
     pg = p.page
-    upload(p, clips["png_as_mp4"])
+    pg.goto("/")
+    # record what the upload's progress line says (XMLHttpRequest upload events)
+    pg.evaluate("""() => { window.said = []; new MutationObserver(() => window.said.push(
+        document.querySelector('#upload-text').textContent)).observe(
+        document.querySelector('#upload-text'), {childList: true, characterData: true,
+                                                  subtree: true}); }""")
+    size = clips["png_as_mp4"].stat().st_size
+    upload(p, clips["png_as_mp4"], reload=False)
     box = pg.wait_for_selector("#upload-error:not([hidden])")
     text = box.inner_text()
     assert "unsupported_media" in text and "png.mp4 is image/png" in text
     assert "upload MP4, MOV, WebM" in text  # the hint, in plain words
-    assert pg.is_enabled("#submit")
+    assert pg.is_enabled("#submit") and pg.is_hidden("#upload-progress")
+    said = pg.evaluate("() => window.said")
+    done = [s.split(" KiB of ") for s in said if " KiB of " in s]
+    assert done and done[-1][0] + " KiB" == done[-1][1], said  # all of it went up
+    assert float(done[-1][0]) >= size / 1024 - 0.05, (said, size)  # file + multipart framing
     p.shot("upload-error")
     # the refused file was kept as a failed job: its page says why
     pg.click("#upload-error a")
@@ -276,6 +290,9 @@ def test_bad_upload_shows_its_error(open_page, clips):
     assert "png.mp4 is image/png" in pg.inner_text("#job-error")
     assert pg.is_hidden("#cancel")
     p.shot("job-failed")
+    pg.goto("/jobs/no-such-job")
+    text = pg.wait_for_selector("#job-error:not([hidden])").inner_text()
+    assert "no job no-such-job" in text and "not_found" in text and "null" not in text
 
 
 def test_upload_page_by_keyboard(open_page):

@@ -62,12 +62,12 @@ export function askForKey() {
 
 /** Show an ApiError (or any Error) in `box` in plain words: message, hint, code. */
 export function showError(box, err, extra = null) {
-  box.replaceChildren(
+  box.replaceChildren(...[
     el("p", { class: "error-message" }, err.message || String(err)),
     err.hint ? el("p", { class: "error-hint" }, err.hint) : null,
     el("p", { class: "error-code" }, "error code: ", el("code", {}, err.code || "error")),
     extra,
-  );
+  ].filter(Boolean));
   box.hidden = false;
   if (err.code === "unauthorized") askForKey();
 }
