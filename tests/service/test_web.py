@@ -378,3 +378,41 @@ def test_api_key_field(open_page, keyed_api, clips):
         pg.click('button[data-artifact="keypoints.json"]')
     data = Path(dl.value.path()).read_bytes()
     assert hashlib.sha256(data).hexdigest() == arts["keypoints.json"]["sha256"]
+
+
+def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
+    """With the S3 store the API redirects downloads to presigned URLs on the store's own
+    origin (SeaweedFS here): the page still gets the files, with an API key set too (the
+    browser drops the bearer header on the cross-origin hop; the URL is signed)."""
+    token = "dpl_web-s3-0123456789abcdef"
+    a = Api(s3_env | {"DOPPEL_API_KEY_HASHES": json.dumps([hash_token(token)])},
+            root / "api-web-s3-keyed.log").start()  # s3_api's worker runs its jobs
+    try:
+        with httpx.Client(base_url=a.url, headers={"Authorization": f"Bearer {token}"},
+                          timeout=60) as c:
+            r = submit(c, clips["small"], QUICK)
+            assert r.status_code == 202, r.text
+            job = wait_state(c, r.json()["id"], {"succeeded"}, 120)
+            arts = {x["name"]: x
+                    for x in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+        p = open_page(a.url)
+        pg = p.page
+        pg.add_init_script(f"localStorage.setItem('doppel.apiKey', {json.dumps(token)})")
+        answers: list[tuple[int, str]] = []
+        pg.on("response", lambda r: answers.append((r.status, r.url)))
+        pg.goto(f"/jobs/{job['id']}")
+        pg.wait_for_selector('button[data-artifact="keypoints.json"]')
+        with pg.expect_download() as dl:
+            pg.click('button[data-artifact="keypoints.json"]')
+        data = Path(dl.value.path()).read_bytes()
+        assert hashlib.sha256(data).hexdigest() == arts["keypoints.json"]["sha256"]
+        store = s3_env["DOPPEL_S3_ENDPOINT_URL"]
+        assert (307, f"{a.url}/v1/jobs/{job['id']}/artifacts/keypoints.json") in answers
+        assert any(st == 200 and u.startswith(store) and "keypoints.json" in u
+                   for st, u in answers)
+        pg.goto("/jobs")
+        pg.wait_for_function(
+            "id => { const i = document.querySelector(`li[data-job-id='${id}'] img`);"
+            " return i && i.complete && i.naturalWidth > 0; }", arg=job["id"])
+    finally:
+        a.stop()
