@@ -19,7 +19,12 @@ Energy, all residuals in metres (pixel residuals times depth / focal length):
 - smoothness, E_r (eq. 8-9): E_j (g_k - g_j) + t_j - t_k for graph neighbours, weighted
   exp(-|g_j - g_k|^2 / 2 sigma^2), sigma the spacing, times 3 on hands and 5 on the head
   (`worker.parts.REGULARISATION`);
-- rigidity (Sumner's E_rot): columns of A_j orthonormal, weighted with the smoothness.
+- rigidity (Sumner's E_rot): columns of A_j orthonormal, weighted with the smoothness;
+- sliding (ours, `tangent_rows`): node translations along the surface, weight lambda_t. The
+  paper has no such term; without it silhouettes leave sliding free and whole regions
+  drift along themselves (measured on the synthetic test body: vertex error against the true
+  clothed surface 10.2 mm mean / 108 mm max without, 3.6 / 34 mm with lambda_t = 1000,
+  point-to-surface 2.81 -> 2.05 mm, held-out IoU 0.945 -> 0.967).
 Coarse to fine: spacing 80 -> 40 -> 20 mm, lambda_m 20 -> 80, lambda_r 10 -> 0.8 (geometric in
 between), each level a few Gauss-Newton steps with an explicit sparse Jacobian and a damped
 normal-equation solve (correspondences re-found every step).
@@ -351,6 +356,24 @@ def smooth_rows(graph: Graph, params: np.ndarray, weight: float) -> tuple[sp.csr
     return J, J @ np.ravel(params)
 
 
+def tangent_rows(graph: Graph, params: np.ndarray, normals: np.ndarray, weight: float
+                 ) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Sliding (3N rows): the part of each node's translation along its surface,
+    (I - n n^T) t_j, n the unit normal at the node (normals: (V, 3) of the current surface).
+    Silhouettes only see motion across the surface; without this term whole regions slide
+    along themselves (a knee moving up the thigh) at no cost. Linear in the parameters."""
+    N = graph.num_nodes
+    n = normals[graph.node_vertex]
+    P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]  # (N, 3, 3)
+    sw = np.sqrt(weight * regularisation(graph.node_parts))
+    node = np.arange(N)
+    rows = np.repeat(3 * node[:, None] + np.arange(3), 3, axis=1).ravel()
+    cols = np.tile(NODE_PARAMS * node[:, None] + 9 + np.arange(3), (1, 3)).ravel()
+    J = sp.csr_matrix(((sw[:, None, None] * P).ravel(), (rows, cols)),
+                      shape=(3 * N, NODE_PARAMS * N))
+    return J, J @ np.ravel(params)
+
+
 def rigid_rows(graph: Graph, params: np.ndarray, weight: float) -> tuple[sp.csr_matrix,
                                                                          np.ndarray]:
     """Sumner's E_rot (6N rows): the columns of A = I + E orthonormal."""
@@ -387,6 +410,7 @@ class Level:
     lambda_r: float
     steps: int
     max_px: float
+    lambda_t: float = 1000.0
 
 
 def schedule(spacings: tuple[float, ...] = (0.08, 0.04, 0.02), steps: int = 4,
@@ -455,7 +479,8 @@ def fit(vertices: np.ndarray, rest: np.ndarray, faces: np.ndarray, labels: np.nd
                 Js.append(J)
                 rs.append(r)
             P = x.reshape(-1, NODE_PARAMS)
-            for term in (smooth_rows(g, P, lv.lambda_r), rigid_rows(g, P, lv.lambda_r)):
+            for term in (smooth_rows(g, P, lv.lambda_r), rigid_rows(g, P, lv.lambda_r),
+                         tangent_rows(g, P, normals, lv.lambda_t)):
                 Js.append(term[0])
                 rs.append(term[1])
             J = sp.vstack(Js).tocsr()

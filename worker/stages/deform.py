@@ -1,0 +1,191 @@
+"""Multi-view deformation stage (seed 002 Sec. 5): view-consistent part masks, then the
+semantic embedded-deformation fit, written back into the avatar so the rig wears it.
+
+Reads (set by the multi-view stages before it): ``ctx.data["avatar"]`` (T fitted frames),
+``ctx.data["cameras"]`` (C undistorted cameras), ``ctx.data["view_masks"]`` (C, T, H, W)
+bool person masks and ``ctx.data["fit_views"]`` (C,) bool (False: held out for scoring).
+
+1. The reference frame (the middle one) is deformed coarse to fine (80 -> 40 -> 20 mm) to
+   the part masks of the fit views; its deformed vertices are taken back to the rest pose
+   through the inverse of each vertex's blended skinning transform: ``avatar.offsets`` D
+   (V, 3), so ``avatar.posed(r, refined=False)`` is the deformed reference surface.
+2. Every frame, starting from the posed body plus D, gets a short fine fit to its own part
+   masks; its residual, unposed the same way, is smoothed over time (a Gaussian of
+   `SMOOTH_FRAMES` frames): ``avatar.frame_offsets`` (T, V, 3).
+3. ``ctx.metrics["deformation"]``: silhouette IoU and boundary error (px) of the fitted body
+   and of the deformed surface on the fit and on the held-out views, nodes and matches per
+   level, solve seconds, offset sizes. The reference frame's part masks are kept as work
+   files (``deformation_parts.png`` preview, ``deformation_parts.npz`` label maps), and
+   the unsmoothed per-frame surfaces stay in ``ctx.data["deformation"]`` (`Deformed`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from worker import deformation as D
+from worker import parts
+from worker.avatar import Avatar
+from worker.context import JobContext
+from worker.partmasks import part_masks
+from worker.render.camera import Camera
+
+REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3)
+# per-frame residual: one fine-ish level, the last weights of the schedule
+FRAME_LEVELS = [D.Level(0.04, 80.0, 0.8, 2, 12.0)]
+SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
+MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
+
+
+def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
+    """(V, 4, 4) float64 blended LBS transform of every vertex in frame t (rest -> posed),
+    the matrices `worker.body.lbs` applies."""
+    rel = avatar.bone_poses[t] @ np.linalg.inv(avatar.rest_bone_poses)  # (B, 4, 4)
+    return np.einsum("vk,vkij->vij", avatar.skin_weights.astype(np.float64),
+                     rel[avatar.skin_indices])
+
+
+def unpose(avatar: Avatar, t: int, posed: np.ndarray) -> np.ndarray:
+    """Rest-pose points (V, 3) metres that frame t's skinning maps onto `posed` (V, 3)."""
+    M = skinning_transforms(avatar, t)
+    return np.linalg.solve(M[:, :3, :3], (np.asarray(posed, np.float64) - M[:, :3, 3])[..., None]
+                           )[..., 0]
+
+
+@dataclass
+class Deformed:
+    """What `deform_avatar` found. reference: frame index; surfaces: (T, V, 3) metres, each
+    frame's deformed surface before temporal smoothing; targets: (C_fit, H, W) int8 part masks
+    of the reference frame; levels: per-level info of the reference fit; seconds: solve time
+    of the reference frame and of the whole sequence."""
+
+    reference: int
+    surfaces: np.ndarray
+    targets: np.ndarray
+    levels: list[dict] = field(default_factory=list)
+    reference_s: float = 0.0
+    sequence_s: float = 0.0
+
+
+def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
+                  fit_views: np.ndarray, levels: list[D.Level] | None = None,
+                  frame_levels: list[D.Level] | None = None, smooth: float = SMOOTH_FRAMES,
+                  progress=None) -> Deformed:
+    """Deform the avatar to the fit views' part masks and write ``offsets`` and
+    ``frame_offsets`` into it (in place).
+
+    cameras: C views; masks: (C, T, H, W) bool; fit_views: (C,) bool.
+    """
+    levels = REFERENCE_LEVELS if levels is None else levels
+    frame_levels = FRAME_LEVELS if frame_levels is None else frame_levels
+    fit_views = np.asarray(fit_views, bool)
+    cams = [c for c, f in zip(cameras, fit_views, strict=True) if f]
+    fmasks = np.asarray(masks)[fit_views]
+    labels = parts.vertex_parts(avatar.skin_indices, avatar.skin_weights, avatar.bone_labels)
+    adj = parts.adjacency(avatar.bone_labels, avatar.bone_parents)
+    rest = avatar.rest_vertices.astype(np.float64)
+    T = avatar.num_frames
+    r = T // 2
+    share = 0.6 if T > 1 else 1.0
+
+    def report(lo: float, span: float):
+        return None if progress is None else (lambda p: progress(lo + span * p))
+
+    t0 = time.perf_counter()
+    start = avatar.posed(r, refined=False).astype(np.float64)
+    targets = part_masks(start, avatar.faces, labels, cams, fmasks[:, r])
+    res = D.fit(start, rest, avatar.faces, labels, adj, cams, targets, levels,
+                progress=report(0.0, share))
+    avatar.offsets = (unpose(avatar, r, res.vertices) - rest).astype(np.float32)
+    reference_s = time.perf_counter() - t0
+    surfaces = np.empty((T, len(rest), 3))
+    surfaces[r] = res.vertices
+    residual = np.zeros((T, len(rest), 3))
+    for t in range(T):
+        if t == r:
+            continue
+        base = avatar.posed(t, refined=False).astype(np.float64)
+        tg = part_masks(base, avatar.faces, labels, cams, fmasks[:, t])
+        ft = D.fit(base, rest, avatar.faces, labels, adj, cams, tg, frame_levels)
+        surfaces[t] = ft.vertices
+        residual[t] = unpose(avatar, t, ft.vertices) - rest - avatar.offsets
+        if progress is not None:
+            progress(share + (1 - share) * (t + 1) / T)
+    if T > 1 and smooth > 0:
+        residual = gaussian_filter1d(residual, smooth, axis=0, mode="nearest")
+    avatar.frame_offsets = residual.astype(np.float32)
+    return Deformed(r, surfaces, targets, res.levels, reference_s, time.perf_counter() - t0)
+
+
+def scores(vertices: np.ndarray, faces: np.ndarray, cameras: list[Camera], masks: np.ndarray
+           ) -> tuple[float, float]:
+    """Mean (IoU, boundary error px) of a list of per-frame surfaces (n, V, 3) against the
+    same frames' person masks (C, n, H, W) over all C views."""
+    s = [D.silhouette_scores(v, faces, cam, masks[c, i])
+         for c, cam in enumerate(cameras) for i, v in enumerate(vertices)]
+    a = np.asarray(s)
+    return float(a[:, 0].mean()), float(a[:, 1].mean())
+
+
+def measure(fitted: np.ndarray, deformed: np.ndarray, faces: np.ndarray,
+            cameras: list[Camera], masks: np.ndarray, fit_views: np.ndarray) -> dict:
+    """Fitted vs deformed silhouettes on fit and held-out views.
+
+    fitted, deformed: (n, V, 3) surfaces of the scored frames; masks: (C, n, H, W)."""
+    out = {}
+    fit_views = np.asarray(fit_views, bool)
+    for name, sel in (("fit_views", fit_views), ("held_out_views", ~fit_views)):
+        if not sel.any():
+            out[name] = None
+            continue
+        cams = [c for c, f in zip(cameras, sel, strict=True) if f]
+        iou0, be0 = scores(fitted, faces, cams, masks[sel])
+        iou1, be1 = scores(deformed, faces, cams, masks[sel])
+        out[name] = {"views": np.nonzero(sel)[0].tolist(), "iou_fitted": round(iou0, 4),
+                     "iou_deformed": round(iou1, 4), "boundary_px_fitted": round(be0, 3),
+                     "boundary_px_deformed": round(be1, 3)}
+    return out
+
+
+def preview(targets: np.ndarray) -> np.ndarray:
+    """(H, C * W, 3) uint8 RGB strip of part label maps (C, H, W)."""
+    return np.concatenate([parts.colorize(t) for t in targets], axis=1)
+
+
+def run(ctx: JobContext) -> None:
+    if not getattr(ctx.options, "deformation", True):
+        return
+    av: Avatar = ctx.data["avatar"]
+    cameras: list[Camera] = ctx.data["cameras"]
+    masks = np.asarray(ctx.data["view_masks"], bool)
+    fit_views = np.asarray(ctx.data.get("fit_views", np.ones(len(cameras), bool)), bool)
+    T = av.num_frames
+    scored = np.unique(np.linspace(0, T - 1, min(T, MAX_SCORED_FRAMES)).round().astype(int))
+    fitted = np.stack([av.posed(int(t)) for t in scored])
+    result = deform_avatar(av, cameras, masks, fit_views, progress=ctx.progress)
+    deformed = np.stack([av.posed(int(t)) for t in scored])
+    metrics = measure(fitted, deformed, av.faces, cameras, masks[:, scored], fit_views)
+    size = np.linalg.norm(av.offsets, axis=1) * 1000
+    fo = np.linalg.norm(av.frame_offsets, axis=2) * 1000
+    metrics.update({
+        "reference_frame": result.reference, "frames": T, "scored_frames": scored.tolist(),
+        "levels": result.levels, "nodes_per_level": [lv["nodes"] for lv in result.levels],
+        "reference_solve_s": round(result.reference_s, 2),
+        "solve_s": round(result.sequence_s, 2),
+        "offset_mm": {"mean": round(float(size.mean()), 2), "max": round(float(size.max()), 2)},
+        "frame_offset_mm": {"mean": round(float(fo.mean()), 2), "max": round(float(fo.max()), 2)},
+    })
+    ctx.metrics["deformation"] = metrics
+    ctx.data["deformation"] = result
+    png = ctx.workdir / "deformation_parts.png"
+    cv2.imwrite(str(png), preview(result.targets)[..., ::-1])
+    ctx.save_work("deformation_parts.png", png, "image/png")
+    npz = ctx.workdir / "deformation_parts.npz"
+    np.savez_compressed(npz, labels=result.targets, parts=np.array(parts.PARTS),
+                        views=np.nonzero(fit_views)[0], frame=result.reference)
+    ctx.save_work("deformation_parts.npz", npz, "application/octet-stream")
