@@ -232,6 +232,26 @@ def test_upload_watch_view_download(open_page, client, clips):
     assert changed(bare, wire) > 0.05 * body, (changed(bare, wire), body)
     pg.click("#wireframe")
     pg.click("#texture")
+    pg.wait_for_timeout(300)
+    assert changed(a, canvas(pg)) < 0.001  # both switches back: the first picture again
+
+    # orbit (drag) and zoom (wheel) move the view; "Reset view" brings it back
+    pg.eval_on_selector("#viewer canvas", "e => e.scrollIntoView({block: 'center'})")
+    c = pg.eval_on_selector("#viewer canvas", "e => { const r = e.getBoundingClientRect();"
+                            " return [r.x + r.width / 2, r.y + r.height / 2]; }")
+    pg.mouse.move(*c)
+    pg.mouse.down()
+    pg.mouse.move(c[0] + 120, c[1] + 10, steps=8)
+    pg.mouse.up()
+    pg.wait_for_timeout(300)
+    orbited = canvas(pg)
+    assert changed(a, orbited) > 0.3 * body, (changed(a, orbited), body)
+    pg.mouse.wheel(0, -400)
+    pg.wait_for_timeout(400)
+    assert covered(canvas(pg)) > covered(orbited) * 1.1  # closer: the body fills more
+    pg.click("#reset-view")
+    pg.wait_for_timeout(300)
+    assert changed(a, canvas(pg)) < 0.001
 
     # the overlay video decodes (VP9 in MP4), the metrics table, one button per artifact
     pg.wait_for_function("() => document.querySelector('#overlay').readyState >= 2")

@@ -17,7 +17,7 @@ function renderJob(job) {
   badge.textContent = job.state;
   badge.className = `badge state-${job.state}`;
   badge.dataset.state = job.state;
-  $("job-stage").textContent = job.stage ? `stage: ${job.stage}` : "";
+  $("job-stage").textContent = job.stage && job.state !== "succeeded" ? `stage: ${job.stage}` : "";
   $("job-progress").value = job.progress;
   const parts = [`${Math.round(job.progress * 100)} % done`];
   if (job.state === "running" && job.stage) {
