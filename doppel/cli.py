@@ -76,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
     br = bs.add_parser("run", help="run every case through the pipeline and score it")
     br.add_argument("--cases", default="var/bench")
     br.add_argument("--out", default="var/bench-results")
+    bt = bs.add_parser("speed", help="time the monocular job stage by stage on real clips")
+    bt.add_argument("files", nargs="*", type=Path,
+                    help="clips to time (default: the real clips beside the checkout and a "
+                         "10 s 720p clip looped from the self-rotation one)")
+    bt.add_argument("--out", default="var/bench-speed", type=Path)
+    bt.add_argument("--options", default="{}", help="monocular options as JSON")
     return p
 
 
@@ -351,6 +357,11 @@ def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
 
         generate(Path(args.out), preset=args.preset, seed=args.seed)
         return 0
+    if args.bench_command == "speed":
+        from worker.bench.speed import default_clips, run_speed
+
+        clips = {f.stem: f for f in args.files} if args.files else default_clips(args.out)
+        return run_speed(clips, args.out, settings, json.loads(args.options))
     from worker.bench.runner import run_bench
 
     return run_bench(Path(args.cases), Path(args.out), settings)

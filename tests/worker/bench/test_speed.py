@@ -1,0 +1,23 @@
+"""The speed benchmark's looped 720p clip."""
+
+from pathlib import Path
+
+import pytest
+
+from doppel import media
+from doppel.footage import SELF_ROTATION, find_real
+from worker.bench.speed import looped_clip
+
+
+@pytest.mark.skipif(find_real(SELF_ROTATION) is None, reason="real footage not present")
+def test_looped_clip_is_720p_for_the_asked_length(tmp_path: Path):
+    src = find_real(SELF_ROTATION)
+    out = looped_clip(src, tmp_path / "looped.mp4", seconds=2.5)  # the GIF lasts 1.6 s
+    info = media.probe_video(out)
+    assert (info.width, info.height) == (1280, 720)
+    assert info.duration_s == pytest.approx(2.5, abs=0.05)
+    frames = media.read_frames(out, media.sniff(out), max_frames=8, max_side=1280)
+    # the person's picture sits in the middle, grey bars at the sides
+    img = frames.images[0]
+    assert abs(int(img[360, 20].mean()) - 127) <= 3
+    assert img[:, 400:880].std() > 20

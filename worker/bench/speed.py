@@ -1,0 +1,112 @@
+"""`doppel bench speed`: how long a monocular job takes, stage by stage, on real clips.
+
+The issue's speed goal is the whole job in less wall time than the video lasts, on the
+53-frame self-rotation clip and on a 10 s 720p clip. Footage of that length with a person
+in every frame is not among the real clips, so `looped_clip` makes one from the real
+self-rotation GIF: its frames scaled into a 1280x720 picture (grey bars at the sides)
+and played over and over for 10 s at the GIF's rate: the person turns about six times.
+
+Each clip runs the full pipeline in this process with the job defaults (plus `options`),
+and one table prints seconds per stage, the total, the video's length, their ratio and
+peak memory; a second prints what the run measured without ground truth.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from api_schemas.jobs import MonocularOptions
+from doppel import media
+from doppel.footage import SELF_ROTATION, WALK, find_real
+from doppel.settings import Settings
+from worker.bench.runner import BenchReporter, real_scores, real_table, timing_table
+from worker.context import JobContext
+from worker.pipeline import run_pipeline
+
+LOOPED_SIZE = (1280, 720)  # width, height in pixels
+LOOPED_SECONDS = 10.0
+
+
+def looped_clip(src: Path, out: Path, size: tuple[int, int] = LOOPED_SIZE,
+                seconds: float = LOOPED_SECONDS) -> Path:
+    """Write `out` (MP4, mp4v): the frames of `src` letterboxed into `size` (w, h) pixels
+    and repeated for `seconds` at the source's frame rate. Returns `out`."""
+    frames = media.read_frames(src, media.sniff(src), max_frames=100_000, max_side=100_000)
+    w, h = size
+    fps = frames.source_fps
+    n = round(seconds * fps)
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    try:
+        for i in range(n):
+            img = frames.images[i % len(frames.images)]
+            s = min(w / img.shape[1], h / img.shape[0])
+            small = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)),
+                               interpolation=cv2.INTER_LINEAR)
+            canvas = np.full((h, w, 3), 127, np.uint8)
+            y0, x0 = (h - small.shape[0]) // 2, (w - small.shape[1]) // 2
+            canvas[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = small
+            writer.write(cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+    return out
+
+
+def default_clips(out: Path) -> dict[str, Path]:
+    """The real clips found beside the checkout, and the looped 10 s 720p clip made from
+    the self-rotation one (written under `out`)."""
+    clips: dict[str, Path] = {}
+    rot, walk = find_real(SELF_ROTATION), find_real(WALK)
+    if rot is not None:
+        clips["self_rotation_iper"] = rot
+    if walk is not None:
+        clips["walk_sports2d"] = walk
+    if rot is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        looped = out / "self_rotation_looped_720p_10s.mp4"
+        if not looped.is_file():
+            looped_clip(rot, looped)
+        clips["self_rotation_looped_720p_10s"] = looped
+    return clips
+
+
+def run_speed(clips: dict[str, Path], out: Path, settings: Settings,
+              options: dict[str, Any] | None = None) -> int:
+    """Run each clip through the monocular pipeline; print the timing and real tables and
+    write them to `out`/speed.md. Returns 0, 1 if a run failed, 2 if there is no clip."""
+    if not clips:
+        print("doppel: no clip to time (no footage found; give files)", file=sys.stderr)
+        return 2
+    from worker.runner import set_torch_threads
+
+    set_torch_threads(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: list[tuple[str, dict[str, Any]]] = []
+    real: list[tuple[str, dict[str, Any] | str]] = []
+    failed = 0
+    for name, path in clips.items():
+        workdir = Path(tempfile.mkdtemp(prefix="doppel-speed-"))
+        ctx = JobContext(job_id=name, options=MonocularOptions(**(options or {})),
+                         inputs=[Path(path)], workdir=workdir, settings=settings,
+                         reporter=BenchReporter(out / name, name))
+        try:
+            run_pipeline(ctx, "monocular")
+        except Exception as exc:  # noqa: BLE001 - a failed run is a row of the table
+            failed += 1
+            real.append((name, f"failed: {exc}"))
+            continue
+        finally:
+            shutil.rmtree(workdir, ignore_errors=True)
+        s = real_scores(ctx)
+        timings.append((name, s))
+        real.append((name, s))
+    text = f"{timing_table(timings)}\n\n{real_table(real)}\n"
+    (out / "speed.md").write_text(text)
+    print(text)
+    return 1 if failed else 0
