@@ -20,6 +20,7 @@ IMAGE_TYPES = {"image/png", "image/jpeg"}
 ARCHIVE_TYPES = {"application/zip"}
 TEXT_TYPES = {"application/json", "text/plain", "application/yaml"}
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+VIDEO_EXTS = (".mp4", ".mov", ".webm", ".avi", ".gif")
 
 
 def sniff(path: Path) -> str:
@@ -140,6 +141,10 @@ def probe_zip(path: Path, name: str = "") -> int:
     try:
         names = zip_images(path)
         if not names:
+            with zipfile.ZipFile(path) as z:  # a multi-view capture: one video per camera
+                videos = [n for n in z.namelist() if n.lower().endswith(VIDEO_EXTS)]
+            if videos:
+                return len(videos)
             raise DoppelError(ErrorCode.unsupported_media, f"{label} holds no PNG or JPEG frames",
                               "zip the frames as frame_0001.png, frame_0002.png, ...")
         with zipfile.ZipFile(path) as z:

@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from api_schemas.jobs import MonocularOptions
 from doppel.footage import SELF_ROTATION, WALK, find_real
 from doppel.settings import Settings
@@ -57,6 +59,7 @@ from worker.bench.scoring import (
 from worker.context import JobContext, Reporter
 from worker.pipeline import AVAILABLE_KINDS, PIPELINES, run_pipeline
 from worker.profiling import measure
+from worker.render.camera import Camera
 
 # Generated case name -> job kind (`api_schemas.jobs.JobKind` values).
 CASE_KINDS = {
@@ -271,6 +274,50 @@ def score_run(ctx: JobContext, truth: GroundTruth, surface_frames: int = SURFACE
     return score
 
 
+def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, name: str,
+                  max_frames: int = 30) -> dict[str, Any]:
+    """The multiview case through the real pipeline (videos + calibration; the last view
+    held out), scored: MPJPE (mm, world, absolute) of the triangulated 23 keypoints against
+    the true ones, the fitted body's bone MPJPE / PA-MPJPE and surface errors, the
+    held-out view's silhouette IoU against MediaPipe's mask, stage times."""
+    from api_schemas.jobs import MultiviewOptions
+
+    inputs = [case_dir / i for i in clip["inputs"] if not i.startswith("input/moment/")]
+    opts = MultiviewOptions(max_frames=max_frames, texture_size=256,
+                            held_out_view=len(clip["cameras"]) - 1)
+    row: dict[str, Any] = {"case": name, "method": "full", "kind": "multiview"}
+    workdir = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
+    ctx = JobContext(job_id=name, options=opts, inputs=inputs, workdir=workdir,
+                     settings=settings, reporter=BenchReporter(out, f"{name}/full"))
+    try:
+        run_pipeline(ctx, "multiview")
+    except Exception:  # noqa: BLE001 - a failed run is a row of the table
+        run = _failed(f"{name}/full", out, ctx)
+        return row | {"method": "full: failed", "error": run.error}
+    gt = case_dir / clip["gt_dir"]
+    cams = json.loads((gt / "cameras.json").read_text())["cameras"]
+    truth = GroundTruth(gt, Camera.from_dict(cams[0]),
+                        np.load(gt / "joints3d.npy").astype(np.float64), float(clip["fps"]))
+    av = ctx.data["avatar"]
+    kp_true = np.load(gt / "keypoints3d.npy")[av.frame_indices]
+    err = np.linalg.norm(ctx.data["skeleton"] - kp_true, axis=-1)
+    row["mpjpe_triangulated_mm"] = float(np.nanmean(err) * 1000)
+    row["triangulated_share"] = float(np.isfinite(err).mean())
+    row |= joint_scores(av, truth)
+    row |= surface_scores(av, truth, spread(av.num_frames, SURFACE_FRAMES))
+    bf = ctx.metrics["body_fit"]
+    row["iou_held_out_view_mediapipe"] = bf["mask_iou_held_out"]
+    stages = ctx.metrics.get("stages", {})
+    row["runtime_s"] = ctx.metrics.get("total_wall_s")
+    row["peak_rss_mb"] = peak_rss_mb(stages)
+    row["stages_s"] = {k: v["wall_s"] for k, v in stages.items()}
+    row["frames_used"] = int(av.num_frames)
+    row["warnings"] = list(ctx.warnings)
+    (out / "scores.json").write_text(json.dumps(row, indent=1))
+    shutil.rmtree(workdir, ignore_errors=True)
+    return row
+
+
 def real_scores(ctx: JobContext) -> dict[str, Any]:
     """What a run on real footage says without ground truth (units in the keys)."""
     bf = ctx.metrics.get("body_fit", {})
@@ -375,6 +422,13 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             scores.append({"case": name, "method": f"not supported ({kind})", "kind": kind})
             continue
         clip = info["clips"][0]
+        if kind == "multiview":
+            s = run_multiview(case_dir, clip, out / name / "full", settings, name)
+            failures += s["method"].endswith("failed")
+            scores.append(s)
+            if "stages_s" in s:
+                timings.append((f"{name}/full", s))
+            continue
         truth = GroundTruth.load(case_dir, clip)
         for run in run_variants(case_dir / clip["inputs"][0], out / name, settings, variants,
                                 name, shared_prefix):

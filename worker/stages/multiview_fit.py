@@ -14,7 +14,8 @@ Energy (seed 002's skeleton-driven fit, with anny in place of SMPL):
 - the pose prior of `worker.prior`, a pull of the phenotype to the mean, temporal
   smoothness of the joints.
 Root rotation and translation are initialised from the triangulated hips and shoulders,
-fitted alone first (Adam), then everything with L-BFGS (strong Wolfe).
+fitted alone first (Adam), then everything (Adam), then an L-BFGS (strong Wolfe) polish
+that is kept only when it lowers the energy.
 
 Leaves ``ctx.data["avatar"]`` (`Avatar`: T fitted frames, offsets zero, camera = the first
 fit view's) and ``["fit_model"]``; adds ``metrics["body_fit"]`` with the silhouette IoU and
@@ -34,6 +35,7 @@ from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, to_ava
 SIL_SIDE = 256  # silhouette distance maps are computed at most this large
 TORSO_RADIUS_M = 0.12  # the torso capsule the hands and feet keep out of
 EXTREMITIES = (9, 10, 15, 16)  # wrists and ankles (anny keypoint indices)
+LBFGS_ITERS = 20
 
 
 def init_root(skeleton: np.ndarray, hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +79,7 @@ def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
 
 
 def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.ndarray,
-        iters: tuple[int, int] = (80, 40), progress=None) -> tuple[BodyModel, dict]:
+        iters: tuple[int, int] = (60, 120), progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to C fit views. xy: (C, T, 23, 2) px; conf: (C, T, 23); masks:
     (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
     the energy terms after each phase."""
@@ -100,8 +102,12 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
     W, H = cams[0].width, cams[0].height
     sigma = 0.05 * max(W, H)
     s = min(1.0, SIL_SIDE / max(W, H))
+    seen = masks.any((2, 3))  # (C, T): views of frames where the person was found
     dist = torch.tensor(np.stack([[silhouette.outside_distance(
-        cv2_resize(masks[c, t].astype(np.uint8), s)) for t in range(T)] for c in range(C)]))
+        cv2_resize(masks[c, t].astype(np.uint8), s)) if seen[c, t] else
+        np.zeros_like(cv2_resize(masks[c, t].astype(np.uint8), s), np.float32)
+        for t in range(T)] for c in range(C)]))
+    seen_t = torch.tensor(seen, dtype=torch.float32)
     limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
     sub = torch.arange(0, m.template_vertices.shape[-2], 7)
     torso = torch.tensor([5, 6, 11, 12])
@@ -129,7 +135,8 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
             esil = kp.new_zeros(())
             for c, cam in enumerate(cams):
                 pv, _ = cam.project_torch(v)
-                esil = esil + (silhouette.sample(dist[c], pv * s) ** 2).mean() / (
+                d2 = (silhouette.sample(dist[c], pv * s) ** 2).mean(-1)  # (T,)
+                esil = esil + (seen_t[c] * d2).sum() / (seen_t[c].sum() + 1e-6) / (
                     SIL_SIDE * 0.02) ** 2 / C
             eprior = prior.pose_prior(model.rv, limits, pull)
             j = out["bone_poses"][:, :, :3, 3]
@@ -151,19 +158,25 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
                 + 0.05 * epheno + 0.5 * epen
         return total, terms
 
-    n_total = iters[0] + iters[1]
-    opt = torch.optim.Adam([model.root, model.transl], lr=0.02)
-    for i in range(iters[0]):
-        opt.zero_grad()
-        loss, terms = energy(0)
-        loss.backward()
-        opt.step()
-        if progress:
-            progress((i + 1) / n_total)
-    history.append({k: float(v.detach()) for k, v in terms.items()})
-    lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=20,
+    n_total = iters[0] + iters[1] + LBFGS_ITERS
+    done = 0
+    for stage, params in ((0, [model.root, model.transl]), (1, list(model.parameters()))):
+        opt = torch.optim.Adam(params, lr=0.02)
+        for _ in range(iters[stage]):
+            opt.zero_grad()
+            loss, terms = energy(stage)
+            loss.backward()
+            opt.step()
+            done += 1
+            if progress:
+                progress(done / n_total)
+        history.append({k: float(v.detach()) for k, v in terms.items()})
+    # polish with L-BFGS (strong Wolfe); kept only when it lowers the energy and stays finite
+    before = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    e_before = float(loss.detach())
+    lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=LBFGS_ITERS,
                               line_search_fn="strong_wolfe")
-    state = {"terms": {}}
+    state: dict = {}
 
     def closure():
         lbfgs.zero_grad()
@@ -171,23 +184,33 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
         loss.backward()
         return loss
 
-    for k in range(max(1, iters[1] // 20)):
+    try:
         lbfgs.step(closure)
-        if progress:
-            progress((iters[0] + (k + 1) * 20) / n_total)
-    history.append({k: float(v.detach()) for k, v in state["terms"].items()})
-    return model, {"energy": history}
+        with torch.no_grad():
+            e_after, terms = energy(1)
+        kept = bool(torch.isfinite(e_after)) and float(e_after) < e_before
+    except RuntimeError:
+        kept = False
+    if not kept:
+        model.load_state_dict(before)
+    else:
+        history.append({k: float(v.detach()) for k, v in terms.items()})
+    if progress:
+        progress(1.0)
+    return model, {"energy": history, "lbfgs_kept": kept}
 
 
 def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
                 model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """Per view, the naked body's mask IoU (C, T) and mean keypoint error px (C,)."""
+    """Per view, the naked body's mask IoU (C, T) (NaN where the view lost the person)
+    and mean keypoint error px (C,)."""
     with torch.no_grad():
         kp = body.keypoint_regressor()(model()).double().numpy()
     verts = avatar.posed(with_offsets=False)
     C, T = masks.shape[:2]
     iou = np.array([[silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cams[c]),
-                                    masks[c, t]) for t in range(T)] for c in range(C)])
+                                    masks[c, t]) if masks[c, t].any() else np.nan
+                     for t in range(T)] for c in range(C)])
     err = np.full(C, np.nan)
     for c in range(C):
         r = np.linalg.norm(cams[c].project(kp)[0] - xy[c], axis=-1)
@@ -218,12 +241,13 @@ def run(ctx: JobContext) -> None:
         "frames_used": int(len(fitted)),
         "views_fitted": [names[i] for i in idx],
         "views_held_out": [names[i] for i in np.flatnonzero(held)],
-        "mask_iou_per_view": {n: round(float(iou[c].mean()), 4) for c, n in enumerate(names)},
+        "mask_iou_per_view": {n: round(float(np.nanmean(iou[c])), 4) for c, n in enumerate(names)},
         "keypoint_error_px_per_view": {n: round(float(err[c]), 2)
                                        for c, n in enumerate(names)},
-        "mask_iou_fit_views": round(float(iou[fit_v].mean()), 4),
-        "mask_iou_held_out": round(float(iou[held].mean()), 4) if held.any() else None,
+        "mask_iou_fit_views": round(float(np.nanmean(iou[fit_v])), 4),
+        "mask_iou_held_out": round(float(np.nanmean(iou[held])), 4) if held.any() else None,
         "keypoint_error_px_fit_views": round(float(np.nanmean(err[fit_v])), 2),
+        "keypoint_error_px_mean": round(float(np.nanmean(err[fit_v])), 2),  # job headline
         "keypoint_error_px_held_out": round(float(np.nanmean(err[held])), 2)
         if held.any() else None,
         "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
@@ -231,5 +255,6 @@ def run(ctx: JobContext) -> None:
         "joint_jitter_mm_per_frame": jitter_mm(avatar, frames.times_s[fitted],
                                                frames.source_fps),
         "energy": info["energy"],
+        "lbfgs_polish_kept": info["lbfgs_kept"],
     }
     ctx.progress(1.0)

@@ -36,6 +36,7 @@ def run(ctx: JobContext) -> None:
                       "detection_rate": p.detection_rate} for n, p in zip(names, pers,
                                                                          strict=True)},
         "frames": int(found.shape[1]),
+        "detection_rate": float(found.mean()),
         "frames_fitted": int(len(fitted)),
     }
     if len(fitted) == 0:

@@ -215,7 +215,7 @@ def test_unsupported_kinds_get_rows_and_no_run(tmp_path, capsys):
     for s in doc["cases"]:
         assert s["method"] == f"not supported ({case_kind({'case': s['case']})})"
         assert f"| {s['case']}" in printed
-    assert "not supported (multiview)" in printed
+    assert "not supported (parts)" in printed
     assert (tmp_path / "out" / "report.md").is_file()
 
 

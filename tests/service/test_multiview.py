@@ -1,0 +1,114 @@
+"""Multi-view jobs through the service: the real Pose2Sim capture (4 calibrated cameras)
+gives a valid avatar with per-view scores; each bad upload fails with its stable code."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from tests.conftest import write_video
+from tests.servers import REAL, wait_state
+from tests.worker.test_calibration import ring
+from worker.bench.generate import cameras_json
+from worker.export import validate
+
+CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
+# Floors under what this machine kind measured on the real capture (6 frames, cam04 held
+# out; see the issue notes): held-out silhouette IoU and triangulation reprojection error.
+HELD_OUT_IOU_FLOOR = 0.25
+REPROJECTION_PX_CEILING = 40.0
+
+
+def post(client, paths, options: dict):
+    handles = [open(p, "rb") for p in paths]
+    try:
+        return client.post("/v1/jobs", files=[("files", (p.name, h)) for p, h in
+                                              zip(paths, handles, strict=True)],
+                           data={"options": json.dumps({"kind": "multiview"} | options)})
+    finally:
+        for h in handles:
+            h.close()
+
+
+@pytest.mark.real
+def test_real_capture_through_the_service(client, tmp_path):
+    up = tmp_path / "capture.zip"
+    with zipfile.ZipFile(up, "w") as z:
+        for v in sorted((CAPTURE / "videos").glob("cam*.mp4")):
+            z.write(v, f"videos/{v.name}")
+        z.write(CAPTURE / "calibration" / "Calib.qca.txt", "calibration/Calib.qca.txt")
+    r = post(client, [up], {"max_frames": 6, "texture_size": 256, "held_out_view": 3})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"succeeded"}, 600)
+    arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+    assert {"avatar.glb", "frames.glb", "body.json", "metrics.json", "turntable.png",
+            "texture.png", "keypoints.json"} <= set(arts)
+    files = {}
+    for name in ("avatar.glb", "frames.glb", "metrics.json", "body.json"):
+        files[name] = tmp_path / name
+        files[name].write_bytes(client.get(arts[name]["url"]).content)
+    for name in ("avatar.glb", "frames.glb"):
+        assert validate.summary(validate.validate(files[name]))["errors"] == 0, name
+    body = json.loads(files["body.json"].read_text())
+    assert [c["name"] for c in body["cameras"]] == ["cam01", "cam02", "cam03", "cam04"]
+    assert [c["fit"] for c in body["cameras"]] == [True, True, True, False]
+    m = json.loads(files["metrics.json"].read_text())
+    tri, bf = m["triangulation"], m["body_fit"]
+    assert tri["joints_triangulated_share"] > 0.8
+    assert tri["reprojection_px_fit_views"] < REPROJECTION_PX_CEILING
+    assert bf["views_held_out"] == ["cam04"]
+    assert bf["mask_iou_held_out"] > HELD_OUT_IOU_FLOOR
+    assert bf["mask_iou_fit_views"] > bf["mask_iou_held_out"] - 0.2
+    assert m["texture"]["texels_seen_share"] > 0.5
+
+
+def _videos(tmp_path, names, lengths, size=(96, 128)):
+    rng = np.random.default_rng(0)
+    out = []
+    for n, k in zip(names, lengths, strict=True):
+        frames = [rng.integers(0, 255, (*size, 3), np.uint8) for _ in range(k)]
+        out.append(write_video(tmp_path / f"{n}.mp4", frames))
+    return out
+
+
+def _calibration(tmp_path, n: int, edit=None):
+    doc = cameras_json({k: c for k, c in list(ring(n).items())})
+    for c in doc["cameras"]:
+        c["width"], c["height"] = 128, 96
+        c["K"] = [[100.0, 0, 63.5], [0, 100.0, 47.5], [0, 0, 1]]
+    if edit:
+        edit(doc)
+    p = tmp_path / "calibration.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def _fails_with(client, paths, code: str) -> dict:
+    r = post(client, paths, {"max_frames": 4})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"failed"}, 120)
+    assert job["error"]["code"] == code, job["error"]
+    assert job["error"]["hint"]
+    return job
+
+
+def test_bad_multiview_uploads_fail_with_stable_codes(client, tmp_path):
+    vids = _videos(tmp_path, ["cam00", "cam01"], [40, 40])
+    bad = tmp_path / "calib.json"
+    bad.write_text('{"cameras": [{"name": "cam00", "K": "oops"}]}')
+    _fails_with(client, [*vids, bad], "invalid_calibration")
+    # a calibrated camera without a view
+    _fails_with(client, [*vids, _calibration(tmp_path, 3)], "calibration_mismatch")
+    # no calibration at all
+    _fails_with(client, vids, "calibration_mismatch")
+
+    def negative_focal(doc):
+        doc["cameras"][1]["K"][0][0] = -100.0
+
+    _fails_with(client, [*vids, _calibration(tmp_path, 2, negative_focal)],
+                "inconsistent_calibration")
+    short = _videos(tmp_path, ["cam00", "cam01"], [40, 34])
+    _fails_with(client, [*short, _calibration(tmp_path, 2)], "frame_count_mismatch")
