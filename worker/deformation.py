@@ -413,14 +413,20 @@ class Level:
     lambda_t: float = 1000.0
 
 
-def schedule(spacings: tuple[float, ...] = (0.08, 0.04, 0.02), steps: int = 4,
-             max_px: tuple[float, float] = (40.0, 12.0)) -> list[Level]:
+def schedule(spacings: tuple[float, ...] = (0.08, 0.04, 0.02), steps: int = 3,
+             max_px: tuple[float, float] = (40.0, 12.0),
+             lambda_m: tuple[float, float] = (20.0, 80.0),
+             lambda_r: tuple[float, float] = (10.0, 0.8)) -> list[Level]:
     """Seed 002's schedule: lambda_m 20 -> 80 and lambda_r 10 -> 0.8, geometric over the
-    levels; the match radius shrinks geometrically from max_px[0] to max_px[1]."""
+    levels (other end points may be given); the match radius shrinks geometrically from
+    max_px[0] to max_px[1]."""
     n = len(spacings)
     f = np.linspace(0.0, 1.0, n) if n > 1 else np.ones(1)
-    return [Level(s, float(20 * 4 ** fi), float(10 * 0.08 ** fi), steps,
-                  float(max_px[0] * (max_px[1] / max_px[0]) ** fi))
+
+    def geo(ends: tuple[float, float], x: float) -> float:
+        return float(ends[0] * (ends[1] / ends[0]) ** x)
+
+    return [Level(s, geo(lambda_m, fi), geo(lambda_r, fi), steps, geo(max_px, fi))
             for s, fi in zip(spacings, f, strict=True)]
 
 

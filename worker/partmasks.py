@@ -118,14 +118,17 @@ def _pixels(points: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray,
 def visual_hull(masks: np.ndarray, cameras: list[Camera], lo: np.ndarray, hi: np.ndarray,
                 voxel: float) -> np.ndarray:
     """Voxel centres (N, 3) metres in the box [lo, hi] (3,) metres that every view with the
-    point in its image sees inside its person mask (masks: (C, H, W) bool); only voxels with
-    an empty 6-neighbour (the hull's surface layer) are returned."""
+    point in its image sees inside its person mask (masks: (C, H, W) bool; a view whose mask
+    is empty lost the person and carves nothing); only voxels with an empty 6-neighbour (the
+    hull's surface layer) are returned."""
     axes = [np.arange(a + voxel / 2, b, voxel) for a, b in zip(lo, hi, strict=True)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
     shape = grid.shape[:3]
     pts = grid.reshape(-1, 3)
     occ = np.ones(len(pts), bool)
     for mask, cam in zip(masks, cameras, strict=True):
+        if not mask.any():
+            continue
         col, row, _, inside = _pixels(pts[occ], cam)
         keep = np.ones(len(col), bool)
         keep[inside] = mask[row[inside], col[inside]]
@@ -176,6 +179,8 @@ def reconcile(label_maps: np.ndarray, masks: np.ndarray, cameras: list[Camera],
     lo = body_vertices.min(0) - pad
     hi = body_vertices.max(0) + pad
     pts = visual_hull(masks, cameras, lo, hi, voxel)
+    if len(pts) == 0:
+        return label_maps.copy(), Hull(pts, voxel, np.zeros(0, np.int8), np.zeros(0, np.float32))
     votes = np.zeros((len(pts), len(PARTS)), np.float32)
     _, near = cKDTree(body_vertices).query(pts)
     prior = np.asarray(body_labels, np.int64)[near]

@@ -35,9 +35,12 @@ from worker.context import JobContext
 from worker.partmasks import part_masks
 from worker.render.camera import Camera
 
-REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3)
-# per-frame residual: one fine-ish level, the last weights of the schedule
-FRAME_LEVELS = [D.Level(0.04, 80.0, 0.8, 2, 12.0)]
+# The paper's levels and lambda_m; lambda_r ends at 5 instead of 0.8: measured on the
+# synthetic test body (3 steps a level), 10 -> 0.8 gave 2.39 mm point-to-surface and a
+# held-out IoU of 0.953, 10 -> 5 gave 1.81 mm and 0.967 (10 -> 10: 1.78 mm, 0.968).
+REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3, lambda_r=(10.0, 5.0))
+# per-frame residual: one level at 40 mm, the last weights of the schedule
+FRAME_LEVELS = [D.Level(0.04, 80.0, 5.0, 2, 12.0)]
 SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
 MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 
@@ -123,13 +126,21 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
 
 
 def scores(vertices: np.ndarray, faces: np.ndarray, cameras: list[Camera], masks: np.ndarray
-           ) -> tuple[float, float]:
-    """Mean (IoU, boundary error px) of a list of per-frame surfaces (n, V, 3) against the
-    same frames' person masks (C, n, H, W) over all C views."""
+           ) -> tuple[float, float, int]:
+    """Mean (IoU, boundary error px, pairs scored) of per-frame surfaces (n, V, 3) against
+    the same frames' person masks (C, n, H, W) over all C views; a view that lost the person
+    in a frame (empty mask) is not scored."""
     s = [D.silhouette_scores(v, faces, cam, masks[c, i])
-         for c, cam in enumerate(cameras) for i, v in enumerate(vertices)]
+         for c, cam in enumerate(cameras) for i, v in enumerate(vertices) if masks[c, i].any()]
+    if not s:
+        return float("nan"), float("nan"), 0
     a = np.asarray(s)
-    return float(a[:, 0].mean()), float(a[:, 1].mean())
+    return float(a[:, 0].mean()), float(a[:, 1].mean()), len(s)
+
+
+def _num(x: float, digits: int) -> float | None:
+    """Rounded for metrics.json; None when not finite (a body rendered off every image)."""
+    return round(float(x), digits) if np.isfinite(x) else None
 
 
 def measure(fitted: np.ndarray, deformed: np.ndarray, faces: np.ndarray,
@@ -144,11 +155,14 @@ def measure(fitted: np.ndarray, deformed: np.ndarray, faces: np.ndarray,
             out[name] = None
             continue
         cams = [c for c, f in zip(cameras, sel, strict=True) if f]
-        iou0, be0 = scores(fitted, faces, cams, masks[sel])
-        iou1, be1 = scores(deformed, faces, cams, masks[sel])
-        out[name] = {"views": np.nonzero(sel)[0].tolist(), "iou_fitted": round(iou0, 4),
-                     "iou_deformed": round(iou1, 4), "boundary_px_fitted": round(be0, 3),
-                     "boundary_px_deformed": round(be1, 3)}
+        iou0, be0, n = scores(fitted, faces, cams, masks[sel])
+        iou1, be1, _ = scores(deformed, faces, cams, masks[sel])
+        if n == 0:
+            out[name] = None
+            continue
+        out[name] = {"views": np.nonzero(sel)[0].tolist(), "scored": n,
+                     "iou_fitted": _num(iou0, 4), "iou_deformed": _num(iou1, 4),
+                     "boundary_px_fitted": _num(be0, 3), "boundary_px_deformed": _num(be1, 3)}
     return out
 
 
@@ -164,6 +178,9 @@ def run(ctx: JobContext) -> None:
     cameras: list[Camera] = ctx.data["cameras"]
     masks = np.asarray(ctx.data["view_masks"], bool)
     fit_views = np.asarray(ctx.data.get("fit_views", np.ones(len(cameras), bool)), bool)
+    if not fit_views.any() or not masks[fit_views].any():
+        ctx.warn("deformation skipped: no fit view sees the person")
+        return
     T = av.num_frames
     scored = np.unique(np.linspace(0, T - 1, min(T, MAX_SCORED_FRAMES)).round().astype(int))
     fitted = np.stack([av.posed(int(t)) for t in scored])
