@@ -47,8 +47,9 @@ PIPELINES: dict[str, tuple[Stage, ...]] = {
         Stage("ingest", "multiview_ingest", 0.05),
         Stage("perception", "multiview_perception", 0.2),
         Stage("triangulation", "triangulate", 0.03),
-        Stage("body fit", "multiview_fit", 0.4),
-        Stage("texture", "multiview_texture", 0.15),
+        Stage("body fit", "multiview_fit", 0.3),
+        Stage("deformation", "deform", 0.2, switch="deformation"),
+        Stage("texture", "multiview_texture", 0.1),
         Stage("export", "export", 0.1),
     ),
 }

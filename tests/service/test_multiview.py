@@ -40,7 +40,9 @@ def test_real_capture_through_the_service(client, tmp_path):
         for v in sorted((CAPTURE / "videos").glob("cam*.mp4")):
             z.write(v, f"videos/{v.name}")
         z.write(CAPTURE / "calibration" / "Calib.qca.txt", "calibration/Calib.qca.txt")
-    r = post(client, [up], {"max_frames": 6, "texture_size": 256, "held_out_view": 3})
+    # the deformation stage (its own tests) costs ~2 min here: left out to keep this fast
+    r = post(client, [up], {"max_frames": 6, "texture_size": 256, "held_out_view": 3,
+                            "deformation": False})
     assert r.status_code == 202, r.text
     job = wait_state(client, r.json()["id"], {"succeeded"}, 600)
     arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
