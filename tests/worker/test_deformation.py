@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from tests.worker.deform_scene import scene
 from worker import deformation as D
 from worker import parts
-from worker.bench.metrics import point_to_surface_mean
+from worker.bench.metrics import Surface
 from worker.partmasks import part_masks
 
 FIT, HELD = [0, 1, 2, 3], 4
@@ -112,8 +112,9 @@ def test_deformation_lowers_held_out_silhouette_and_surface_error():
     faces = s.avatar.faces
     iou0, be0 = D.silhouette_scores(v, faces, s.cameras[HELD], s.masks[HELD, 0])
     iou1, be1 = D.silhouette_scores(res.vertices, faces, s.cameras[HELD], s.masks[HELD, 0])
-    e0 = point_to_surface_mean(v, s.clothed[0], faces)
-    e1 = point_to_surface_mean(res.vertices, s.clothed[0], faces)
+    truth = Surface(s.clothed[0], faces)
+    e0 = truth.closest(v[::2])[1].mean() * 1000  # mm, every other vertex
+    e1 = truth.closest(res.vertices[::2])[1].mean() * 1000
     print(f"held-out IoU {iou0:.4f} -> {iou1:.4f}, boundary {be0:.2f} -> {be1:.2f} px, "
           f"surface {e0:.2f} -> {e1:.2f} mm, {res.seconds:.1f} s, {res.levels}")
     assert iou1 > iou0 + 0.04 and be1 < 0.7 * be0

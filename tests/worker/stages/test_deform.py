@@ -15,7 +15,7 @@ from api_schemas.jobs import MultiviewOptions
 from doppel.settings import Settings
 from tests.worker.deform_scene import scene
 from worker import deformation as D
-from worker.bench.metrics import point_to_surface_mean
+from worker.bench.metrics import Surface
 from worker.context import JobContext, Reporter
 from worker.stages import deform
 
@@ -84,8 +84,9 @@ def test_deformed_sequence_is_closer_to_the_true_clothed_surface(staged):
     s, av, _, _ = staged
     faces = av.faces
     for t in range(2):
-        e0 = point_to_surface_mean(s.avatar.posed(t), s.clothed[t], faces)
-        e1 = point_to_surface_mean(av.posed(t), s.clothed[t], faces)
+        truth = Surface(s.clothed[t], faces)
+        e0 = truth.closest(s.avatar.posed(t)[::2])[1].mean() * 1000
+        e1 = truth.closest(av.posed(t)[::2])[1].mean() * 1000
         print(f"frame {t}: surface error {e0:.2f} -> {e1:.2f} mm")
         assert e1 < 0.85 * e0
     # the rest-pose offsets point the way the true ones do where the truth is thick
