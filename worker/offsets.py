@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from worker import silhouette
 from worker.avatar import Avatar
-from worker.render.raster import vertex_normals
+from worker.render.raster import rasterize, vertex_normals
 
 
 @functools.lru_cache(maxsize=1)
@@ -119,8 +119,9 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
     rest = base_rest.astype(np.float64) + d[:, None] * normals
     posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
     dirs = lbs_directions(normals, av, t)
-    rendered = silhouette.render_mask(posed, av.faces, av.camera)
-    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera)
+    frags = rasterize(posed, av.faces, av.camera)
+    rendered = frags.mask
+    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera, frags)
     tgt = silhouette.misaligned(rendered, mask, stride)
     k, y = silhouette.correspondences(src, tgt)
     keep = np.linalg.norm(src[k] - y, axis=1) < max_px

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
 from worker.render.camera import Camera
-from worker.render.raster import rasterize
+from worker.render.raster import Fragments, rasterize
 
 
 def outside_distance(mask: np.ndarray) -> np.ndarray:
@@ -56,14 +56,16 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.n
     return rasterize(vertices, faces, camera).mask
 
 
-def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
+                      frags: Fragments | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Vertices on the rendered silhouette's boundary.
 
     Returns (vertex ids (S,), their projections (S, 2) px): for every boundary pixel of
     the rendered mask, the corner of the covering triangle that projects closest to it.
+    frags: the mesh already rasterized with `camera` (saves rendering it again).
     """
-    frags = rasterize(vertices, faces, camera)
+    if frags is None:
+        frags = rasterize(vertices, faces, camera)
     m = frags.mask.astype(np.uint8)
     edge = m - cv2.erode(m, np.ones((3, 3), np.uint8))
     ys, xs = np.nonzero(edge)

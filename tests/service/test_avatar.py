@@ -16,15 +16,19 @@ from worker.export import validate
 
 pytestmark = pytest.mark.real
 
-# Held-out IoU floor, measured on this machine kind: the self-rotation clip gave 0.893 with
-# the default options (issue notes). The walk clip is not here yet: MediaPipe's tracker
-# follows a second, smaller person on it (see the notes on the monocular issue).
-FLOORS = {"real": 0.85}
+# Floors measured on this machine kind (issue notes): held-out IoU 0.888-0.893 on the
+# self-rotation clip with the default options, 0.816 on the walk (40 frames sampled, 20 of
+# them the walker, in profile); the walk shows one side only, so less texture is seen.
+FLOORS = {"real": {"iou_held_out": 0.85, "texels_seen": 0.5},
+          "walk": {"iou_held_out": 0.75, "texels_seen": 0.2}}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}
 
 
-@pytest.mark.parametrize("clip, options", [("real", {"kind": "monocular"})])
+@pytest.mark.parametrize("clip, options", [
+    ("real", {"kind": "monocular"}),
+    ("walk", {"kind": "monocular", "max_frames": 40}),
+])
 def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
     path = clips[clip]
     r = submit(client, path, options=options)
@@ -61,11 +65,15 @@ def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
 
     # honest numbers are there, and the held-out IoU clears the floor
     cs = metrics["consensus_shape"]
-    assert cs["held_out_frames"] and cs["iou_held_out"] >= FLOORS[clip], cs["iou_held_out"]
+    floor = FLOORS[clip]
+    assert cs["held_out_frames"] and cs["iou_held_out"] >= floor["iou_held_out"], cs
+    assert metrics["texture"]["texels_seen_share"] > floor["texels_seen"]
     bf = metrics["body_fit"]
     assert bf["keypoint_error_px_mean"] < 20 and bf["keypoint_error_px_p90"] >= 0
     assert bf["joint_jitter_mm_per_frame"] >= 0
-    assert metrics["texture"]["texels_seen_share"] > 0.5
     for stage in ("body fit", "consensus shape", "frame refinement", "texture", "export"):
         assert metrics["stages"][stage]["wall_s"] > 0
     assert job["metrics"]["iou_held_out"] == pytest.approx(cs["iou_held_out"], abs=1e-4)
+    if clip == "walk":  # the tracker hands over to the man on the box once the walker left
+        assert metrics["perception"]["frames_of_another_person"] > 0
+        assert any("somebody else" in w for w in metrics["warnings"])

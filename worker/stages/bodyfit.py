@@ -33,6 +33,8 @@ SIL_SIDE = 256  # silhouette maps are computed at most this large
 # physical units so that a
 # sparsely sampled walk is not frozen by the large steps between its samples.
 ACCEL_WEIGHT = 1.6e-4
+# Weights of the other energy terms (see `fit`); the stage-0 fit uses kp2d and dir3d only.
+WEIGHTS = {"kp2d": 1.0, "dir3d": 0.5, "sil": 0.3, "cover": 0.1, "prior": 0.01, "pheno": 0.05}
 
 
 def acceleration(joints, times_s):
@@ -183,7 +185,8 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
         e3d = (cseg * (1 - cs)).sum() / (cseg.sum() + 1e-6)
         terms = {"kp2d": e2d, "dir3d": e3d}
-        total = e2d + 0.5 * e3d
+        W = WEIGHTS
+        total = W["kp2d"] * e2d + W["dir3d"] * e3d
         if stage:
             v = out["vertices"][:, subset.surface]
             pv, _ = cam.project_torch(v)
@@ -202,8 +205,8 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             epheno = ((model.phenotype() - 0.5) ** 2).sum()
             terms |= {"sil": esil, "cover": ecov, "prior": eprior, "accel": eacc,
                       "pheno": epheno}
-            total = total + 0.3 * esil + 0.1 * ecov + 0.01 * eprior + ACCEL_WEIGHT * eacc \
-                + 0.05 * epheno
+            total = total + W["sil"] * esil + W["cover"] * ecov + W["prior"] * eprior \
+                + ACCEL_WEIGHT * eacc + W["pheno"] * epheno
         return total, terms
 
     plan = [(0, iters[0], [model.root, model.transl], 0.03),
