@@ -15,7 +15,8 @@ Energy, all residuals in metres (pixel residuals times depth / focal length):
   rendered silhouette of their part, matched to the closest contour pixel of the same part in
   the target part mask whose 2D normal agrees with the projected vertex normal; residual
   n_target . (projection - target). Inner-boundary vertices (whose contour pixels border
-  another part at a similar depth: a seam between parts, not a silhouette) are excluded.
+  another part at a similar depth: a seam between parts, not a silhouette) are excluded;
+  on the target side a part's border with a touching part (a possible seam) is no target.
 - smoothness, E_r (eq. 8-9): E_j (g_k - g_j) + t_j - t_k for graph neighbours, weighted
   exp(-|g_j - g_k|^2 / 2 sigma^2), sigma the spacing, times 3 on hands and 5 on the head
   (`worker.parts.REGULARISATION`);
@@ -186,9 +187,14 @@ def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
     return out
 
 
-def contour_normals(labels: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def contour_normals(labels: np.ndarray, adjacency: np.ndarray | None = None
+                    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per part: contour pixels (n, 2) (col, row) of its region in a label map (H, W) and
-    their outward unit normals (n, 2), from the gradient of the smoothed region."""
+    their outward unit normals (n, 2), from the gradient of the smoothed region.
+
+    With `adjacency` (P, P) bool, a region's border with a touching part is left out: seams
+    lie only between touching parts, so such a border may be one, while a border with the
+    background or with a part it does not touch (a hand over the torso) is a silhouette."""
     pts, nrm = [], []
     for p in range(len(PARTS)):
         reg = labels == p
@@ -198,7 +204,11 @@ def contour_normals(labels: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarr
             continue
         edge = np.zeros_like(reg)
         for dy, dx in _SHIFTS:
-            edge |= reg & ~_shift(reg, dy, dx, False)
+            nl = _shift(labels, dy, dx, BACKGROUND)
+            side = nl != p
+            if adjacency is not None:
+                side &= (nl < 0) | ~adjacency[p][np.maximum(nl, 0)]
+            edge |= reg & side
         ys, xs = np.nonzero(edge)
         sm = cv2.GaussianBlur(reg.astype(np.float32), (0, 0), 1.5)
         gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
@@ -247,12 +257,14 @@ def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, face_labels: np.n
 
 def match(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
           camera: Camera, target: np.ndarray, max_px: float, min_cos: float = 0.5,
-          max_matches: int = 1500, normals: np.ndarray | None = None) -> Matches:
+          max_matches: int = 1500, normals: np.ndarray | None = None,
+          adjacency: np.ndarray | None = None) -> Matches:
     """Part-aware, normal-aware silhouette correspondences (paper eq. 7) in one view.
 
     vertices: (V, 3) metres, the current surface; vertex_labels: (V,) parts; target: (H, W)
     int8 part mask of the view; max_px: farthest match, pixels; min_cos: least cosine
-    between the projected vertex normal and the target contour normal.
+    between the projected vertex normal and the target contour normal; adjacency: see
+    `contour_normals` (None: every border of the part's region is a target).
     """
     flab = face_parts(faces, vertex_labels)
     vid, inner = boundary_vertices(vertices, faces, flab, camera)
@@ -267,7 +279,7 @@ def match(vertices: np.ndarray, faces: np.ndarray, vertex_labels: np.ndarray,
     ln = np.linalg.norm(n2, axis=1)
     keep = ln > 1e-6
     vid, p0, z, n2 = vid[keep], p0[keep], z[keep], n2[keep] / ln[keep, None]
-    pts, nrm = contour_normals(target)
+    pts, nrm = contour_normals(target, adjacency)
     lab = np.asarray(vertex_labels, np.int64)[vid]
     out_v, out_t, out_n, out_s = [], [], [], []
     for p in np.unique(lab):
@@ -453,15 +465,22 @@ class Result:
 
 def fit(vertices: np.ndarray, rest: np.ndarray, faces: np.ndarray, labels: np.ndarray,
         adjacency: np.ndarray, cameras: list[Camera], targets: np.ndarray,
-        levels: list[Level] | None = None, damping: float = 1e-4, progress=None) -> Result:
+        levels: list[Level] | None = None, damping: float = 1e-4, progress=None,
+        semantic: bool = True) -> Result:
     """Deform a posed body to the part masks of its views.
 
     vertices: (V, 3) metres, the fitted body in this frame; rest: (V, 3) its rest pose;
     faces: (F, 3); labels: (V,) parts; adjacency: (P, P) bool; cameras: C fit views;
     targets: (C, H, W) int8 part masks (-1 background). progress: optional callable(0..1).
+    semantic: False matches the plain silhouettes instead (the paper's binary-mask baseline,
+    Fig. 5c; the graph and its per-part regularisation stay the same).
     """
     t0 = time.perf_counter()
     levels = schedule() if levels is None else levels
+    match_labels, match_adj = labels, adjacency
+    if not semantic:
+        match_labels, match_adj = np.zeros_like(labels), None
+        targets = np.where(np.asarray(targets) >= 0, 0, BACKGROUND).astype(np.int8)
     cur = np.asarray(vertices, np.float64).copy()
     out = Result(cur)
     total = sum(lv.steps for lv in levels)
@@ -478,7 +497,8 @@ def fit(vertices: np.ndarray, rest: np.ndarray, faces: np.ndarray, labels: np.nd
             normals = vertex_normals(pts, faces)
             Js, rs = [], []
             for cam, tgt in zip(cameras, targets, strict=True):
-                m = match(pts, faces, labels, cam, tgt, lv.max_px, normals=normals)
+                m = match(pts, faces, match_labels, cam, tgt, lv.max_px, normals=normals,
+                          adjacency=match_adj)
                 info["matches"] += len(m.vertex)
                 info["inner_px"] += m.inner
                 J, r = data_rows(m, pts, cam, B, lv.lambda_m)

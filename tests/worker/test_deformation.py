@@ -129,3 +129,18 @@ def test_schedule_follows_the_paper(n):
     assert [x.spacing for x in lv] == [0.08, 0.04, 0.02]
     assert lv[0].lambda_m == 20 and lv[-1].lambda_m == pytest.approx(80)
     assert lv[0].lambda_r == 10 and lv[-1].lambda_r == pytest.approx(0.8)
+
+
+def test_target_contours_leave_out_borders_with_touching_parts():
+    ix = parts.PART_INDEX
+    s, _, adj, _ = _setup()
+    lab = np.full((40, 60), -1, np.int8)
+    lab[5:35, 5:55] = ix["torso"]
+    lab[15:25, 20:30] = ix["hand.L"]  # a hand over the torso: a silhouette
+    lab[15:25, 30:40] = ix["lowerarm.L"]  # the forearm it joins: a seam
+    pts, _ = D.contour_normals(lab, adj)
+    hand = {tuple(p) for p in pts[ix["hand.L"]].astype(int)}
+    assert (20, 20) in hand and (25, 15) in hand  # borders with the torso
+    assert (29, 20) not in hand  # the border with the forearm
+    all_pts, _ = D.contour_normals(lab)
+    assert (29, 20) in {tuple(p) for p in all_pts[ix["hand.L"]].astype(int)}
