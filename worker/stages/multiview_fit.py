@@ -36,6 +36,12 @@ SIL_SIDE = 256  # silhouette distance maps are computed at most this large
 TORSO_RADIUS_M = 0.12  # the torso capsule the hands and feet keep out of
 EXTREMITIES = (9, 10, 15, 16)  # wrists and ankles (anny keypoint indices)
 LBFGS_ITERS = 20
+# Geman-McClure scale of the 3D joint term: the skeleton is already robustly triangulated,
+# so only gross errors should be discounted (a small scale leaves far joints unpulled)
+SIGMA_3D_M = 0.5
+# joint acceleration weight (m^2 per sampled-frame step^2): sampled frames are far apart in
+# time, so this only keeps jumps out, it does not hold limbs back
+ACCEL_WEIGHT = 20.0
 
 
 def init_root(skeleton: np.ndarray, hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +85,7 @@ def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
 
 
 def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.ndarray,
-        iters: tuple[int, int] = (60, 120), progress=None) -> tuple[BodyModel, dict]:
+        iters: tuple[int, int] = (60, 160), progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to C fit views. xy: (C, T, 23, 2) px; conf: (C, T, 23); masks:
     (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
     the energy terms after each phase."""
@@ -119,7 +125,7 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
         kp = reg(out)  # (T, 23, 3)
         d2 = ((kp - X) ** 2).sum(-1)
         w3 = ok3 if stage else ok3 * torch.isin(torch.arange(23), torso)
-        e3d = (w3 * gmof(d2, 0.1)).sum() / (w3.sum() + 1e-6) / 0.1**2
+        e3d = (w3 * gmof(d2, SIGMA_3D_M)).sum() / (w3.sum() + 1e-6) / 0.05**2
         e2d = kp.new_zeros(())
         for c, cam in enumerate(cams):
             uv, _ = cam.project_torch(kp)
@@ -154,7 +160,7 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
             epen = (torch.relu(TORSO_RADIUS_M - dcap) ** 2).mean() / 0.02**2
             terms |= {"bones": ebone, "sil": esil, "prior": eprior, "accel": eacc,
                       "pheno": epheno, "penetration": epen}
-            total = total + 0.2 * ebone + 0.3 * esil + 0.01 * eprior + 200.0 * eacc \
+            total = total + 0.2 * ebone + 0.3 * esil + 0.01 * eprior + ACCEL_WEIGHT * eacc \
                 + 0.05 * epheno + 0.5 * epen
         return total, terms
 

@@ -1,6 +1,7 @@
 """Triangulation: anny's 23 keypoints in 3D from the fit views' MediaPipe detections.
 
-RANSAC over views per joint (`worker.triangulation.ransac`). A
+RANSAC over views per joint (`worker.triangulation.ransac`), then, when its weights are
+installed, the learned view scorer (`worker.scoring`) sets each view's say. A
 calibration that does not belong to the views shows here: the views' detections do not
 meet in 3D, and the job fails with ``inconsistent_calibration``.
 
@@ -17,6 +18,7 @@ import numpy as np
 from api_schemas.errors import DoppelError, ErrorCode
 from worker import keypoints, triangulation
 from worker.context import JobContext
+from worker.scoring import model as scoring
 
 INLIER_SHARE = 0.02  # RANSAC inlier radius, share of the longer image side
 BAD_REPROJECTION = 0.04  # median reprojection (share of the longer side) that means a bad
@@ -33,10 +35,14 @@ def view_targets(pers, fitted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def triangulate(cams, xy: np.ndarray, conf: np.ndarray, thresh_px: float
                 ) -> tuple[np.ndarray, dict]:
-    """The skeleton (T, J, 3) from the views' detections (RANSAC)."""
-    X, inl = triangulation.ransac(cams, xy, conf, thresh_px)
-    info = {"method": "ransac", "inlier_share": float(inl[conf > 0.1].mean())
-            if (conf > 0.1).any() else 0.0}
+    """The skeleton (T, J, 3) from the views' detections: RANSAC, then the learned view
+    scorer's weights when its weights file is installed."""
+    scorer = scoring.load_default()
+    X, inl, w = scoring.triangulate(cams, xy, conf, thresh_px, scorer)
+    ok = conf > 0.1
+    info = {"method": "ransac" if scorer is None else "ransac + learned view scorer",
+            "inlier_share": float(inl[ok].mean()) if ok.any() else 0.0,
+            "kept_share": float((w[ok] > 0).mean()) if ok.any() else 0.0}
     return X, info
 
 

@@ -1,0 +1,31 @@
+"""The multi-view body fit's root initialisation from a triangulated skeleton."""
+
+from __future__ import annotations
+
+import numpy as np
+import roma
+import torch
+
+from worker import body
+from worker.stages.multiview_fit import init_root, segment_lengths
+
+
+def test_root_from_a_turned_skeleton():
+    m = body.model()
+    with torch.no_grad():
+        kp = body.keypoint_regressor()(m(pose_parameters=torch.eye(4).repeat(
+            1, len(m.bone_labels), 1, 1)))[0].double().numpy()
+    yaw = np.radians(70.0)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    shift = np.array([0.5, -1.0, 0.9])
+    sk = (kp @ R.T + shift)[None]
+    sk[0, 3] = np.nan  # a missing joint does not matter
+    hip = (kp[11] + kp[12]) / 2
+    rv, tr = init_root(sk, hip)
+    Rf = roma.rotvec_to_rotmat(torch.tensor(rv[0])).numpy()
+    # rest shoulders and hips are not exactly level: a few degrees off at most
+    angle = np.degrees(np.arccos(np.clip((np.trace(Rf.T @ R) - 1) / 2, -1, 1)))
+    assert angle < 8.0
+    np.testing.assert_allclose(Rf @ hip + tr[0], (sk[0, 11] + sk[0, 12]) / 2, atol=1e-9)
+    L = segment_lengths(torch.tensor(sk)).numpy()
+    np.testing.assert_allclose(L, segment_lengths(torch.tensor(kp[None])).numpy(), atol=1e-9)

@@ -1,0 +1,91 @@
+"""Multi-view ingest: the upload layouts (a zip of frame folders + calibration, several
+files), camera matching, undistortion and padding to one size."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import cv2
+import numpy as np
+import pytest
+
+from api_schemas.errors import DoppelError, ErrorCode
+from api_schemas.jobs import MultiviewOptions
+from doppel.settings import Settings
+from tests.conftest import write_video
+from tests.worker.test_calibration import ring
+from worker.bench.generate import cameras_json
+from worker.context import JobContext, Reporter
+from worker.stages import multiview_ingest
+
+
+class Quiet(Reporter):
+    def progress(self, *a) -> None:
+        pass
+
+    def artifact(self, *a) -> None:
+        pass
+
+
+def _ctx(tmp_path, inputs, **opts) -> JobContext:
+    ctx = JobContext("t", MultiviewOptions(**opts), inputs, tmp_path / "work", Settings(),
+                     Quiet())
+    ctx.workdir.mkdir(parents=True)
+    ctx._stage_weights = [("ingest", 1.0)]
+    return ctx
+
+
+def _calib(tmp_path, sizes, dist=None):
+    doc = cameras_json(ring(len(sizes)))
+    for c, (w, h) in zip(doc["cameras"], sizes, strict=True):
+        c["width"], c["height"] = w, h
+        c["K"] = [[90.0, 0, (w - 1) / 2], [0, 90.0, (h - 1) / 2], [0, 0, 1]]
+    if dist:
+        doc["cameras"][0]["dist"] = dist
+    p = tmp_path / "calib.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_zip_of_frame_folders_with_calibration(tmp_path):
+    rng = np.random.default_rng(0)
+    sizes = [(128, 96), (120, 96), (128, 96)]
+    up = tmp_path / "capture.zip"
+    with zipfile.ZipFile(up, "w") as z:
+        for i, (w, h) in enumerate(sizes):
+            for f in range(12):
+                ok, png = cv2.imencode(".png", rng.integers(0, 255, (h, w, 3), np.uint8))
+                z.writestr(f"capture/cam{i:02d}/frame_{f:03d}.png", png.tobytes())
+        z.write(_calib(tmp_path, sizes, dist=[0.3, 0.0, 0.0, 0.0, 0.0]),
+                "capture/calibration.json")
+    ctx = _ctx(tmp_path, [up], max_frames=6, held_out_view=2)
+    multiview_ingest.run(ctx)
+    assert ctx.data["view_names"] == ["cam00", "cam01", "cam02"]
+    assert ctx.data["fit_views"].tolist() == [True, True, False]
+    frames = ctx.data["view_frames"]
+    assert all(len(f.images) == 6 for f in frames)
+    assert all(im.shape == (96, 128, 3) for f in frames for im in f.images)
+    assert all((c.width, c.height) == (128, 96) for c in ctx.data["cameras"])
+    # view 1 was 120 px wide: padded with black at the right, K unchanged
+    assert not frames[1].images[0][:, 120:].any()
+    # view 0 was undistorted (pincushion: its corners come from outside), view 2 was not
+    assert not frames[0].images[0][0, 0].any() and frames[2].images[0][0, 0].any()
+    assert [c["name"] for c in ctx.data["camera_records"]] == ["cam00", "cam01", "cam02"]
+
+
+def test_several_files_and_their_errors(tmp_path):
+    rng = np.random.default_rng(1)
+    vids = [write_video(tmp_path / f"clip_cam{i:02d}.mp4",
+                        [rng.integers(0, 255, (96, 128, 3), np.uint8) for _ in range(20)])
+            for i in range(2)]
+    ctx = _ctx(tmp_path, [*vids, _calib(tmp_path, [(128, 96)] * 2)], max_frames=5)
+    multiview_ingest.run(ctx)
+    assert ctx.data["view_names"] == ["clip_cam00", "clip_cam01"]
+    with pytest.raises(DoppelError) as e:
+        multiview_ingest.run(_ctx(tmp_path / "b", [*vids, _calib(tmp_path, [(640, 480)] * 2)]))
+    assert e.value.code == ErrorCode.inconsistent_calibration
+    with pytest.raises(DoppelError) as e:
+        multiview_ingest.run(_ctx(tmp_path / "c", [*vids, _calib(tmp_path, [(128, 96)] * 2)],
+                                  held_out_view=1))
+    assert e.value.code == ErrorCode.invalid_options
