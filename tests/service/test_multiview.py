@@ -114,3 +114,20 @@ def test_bad_multiview_uploads_fail_with_stable_codes(client, tmp_path):
                 "inconsistent_calibration")
     short = _videos(tmp_path, ["cam00", "cam01"], [40, 34])
     _fails_with(client, [*short, _calibration(tmp_path, 2)], "frame_count_mismatch")
+
+
+@pytest.mark.real
+def test_a_calibration_of_other_cameras_fails_in_triangulation(client, tmp_path):
+    """cam01's and cam03's calibrations swapped: every check of the file passes, but the
+    views' detections do not meet in 3D."""
+    qca = (CAPTURE / "calibration" / "Calib.qca.txt").read_text()
+    qca = qca.replace('serial="cam01"', 'serial="tmp"').replace('serial="cam03"',
+                                                               'serial="cam01"')
+    cal = tmp_path / "swapped.qca.txt"
+    cal.write_text(qca.replace('serial="tmp"', 'serial="cam03"'))
+    videos = sorted((CAPTURE / "videos").glob("cam*.mp4"))
+    r = post(client, [*videos, cal], {"max_frames": 2, "until": "triangulation"})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"failed"}, 300)
+    assert job["error"]["code"] == "inconsistent_calibration", job["error"]
+    assert job["stage"] == "triangulation"

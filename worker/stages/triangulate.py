@@ -21,8 +21,8 @@ from worker.context import JobContext
 from worker.scoring import model as scoring
 
 INLIER_SHARE = 0.02  # RANSAC inlier radius, share of the longer image side
-BAD_REPROJECTION = 0.04  # median reprojection (share of the longer side) that means a bad
-# calibration
+BAD_REPROJECTION = 0.04  # a fit view's median reprojection error (share of the longer side)
+# beyond which its calibration cannot belong to it
 
 
 def view_targets(pers, fitted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,12 +46,16 @@ def triangulate(cams, xy: np.ndarray, conf: np.ndarray, thresh_px: float
     return X, info
 
 
-def reprojection_px(cams, X: np.ndarray, xy: np.ndarray, conf: np.ndarray) -> np.ndarray:
-    """Per view, the mean reprojection error (px) of the confident detections: (C,)."""
+def reprojection_px(cams, X: np.ndarray, xy: np.ndarray, conf: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Per view, the mean and the median reprojection error (px) of the confident
+    detections: (C,), (C,); NaN for a view without any."""
     r = triangulation.residuals(cams, X, xy)
     ok = (conf > 0.5 * keypoints.WEIGHTS) & np.isfinite(r)
-    return np.array([float(r[c][ok[c]].mean()) if ok[c].any() else float("nan")
-                     for c in range(len(cams))])
+    mean = np.array([r[c][ok[c]].mean() if ok[c].any() else np.nan for c in range(len(cams))])
+    med = np.array([np.median(r[c][ok[c]]) if ok[c].any() else np.nan
+                    for c in range(len(cams))])
+    return mean, med
 
 
 def run(ctx: JobContext) -> None:
@@ -65,22 +69,24 @@ def run(ctx: JobContext) -> None:
     X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx],
                           INLIER_SHARE * side)
     ctx.progress(0.8)
-    err = reprojection_px(cams, X, xy, conf)
-    r = triangulation.residuals(cams, X, xy)
-    ok = (conf > 0.5 * keypoints.WEIGHTS) & np.isfinite(r)
-    fit_med = float(np.median(r[fit_idx][ok[fit_idx]])) if ok[fit_idx].any() else float("inf")
+    err, med = reprojection_px(cams, X, xy, conf)
     valid = np.isfinite(X).all(-1)
-    if valid.mean() < 0.3 or fit_med > BAD_REPROJECTION * side:
+    fm = med[fit_idx]
+    worst = int(fit_idx[np.nanargmax(fm)]) if np.isfinite(fm).any() else int(fit_idx[0])
+    if valid.mean() < 0.3 or not med[worst] <= BAD_REPROJECTION * side:
         raise DoppelError(
             ErrorCode.inconsistent_calibration,
-            f"the views' detections do not meet in 3D: median reprojection error "
-            f"{fit_med:.1f} px, {100 * valid.mean():.0f}% of the joints triangulated",
+            f"the views' detections do not meet in 3D: view {names[worst]}'s median "
+            f"reprojection error is {med[worst]:.1f} px, {100 * valid.mean():.0f}% of the "
+            "joints triangulated",
             "check that the calibration belongs to these views (camera names, order, units)")
     ctx.data.update(skeleton=X, view_keypoints=xy, view_confidence=conf)
     ctx.metrics["triangulation"] = info | {
         "frames": int(len(fitted)),
         "joints_triangulated_share": round(float(valid.mean()), 4),
         "reprojection_px": {n: round(float(e), 2) for n, e in zip(names, err, strict=True)},
+        "reprojection_px_median": {n: round(float(e), 2)
+                                   for n, e in zip(names, med, strict=True)},
         "reprojection_px_fit_views": round(float(np.nanmean(err[fit_idx])), 2),
         "reprojection_px_held_out": round(float(np.nanmean(err[~fit])), 2)
         if (~fit).any() else None,

@@ -1,0 +1,43 @@
+"""The learned view scorer: its features, its shipped weights (small), and a gain over
+RANSAC on synthetic cases it was not trained on."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from worker import triangulation
+from worker.scoring import model as M
+from worker.scoring.features import NUM_FEATURES, features
+from worker.scoring.synth import make_case, random_keypoints
+from worker.scoring.train import SCORED
+
+
+@pytest.fixture(scope="module")
+def cases():
+    rng = np.random.default_rng(12345)  # not a training seed
+    return [make_case(kp, rng) for kp in random_keypoints(60, rng)]
+
+
+def test_features_are_finite_and_flag_a_swapped_view(cases):
+    k = cases[0]
+    X, inl = triangulation.ransac(k.cams, k.xy, k.conf, k.tau)
+    f = features(k.cams, k.xy, k.conf, X, inl, k.tau)
+    assert f.shape == (*k.conf.shape, NUM_FEATURES) and np.isfinite(f).all()
+    assert 0.5 < np.mean([c.good[c.conf > 0.1].mean() for c in cases]) < 0.95
+
+
+def test_shipped_weights_are_small_and_beat_ransac_on_unseen_cases(cases):
+    assert M.WEIGHTS_PATH.stat().st_size < 1_000_000
+    scorer = M.load_default()
+    assert scorer is not None
+    err_r, err_s = [], []
+    for k in cases:
+        Xr, _, _ = M.triangulate(k.cams, k.xy, k.conf, k.tau, None)
+        Xs, _, w = M.triangulate(k.cams, k.xy, k.conf, k.tau, scorer)
+        assert (w >= 0).all()
+        err_r.append(np.linalg.norm(Xr - k.truth, axis=-1)[0, SCORED])
+        err_s.append(np.linalg.norm(Xs - k.truth, axis=-1)[0, SCORED])
+    er, es = np.concatenate(err_r), np.concatenate(err_s)
+    assert np.nanpercentile(es, 90) < np.nanpercentile(er, 90)
+    assert np.nanmedian(es) <= np.nanmedian(er)
