@@ -5,7 +5,8 @@ Reads (set by the multi-view stages before it): ``ctx.data["avatar"]`` (T fitted
 ``ctx.data["cameras"]`` (C undistorted cameras), ``ctx.data["view_masks"]`` (C, T, H, W)
 bool person masks and ``ctx.data["fit_views"]`` (C,) bool (False: held out for scoring).
 
-1. The reference frame (the middle one) is deformed coarse to fine (80 -> 40 -> 20 mm) to
+1. The reference frame (`reference_frame`: seen by the most fit views, nearest the middle)
+   is deformed coarse to fine (80 -> 40 -> 20 mm) to
    the part masks of the fit views; its deformed vertices are taken back to the rest pose
    through the inverse of each vertex's blended skinning transform: ``avatar.offsets`` D
    (V, 3), so ``avatar.posed(r, refined=False)`` is the deformed reference surface.
@@ -60,6 +61,14 @@ def unpose(avatar: Avatar, t: int, posed: np.ndarray) -> np.ndarray:
                            )[..., 0]
 
 
+def reference_frame(masks: np.ndarray) -> int:
+    """The frame to deform fully: of those that most views (C, T, H, W) see the person in,
+    the one nearest the middle of the sequence."""
+    seen = np.asarray(masks).any(axis=(2, 3)).sum(0)  # (T,)
+    best = np.flatnonzero(seen == seen.max())
+    return int(best[np.abs(best - (len(seen) - 1) / 2).argmin()])
+
+
 @dataclass
 class Deformed:
     """What `deform_avatar` found. reference: frame index; surfaces: (T, V, 3) metres, each
@@ -93,7 +102,7 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
     adj = parts.adjacency(avatar.bone_labels, avatar.bone_parents)
     rest = avatar.rest_vertices.astype(np.float64)
     T = avatar.num_frames
-    r = T // 2
+    r = reference_frame(fmasks)
     share = 0.6 if T > 1 else 1.0
 
     def report(lo: float, span: float):

@@ -110,8 +110,10 @@ def test_stage_run_writes_metrics_and_part_masks(staged):
     assert media == "image/png"
     img = cv2.imread(str(png))
     assert img.shape == (320, 4 * 240, 3)
-    labels = np.load(rec.work["deformation_parts.npz"][0])["labels"]
-    assert labels.shape == (4, 320, 240) and ((labels >= 0) == s.masks[FIT, 1]).all()
+    saved = np.load(rec.work["deformation_parts.npz"][0])
+    labels, frame = saved["labels"], int(saved["frame"])
+    assert frame == m["reference_frame"]
+    assert labels.shape == (4, 320, 240) and ((labels >= 0) == s.masks[FIT, frame]).all()
 
 
 def test_stage_is_skipped_when_switched_off(tmp_path):
@@ -121,3 +123,12 @@ def test_stage_is_skipped_when_switched_off(tmp_path):
                      Recorder(), data={"avatar": av})
     deform.run(ctx)
     assert "deformation" not in ctx.metrics and not av.offsets.any()
+
+
+def test_reference_frame_is_seen_by_most_views_nearest_the_middle():
+    m = np.ones((3, 5, 4, 4), bool)
+    assert deform.reference_frame(m) == 2
+    m[1, 2] = False  # the middle frame lost in one view
+    assert deform.reference_frame(m) in (1, 3)
+    m[:, :4] = False
+    assert deform.reference_frame(m) == 4
