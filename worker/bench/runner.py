@@ -426,6 +426,9 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             s = run_multiview(case_dir, clip, out / name / "full", settings, name)
             failures += s["method"].endswith("failed")
             scores.append(s)
+            if "mpjpe_triangulated_mm" in s:  # seed 002 Table 1 compares the skeleton
+                scores.append({"case": name, "method": "triangulated keypoints (absolute)",
+                               "kind": kind, "mpjpe_mm": s["mpjpe_triangulated_mm"]})
             if "stages_s" in s:
                 timings.append((f"{name}/full", s))
             continue
