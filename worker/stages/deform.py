@@ -43,6 +43,10 @@ REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3, lambda_r=(10.0, 5.0))
 # per-frame residual: one level at 40 mm, the last weights of the schedule
 FRAME_LEVELS = [D.Level(0.04, 80.0, 5.0, 2, 12.0)]
 SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
+# mean |D| above which the fit is more likely misaligned than the person heavily clothed
+# (the synthetic test clothes: 4.9 mm mean; the real Pose2Sim capture after its 44 px body
+# fit: 36 mm)
+WARN_OFFSET_MM = 25.0
 MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 
 
@@ -207,6 +211,9 @@ def run(ctx: JobContext) -> None:
         "frame_offset_mm": {"mean": round(float(fo.mean()), 2), "max": round(float(fo.max()), 2)},
     })
     ctx.metrics["deformation"] = metrics
+    if size.mean() > WARN_OFFSET_MM:
+        ctx.warn(f"the deformation moved the body {size.mean():.0f} mm on average: the body "
+                 "fit is probably misaligned with the views")
     ctx.data["deformation"] = result
     png = ctx.workdir / "deformation_parts.png"
     cv2.imwrite(str(png), preview(result.targets)[..., ::-1])

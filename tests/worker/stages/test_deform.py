@@ -106,6 +106,7 @@ def test_stage_run_writes_metrics_and_part_masks(staged):
     assert fit["iou_deformed"] > fit["iou_fitted"]
     assert m["nodes_per_level"] == [134, 511] and m["frames"] == 2
     assert 3.0 < m["offset_mm"]["mean"] < 20.0
+    assert not ctx.warnings  # thin synthetic clothes: no misalignment warning
     png, media = rec.work["deformation_parts.png"]
     assert media == "image/png"
     img = cv2.imread(str(png))
