@@ -16,9 +16,10 @@ from worker.bench.generate import cameras_json
 from worker.export import validate
 
 CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
-# Floors under what this machine kind measured on the real capture (6 frames, cam04 held
-# out; see the issue notes): held-out silhouette IoU and triangulation reprojection error.
-HELD_OUT_IOU_FLOOR = 0.25
+# Bounds around what this machine kind measured on the real capture (8-10 frames, cam04
+# held out, no deformation: held-out naked-body IoU 0.63 against MediaPipe's mask, fit-view
+# triangulation reprojection 25 px at 725x1280): a floor and a ceiling with some room.
+HELD_OUT_IOU_FLOOR = 0.5
 REPROJECTION_PX_CEILING = 40.0
 
 
