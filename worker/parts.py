@@ -7,7 +7,9 @@ vertex summed per part (`vertex_parts`). Which parts touch (`adjacency`) comes f
 skeleton: a bone whose parent lies in another part joins the two.
 
 `REGULARISATION` is the multiplier of the smoothness weight per part: seed 002 Sec. 5.2 uses
-3x on the hands and 5x on the face (here the whole head part).
+3x on the hands and 5x on the face (here the whole head part); we add 3x on the feet, whose
+masks at the floor are the least reliable (shadows, the floor itself): on the real Pose2Sim
+capture the feet came out crumpled at 1x.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ PARTS: tuple[str, ...] = (
 PART_INDEX: dict[str, int] = {p: i for i, p in enumerate(PARTS)}
 BACKGROUND = -1  # label of pixels / points outside the person
 
-REGULARISATION: dict[str, float] = {"head": 5.0, "hand.L": 3.0, "hand.R": 3.0}
+REGULARISATION: dict[str, float] = {"head": 5.0, "hand.L": 3.0, "hand.R": 3.0,
+                                    "foot.L": 3.0, "foot.R": 3.0}
 
 # bone-name stem (before ".L"/".R") -> part stem; anything not listed is torso.
 _STEM_PART = {

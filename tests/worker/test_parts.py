@@ -46,8 +46,9 @@ def test_adjacency_follows_the_skeleton():
 
 
 def test_hands_and_head_get_the_papers_stronger_regularisation():
-    lab = np.array([parts.PART_INDEX[p] for p in ("head", "hand.R", "torso", "foot.L")])
-    assert parts.regularisation(lab).tolist() == [5.0, 3.0, 1.0, 1.0]
+    names = ("head", "hand.R", "torso", "upperleg.L", "foot.L")
+    lab = np.array([parts.PART_INDEX[p] for p in names])
+    assert parts.regularisation(lab).tolist() == [5.0, 3.0, 1.0, 1.0, 3.0]
 
 
 def test_face_parts_take_the_majority_corner():
