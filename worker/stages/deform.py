@@ -44,8 +44,8 @@ REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3, lambda_r=(10.0, 5.0))
 FRAME_LEVELS = [D.Level(0.04, 80.0, 5.0, 2, 12.0)]
 SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
 # mean |D| above which the fit is more likely misaligned than the person heavily clothed
-# (the synthetic test clothes: 4.9 mm mean; the real Pose2Sim capture after its 44 px body
-# fit: 36 mm)
+# (measured: the synthetic test clothes 4.9 mm; the real Pose2Sim capture, whose body fit
+# is off by 44 px in keypoints and 0.50 in mask IoU, 29 mm)
 WARN_OFFSET_MM = 25.0
 MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 
