@@ -1,7 +1,8 @@
 """The web app: three pages served by the API itself, talking only to the public /v1 API.
 
 ``/`` is the upload page, ``/jobs`` the job list and ``/jobs/{id}`` one job (its progress,
-and once done its avatar in a three.js viewer). The pages, styles and ES modules lie in
+and once done its avatar in a three.js viewer); ``/web/job-options.json`` is the options'
+JSON schema the upload form is built from. The pages, styles and ES modules lie in
 ``static/`` (served at ``/static/``); three.js, vendored from npm by ``tools/web/vendor.sh``,
 lies in ``vendor/`` (served at ``/static/vendor/``).
 """
@@ -13,6 +14,9 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
+
+from api_schemas.jobs import JOB_OPTIONS
+from worker.pipeline import AVAILABLE_KINDS
 
 HERE = Path(__file__).parent
 STATIC = HERE / "static"
@@ -31,10 +35,19 @@ def _page(name: str):
     return serve
 
 
+def job_options() -> dict:
+    """What the upload form is built from: the JSON schema of every kind's options
+    (api_schemas/jobs.py, so the form never drifts from the API) and the kinds this version
+    runs."""
+    return {"schema": JOB_OPTIONS.json_schema(), "available": sorted(AVAILABLE_KINDS)}
+
+
 def install(app: FastAPI) -> None:
     """Mount the pages and the static files on `app` (same origin as the API)."""
     for route, name in PAGES.items():
         app.add_api_route(route, _page(name), methods=["GET"], include_in_schema=False,
                           response_class=FileResponse)
+    app.add_api_route("/web/job-options.json", job_options, methods=["GET"],
+                      include_in_schema=False)
     app.mount("/static/vendor", StaticFiles(directory=VENDOR), name="vendor")
     app.mount("/static", StaticFiles(directory=STATIC), name="static")

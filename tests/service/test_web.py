@@ -20,9 +20,11 @@ import httpx
 import numpy as np
 import pytest
 
+from api_schemas.jobs import JOB_OPTIONS, JobKind
 from service.keys import hash_token
 from tests.servers import Api, wait_state
 from tests.service.test_jobs import QUICK, submit
+from worker.pipeline import AVAILABLE_KINDS
 
 pytestmark = pytest.mark.real
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -313,6 +315,22 @@ def test_bad_upload_shows_its_error(open_page, clips):
     pg.goto("/jobs/no-such-job")
     text = pg.wait_for_selector("#job-error:not([hidden])").inner_text()
     assert "no job no-such-job" in text and "not_found" in text and "null" not in text
+
+
+def test_upload_form_follows_the_api_schemas(open_page):
+    p = open_page()
+    pg = p.page
+    pg.goto("/")
+    pg.wait_for_selector("#opt-max_frames")
+    kinds = pg.eval_on_selector_all("#kind option", "os => os.map(o => [o.value, o.disabled])")
+    assert {k for k, _ in kinds} == set(JobKind)
+    assert {k for k, off in kinds if not off} == AVAILABLE_KINDS
+    assert pg.input_value("#kind") == "monocular"
+    for kind in sorted(AVAILABLE_KINDS):
+        pg.select_option("#kind", kind)
+        ids = pg.eval_on_selector_all("#options [id^=opt-]", "es => es.map(e => e.id.slice(4))")
+        model = JOB_OPTIONS.validate_python({"kind": kind})
+        assert ids == [f for f in type(model).model_fields if f not in ("kind", "until")], kind
 
 
 def test_upload_page_by_keyboard(open_page):

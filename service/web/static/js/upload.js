@@ -1,55 +1,46 @@
 // The upload page: files (drop zone or picker), the job kind and its few options (as in
 // api_schemas/jobs.py), the upload with progress, then on to the job's page.
 
-import { uploadJob } from "./api.js";
+import { getJson, uploadJob } from "./api.js";
 import { el, fmtBytes, setupHeader, showError } from "./ui.js";
 
-// kind -> what it takes and its options; names, defaults and limits as api_schemas/jobs.py
-const KINDS = {
-  monocular: {
-    label: "One video of one person",
-    help: "A self-rotation turn or a person moving, filmed from one camera.",
-    options: [
-      { name: "max_frames", label: "Frames sampled from the video", type: "int", value: 120, min: 4, max: 1000 },
-      { name: "texture_size", label: "Texture size (px)", type: "select", value: 1024, choices: [512, 1024, 2048] },
-      { name: "consensus_shape", label: "Grow the clothed shape", type: "bool", value: true },
-      { name: "frame_refinement", label: "Refine each frame's surface", type: "bool", value: true },
-      { name: "focal_length_px", label: "Focal length in pixels (if known)", type: "float", value: null, min: 0 },
-    ],
-  },
-  multiview: {
-    label: "Calibrated views",
-    help: "Synchronized videos from several calibrated cameras, plus the calibration file.",
-    options: [
-      { name: "max_frames", label: "Frames per view", type: "int", value: 30, min: 1, max: 1000 },
-      { name: "calibration", label: "Calibration file name", type: "text", value: "" },
-    ],
-  },
-  parts: {
-    label: "Body, head and hands",
-    help: "A body video plus close-ups of the head and hands, fused into one avatar.",
-    options: [
-      { name: "body", label: "Body video file name", type: "text", value: "" },
-      { name: "head", label: "Head video file name", type: "text", value: "" },
-      { name: "hands", label: "Hand video file names (comma separated)", type: "list", value: "" },
-    ],
-  },
-  multi_person: {
-    label: "Several people in one video",
-    help: "One video with several people; each gets an avatar.",
-    options: [
-      { name: "max_people", label: "Most people", type: "int", value: 4, min: 1, max: 16 },
-      { name: "max_frames", label: "Frames sampled", type: "int", value: 120, min: 4, max: 1000 },
-    ],
-  },
-  image: {
-    label: "One photo",
-    help: "A single photo of a person.",
-    options: [
-      { name: "resolution", label: "Surface grid", type: "select", value: 256, choices: [128, 256, 512] },
-    ],
-  },
-};
+// Options the form leaves out: the kind is the select above, "until" is for programs.
+const SKIP = new Set(["kind", "until"]);
+let KINDS = {}; // kind -> {help, fields: [{name, label, type, value, min, max, choices}]}
+
+/** One schema property (pydantic's JSON schema) as a form field, or null to leave out. */
+function fieldOf(name, prop) {
+  const alt = prop.anyOf ? prop.anyOf.find((a) => a.type !== "null") : null;
+  const p = alt ? { ...alt, ...prop } : prop;
+  const label = (prop.description || prop.title || name).replace(/\.$/, "");
+  const base = { name, label, value: prop.default ?? null };
+  if (p.enum) return { ...base, type: "select", choices: p.enum };
+  if (p.type === "boolean") return { ...base, type: "bool" };
+  if (p.type === "integer" || p.type === "number") {
+    return { ...base, type: p.type === "integer" ? "int" : "float",
+             min: p.minimum ?? p.exclusiveMinimum, max: p.maximum ?? p.exclusiveMaximum };
+  }
+  if (p.type === "array") return { ...base, type: "list", value: (prop.default || []).join(", ") };
+  if (p.type === "string") return { ...base, type: "text", value: prop.default || "" };
+  return null;
+}
+
+/** The kinds and their fields from /web/job-options.json (api_schemas/jobs.py). */
+async function loadKinds() {
+  const { schema, available } = await getJson("/web/job-options.json");
+  const out = {};
+  for (const [kind, ref] of Object.entries(schema.discriminator.mapping)) {
+    const model = schema.$defs[ref.split("/").pop()];
+    out[kind] = {
+      help: model.description || "",
+      available: available.includes(kind),
+      fields: Object.entries(model.properties)
+        .filter(([name]) => !SKIP.has(name))
+        .map(([name, prop]) => fieldOf(name, prop)).filter(Boolean),
+    };
+  }
+  return out;
+}
 
 const form = document.getElementById("upload-form");
 const input = document.getElementById("files");
@@ -71,7 +62,7 @@ function setFiles(newFiles) {
   zone.classList.toggle("has-files", files.length > 0);
 }
 
-function optionField(kind, o) {
+function optionField(o) {
   const id = `opt-${o.name}`;
   let control;
   if (o.type === "bool") {
@@ -97,18 +88,17 @@ function optionField(kind, o) {
 function showKind() {
   const kind = KINDS[kindSelect.value];
   document.getElementById("kind-help").textContent = kind.help;
-  optionsBox.replaceChildren(el("legend", {}, "Options"),
-                             ...kind.options.map((o) => optionField(kindSelect.value, o)));
+  optionsBox.replaceChildren(el("legend", {}, "Options"), ...kind.fields.map(optionField));
 }
 
 /** The options JSON from the form; empty optional fields are left out. */
 function readOptions() {
   const kind = kindSelect.value;
   const out = { kind };
-  for (const o of KINDS[kind].options) {
+  for (const o of KINDS[kind].fields) {
     const node = document.getElementById(`opt-${o.name}`);
     if (o.type === "bool") out[o.name] = node.checked;
-    else if (o.type === "select") out[o.name] = Number(node.value);
+    else if (o.type === "select") out[o.name] = o.choices[node.selectedIndex];
     else if (node.value.trim() === "") continue;
     else if (o.type === "int" || o.type === "float") out[o.name] = Number(node.value);
     else if (o.type === "list") out[o.name] = node.value.split(",").map((s) => s.trim()).filter(Boolean);
@@ -147,10 +137,19 @@ async function onSubmit(e) {
 }
 
 setupHeader("upload");
-kindSelect.replaceChildren(...Object.entries(KINDS).map(
-  ([value, k]) => el("option", { value }, `${k.label} (${value})`)));
+try {
+  KINDS = await loadKinds();
+} catch (err) {
+  showError(errorBox, err);
+  submit.disabled = true;
+}
+kindSelect.replaceChildren(...Object.entries(KINDS).map(([value, k]) => el("option", {
+  value, disabled: !k.available,
+}, value.replaceAll("_", " ") + (k.available ? "" : " (not available in this version)"))));
+const usable = Object.keys(KINDS).filter((k) => KINDS[k].available);
+kindSelect.value = usable.includes("monocular") ? "monocular" : usable[0] || "";
 kindSelect.addEventListener("change", showKind);
-showKind();
+if (kindSelect.value) showKind();
 input.addEventListener("change", () => setFiles(input.files));
 for (const ev of ["dragenter", "dragover"]) {
   zone.addEventListener(ev, (e) => { e.preventDefault(); zone.classList.add("dragging"); });
