@@ -23,12 +23,13 @@ Energy, all residuals in metres (pixel residuals times depth / focal length):
 - rigidity (Sumner's E_rot): columns of A_j orthonormal, weighted with the smoothness;
 - sliding (ours, `tangent_rows`): node translations along the surface, weight lambda_t. The
   paper has no such term; without it silhouettes leave sliding free and whole regions
-  drift along themselves (measured on the synthetic test body: vertex error against the true
-  clothed surface 10.2 mm mean / 108 mm max without, 3.6 / 34 mm with lambda_t = 1000,
-  point-to-surface 2.81 -> 2.05 mm, held-out IoU 0.945 -> 0.967).
+  drift along themselves (measured on the synthetic test body, 80 -> 40 mm levels: vertex
+  error against the true clothed surface 10.2 mm mean / 108 mm max without, 3.6 / 34 mm
+  with lambda_t = 1000, point-to-surface 2.81 -> 2.05 mm, held-out IoU 0.945 -> 0.967).
 Coarse to fine: spacing 80 -> 40 -> 20 mm, lambda_m 20 -> 80, lambda_r 10 -> 0.8 (geometric in
-between), each level a few Gauss-Newton steps with an explicit sparse Jacobian and a damped
-normal-equation solve (correspondences re-found every step).
+between; `worker.stages.deform` ends lambda_r at 5, measured better), each level a few
+Gauss-Newton steps with an explicit sparse Jacobian and a damped normal-equation solve
+(correspondences re-found every step).
 """
 
 from __future__ import annotations
