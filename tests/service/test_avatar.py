@@ -16,11 +16,11 @@ from worker.export import validate
 
 pytestmark = pytest.mark.real
 
-# Floors measured on this machine kind (issue notes): held-out IoU 0.888-0.893 on the
-# self-rotation clip with the default options, 0.816 on the walk (40 frames sampled, 20 of
+# Floors measured on this machine kind (issue notes): held-out IoU 0.90 on the
+# self-rotation clip with the default options, 0.856 on the walk (40 frames sampled, 20 of
 # them the walker, in profile); the walk shows one side only, so less texture is seen.
-FLOORS = {"real": {"iou_held_out": 0.85, "texels_seen": 0.5},
-          "walk": {"iou_held_out": 0.75, "texels_seen": 0.2}}
+FLOORS = {"real": {"iou_held_out": 0.87, "texels_seen": 0.5},
+          "walk": {"iou_held_out": 0.80, "texels_seen": 0.2}}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}
 

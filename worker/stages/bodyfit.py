@@ -8,7 +8,8 @@ Energy (seed 000 Sec. 3.2, with what we have instead of OpenPose/DensePose/POF):
 - a silhouette term: every vertex projects inside the person mask (the distance transform
   of the mask's outside, sampled at the projected vertices);
 - the pose prior of `worker.prior` and temporal smoothness of the 3D joints.
-Frames are batched; the fit runs in stages: root and translation first, then everything.
+Frames are batched; the fit runs in stages: root and translation first, then everything,
+then everything again with more weight on the silhouette and a smaller step.
 The camera sits at the origin looking along anny's +Y; its focal length comes from the
 options when given, else a 50-degree field of view is assumed (reported in metrics).
 """
@@ -35,6 +36,13 @@ SIL_SIDE = 256  # silhouette maps are computed at most this large
 ACCEL_WEIGHT = 1.6e-4
 # Weights of the other energy terms (see `fit`); the stage-0 fit uses kp2d and dir3d only.
 WEIGHTS = {"kp2d": 1.0, "dir3d": 0.5, "sil": 0.3, "cover": 0.1, "prior": 0.01, "pheno": 0.05}
+# The last stage, from a pose the keypoints settled, leans on the silhouette with a smaller
+# step (held-out IoU of the consensus shape on the real GIF 0.888 -> 0.902, on the walk
+# 0.816 -> 0.856): given that weight from the start, a walker seen from the side gets
+# his legs swapped.
+POLISH_WEIGHTS = WEIGHTS | {"sil": 1.0, "cover": 0.6}
+ITERS = (60, 100, 60)  # Adam steps of the three stages
+POLISH_LR = 0.01  # the last stage's step (radians, metres); 0.03 and 0.02 before it
 
 
 def acceleration(joints, times_s):
@@ -136,9 +144,10 @@ class BodyModel(torch.nn.Module):
 
 
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
-        iters: tuple[int, int] = (60, 140), progress=None) -> tuple[BodyModel, dict]:
+        iters: tuple[int, int, int] | None = None, progress=None) -> tuple[BodyModel, dict]:
     """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
     torch.manual_seed(0)
+    iters = iters or ITERS
     times = torch.tensor(frames.times_s[used], dtype=torch.float32)
     lm, wl = oriented_landmarks(per, used)
     xy_np, conf_np = keypoints.targets(lm)
@@ -185,7 +194,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
         e3d = (cseg * (1 - cs)).sum() / (cseg.sum() + 1e-6)
         terms = {"kp2d": e2d, "dir3d": e3d}
-        W = WEIGHTS
+        W = POLISH_WEIGHTS if stage == 2 else WEIGHTS
         total = W["kp2d"] * e2d + W["dir3d"] * e3d
         if stage:
             v = out["vertices"][:, subset.surface]
@@ -210,7 +219,8 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         return total, terms
 
     plan = [(0, iters[0], [model.root, model.transl], 0.03),
-            (1, iters[1], list(model.parameters()), 0.02)]
+            (1, iters[1], list(model.parameters()), 0.02),
+            (2, iters[2], list(model.parameters()), POLISH_LR)]
     done, n_total = 0, sum(p[1] for p in plan)
     for stage, n, params, lr in plan:
         opt = torch.optim.Adam(params, lr=lr)

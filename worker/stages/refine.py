@@ -42,7 +42,9 @@ def run(ctx: JobContext) -> None:
     av: Avatar = ctx.data["avatar"]
     masks = ctx.data["perception"].masks
     frames = np.arange(av.num_frames)
-    before = ious(av, masks, frames, refined=False)
+    before = ctx.data.get("iou_unrefined")  # the consensus shape's own, when it ran
+    if before is None or len(before) != av.num_frames:
+        before = ious(av, masks, frames, refined=False)
     av.frame_offsets = refine(av, masks, progress=lambda f: ctx.progress(0.95 * f))
     after = ious(av, masks, frames, refined=True)
     mag = np.linalg.norm(av.frame_offsets, axis=2)

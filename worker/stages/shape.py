@@ -15,7 +15,7 @@ from worker.render.raster import vertex_normals
 MAX_KEY_FRAMES = 16
 ROUNDS = 6
 POLISH_AFTER = (1, 3)  # rounds after which every frame's translation is refit
-WEIGHTS = {"data": 1e4, "laplacian": 10.0, "symmetry": 0.5, "step": 0.02, "l2": 0.002}
+WEIGHTS = {"data": 1e4, "laplacian": 5.0, "symmetry": 0.5, "step": 0.02, "l2": 0.002}
 
 
 def split_frames(n: int, k: int = MAX_KEY_FRAMES) -> tuple[np.ndarray, np.ndarray]:
@@ -105,6 +105,9 @@ def run(ctx: JobContext) -> None:
     ctx.progress(1.0)
     mag = np.linalg.norm(av.offsets, axis=1)
     ctx.data["shape_frames"] = (keys, held)
+    per_frame = np.zeros(av.num_frames)
+    per_frame[keys], per_frame[held] = used_iou, held_iou
+    ctx.data["iou_unrefined"] = per_frame  # (T,) the clothed, unrefined mesh per frame
     ctx.metrics["consensus_shape"] = {
         "key_frames": keys.tolist(),
         "held_out_frames": held.tolist(),
