@@ -31,6 +31,7 @@ import torch
 from worker import body, keypoints, prior, silhouette
 from worker.context import JobContext
 from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, to_avatar
+from worker.stages.triangulate import reprojection_px
 
 SIL_SIDE = 256  # silhouette distance maps are computed at most this large
 TORSO_RADIUS_M = 0.12  # the torso capsule the hands and feet keep out of
@@ -217,12 +218,7 @@ def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarra
     iou = np.array([[silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cams[c]),
                                     masks[c, t]) if masks[c, t].any() else np.nan
                      for t in range(T)] for c in range(C)])
-    err = np.full(C, np.nan)
-    for c in range(C):
-        r = np.linalg.norm(cams[c].project(kp)[0] - xy[c], axis=-1)
-        ok = conf[c] > 0.5 * keypoints.WEIGHTS
-        if ok.any():
-            err[c] = float(r[ok].mean())
+    err, _ = reprojection_px(cams, kp, xy, conf)
     return iou, err
 
 
