@@ -277,9 +277,10 @@ def score_run(ctx: JobContext, truth: GroundTruth, surface_frames: int = SURFACE
 def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, name: str,
                   max_frames: int = 30) -> dict[str, Any]:
     """The multiview case through the real pipeline (videos + calibration; the last view
-    held out), scored: MPJPE (mm, world, absolute) of the triangulated 23 keypoints against
-    the true ones, the fitted body's bone MPJPE / PA-MPJPE and surface errors, the
-    held-out view's silhouette IoU against MediaPipe's mask, stage times."""
+    held out), scored: MPJPE (mm, absolute and relative to the hips' midpoint) of the
+    triangulated 23 keypoints against the true ones, the fitted body's bone MPJPE /
+    PA-MPJPE and surface errors, the held-out view's silhouette IoU against MediaPipe's
+    mask, stage times."""
     from api_schemas.jobs import MultiviewOptions
 
     inputs = [case_dir / i for i in clip["inputs"] if not i.startswith("input/moment/")]
@@ -302,6 +303,11 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     kp_true = np.load(gt / "keypoints3d.npy")[av.frame_indices]
     err = np.linalg.norm(ctx.data["skeleton"] - kp_true, axis=-1)
     row["mpjpe_triangulated_mm"] = float(np.nanmean(err) * 1000)
+    # seed 002 Table 1 measures relative to the pelvis: the hips' midpoint here
+    sk = ctx.data["skeleton"]
+    rel = np.linalg.norm((sk - sk[:, [11, 12]].mean(1, keepdims=True))
+                         - (kp_true - kp_true[:, [11, 12]].mean(1, keepdims=True)), axis=-1)
+    row["mpjpe_triangulated_pelvis_mm"] = float(np.nanmean(rel) * 1000)
     row["triangulated_share"] = float(np.isfinite(err).mean())
     row |= joint_scores(av, truth)
     row |= surface_scores(av, truth, spread(av.num_frames, SURFACE_FRAMES))
@@ -427,8 +433,8 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             failures += s["method"].endswith("failed")
             scores.append(s)
             if "mpjpe_triangulated_mm" in s:  # seed 002 Table 1 compares the skeleton
-                scores.append({"case": name, "method": "triangulated keypoints (absolute)",
-                               "kind": kind, "mpjpe_mm": s["mpjpe_triangulated_mm"]})
+                scores.append({"case": name, "method": "triangulated keypoints",
+                               "kind": kind, "mpjpe_mm": s["mpjpe_triangulated_pelvis_mm"]})
             if "stages_s" in s:
                 timings.append((f"{name}/full", s))
             continue
