@@ -221,7 +221,19 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     plan = [(0, iters[0], [model.root, model.transl], 0.03),
             (1, iters[1], list(model.parameters()), 0.02),
             (2, iters[2], list(model.parameters()), POLISH_LR)]
-    done, n_total = 0, sum(p[1] for p in plan)
+    history += run_adam(plan, energy, progress)
+    return model, {"energy": history, "torso_m": torso_m}
+
+
+def run_adam(plan, energy, progress=None, total_steps: int | None = None,
+             ) -> list[dict[str, float]]:
+    """Minimise `energy(stage) -> (loss, terms)` with Adam, stage by stage.
+
+    plan: (stage, steps, parameters, learning rate) per stage, in order; progress(f) gets
+    the share of `total_steps` done (default: the plan's steps). Returns each stage's last
+    energy terms."""
+    history = []
+    done, n_total = 0, total_steps or sum(p[1] for p in plan)
     for stage, n, params, lr in plan:
         opt = torch.optim.Adam(params, lr=lr)
         for _ in range(n):
@@ -233,7 +245,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             if progress:
                 progress(done / n_total)
         history.append({k: float(v.detach()) for k, v in terms.items()})
-    return model, {"energy": history, "torso_m": torso_m}
+    return history
 
 
 def boundary_samples(masks: np.ndarray, used: np.ndarray, s: float, n: int = 160

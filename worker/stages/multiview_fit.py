@@ -30,7 +30,7 @@ import torch
 
 from worker import body, keypoints, prior, silhouette
 from worker.context import JobContext
-from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, to_avatar
+from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, run_adam, to_avatar
 from worker.stages.triangulate import reprojection_px
 
 SIL_SIDE = 256  # silhouette distance maps are computed at most this large
@@ -166,21 +166,13 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
         return total, terms
 
     n_total = iters[0] + iters[1] + LBFGS_ITERS
-    done = 0
-    for stage, params in ((0, [model.root, model.transl]), (1, list(model.parameters()))):
-        opt = torch.optim.Adam(params, lr=0.02)
-        for _ in range(iters[stage]):
-            opt.zero_grad()
-            loss, terms = energy(stage)
-            loss.backward()
-            opt.step()
-            done += 1
-            if progress:
-                progress(done / n_total)
-        history.append({k: float(v.detach()) for k, v in terms.items()})
+    history += run_adam([(0, iters[0], [model.root, model.transl], 0.02),
+                         (1, iters[1], list(model.parameters()), 0.02)],
+                        energy, progress, n_total)
     # polish with L-BFGS (strong Wolfe); kept only when it lowers the energy and stays finite
     before = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    e_before = float(loss.detach())
+    with torch.no_grad():
+        e_before = float(energy(1)[0])
     lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=LBFGS_ITERS,
                               line_search_fn="strong_wolfe")
     state: dict = {}
