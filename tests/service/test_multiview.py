@@ -68,6 +68,31 @@ def test_real_capture_through_the_service(client, tmp_path):
     assert m["texture"]["texels_seen_share"] > 0.5
 
 
+def test_synthetic_case_through_the_service(client, tmp_path):
+    """The benchmark generator's multi-view case (4 calibrated views of a clothed subject,
+    our calibration JSON), deformation on: a valid avatar, and the deformed surface fits
+    the held-out view's silhouette better than the fitted body."""
+    from worker.bench import generate as G
+    from worker.bench import subjects as S
+
+    case = tmp_path / "multiview"
+    info = G.case_multiview(case, G.PRESETS["small"], 0, S.default_subjects(0),
+                            np.random.default_rng([0, 2]))
+    inputs = [case / i for i in info["clips"][0]["inputs"] if not i.startswith("input/moment/")]
+    r = post(client, inputs, {"max_frames": 4, "texture_size": 256, "held_out_view": 3})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"succeeded"}, 600)
+    arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+    glb = tmp_path / "avatar.glb"
+    glb.write_bytes(client.get(arts["avatar.glb"]["url"]).content)
+    assert validate.summary(validate.validate(glb))["errors"] == 0
+    m = client.get(arts["metrics.json"]["url"]).json()
+    held = m["deformation"]["held_out_views"]
+    assert held["views"] == [3]
+    assert held["iou_deformed"] > held["iou_fitted"], held
+    assert held["boundary_px_deformed"] < held["boundary_px_fitted"], held
+
+
 def _videos(tmp_path, names, lengths, size=(96, 128)):
     rng = np.random.default_rng(0)
     out = []
