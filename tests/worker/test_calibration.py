@@ -73,6 +73,7 @@ def test_toml_and_opencv_yaml_give_the_same_cameras(tmp_path):
             assert v.dist[0] == pytest.approx(0.01)
 
 
+@pytest.mark.real
 def test_real_qualisys_file():
     views = C.load(QCA)
     assert [v.name for v in views] == ["cam01", "cam02", "cam03", "cam04"]
