@@ -246,11 +246,15 @@ def fully_in_view(landmarks: np.ndarray, size: tuple[int, int], margin: float = 
     return np.all(inside, axis=1) & seen
 
 
+GHOST_SHARE = 0.5  # share of a second pose's landmarks on the painted-out first person
+
+
 def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
     """How many of `probes` frames show a second person: the tracked person is painted
     grey (dilated mask) and a fresh single-image Pose looks again; a second detection
-    counts when most of its landmarks are visible and it is at least a third the size of
-    the first."""
+    counts when most of its landmarks are visible, most of them lie off the painted region
+    (MediaPipe finds a "person" in the grey silhouette itself) and it is at least a third
+    the size of the first."""
     import mediapipe as mp
 
     idx = np.flatnonzero(per.found)
@@ -273,6 +277,11 @@ def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
                 continue
             first = per.landmarks[i][per.landmarks[i][:, 3] > VISIBLE, :2]
             second = pts[pts[:, 2] > VISIBLE, :2]
+            # a pose found on the painted-out silhouette itself is its ghost, not a person
+            xs = np.clip(second[:, 0].astype(int), 0, w - 1)
+            ys = np.clip(second[:, 1].astype(int), 0, h - 1)
+            if m[ys, xs].mean() > GHOST_SHARE:
+                continue
             if _bbox_area(second) >= _bbox_area(first) / 3:
                 hits += 1
     return hits
