@@ -342,6 +342,33 @@ def real_scores(ctx: JobContext) -> dict[str, Any]:
     }
 
 
+def run_real_clips(clips: dict[str, Path | None], out: Path, settings: Settings,
+                   options: dict[str, Any] | None = None,
+                   ) -> tuple[list[tuple[str, dict[str, Any] | str]],
+                              list[tuple[str, dict[str, Any]]], int]:
+    """The full monocular pipeline on each clip (name -> path, None: not found), artifacts
+    into out/<name>/full. Returns (rows for `real_table`: scores or why there are none,
+    rows for `timing_table`, how many runs failed)."""
+    rows: list[tuple[str, dict[str, Any] | str]] = []
+    timings: list[tuple[str, dict[str, Any]]] = []
+    failures = 0
+    for name, path in clips.items():
+        if path is None:
+            rows.append((name, "not found"))
+            continue
+        (run,) = run_variants(Path(path), out / name, settings, ["full"], name,
+                              shared_prefix=False, base=options)
+        if run.ctx is None:
+            failures += 1
+            rows.append((name, f"failed: {run.error}"))
+            continue
+        r = real_scores(run.ctx) | {"clip": name, "path": str(path)}
+        rows.append((name, r))
+        timings.append((name, r))
+        run.ctx = None  # free the frames and fits before the next clip
+    return rows, timings, failures
+
+
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]], decimals: int = 2) -> str:
     """A Markdown table; floats printed with `decimals`, None / NaN as "-"."""
     def cell(x: Any) -> str:
@@ -456,20 +483,10 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             scores.append(s)
             timings.append((f"{name}/{variant}", s))
             run.ctx = None  # free the frames and fits before the next run
-    real_rows: list[tuple[str, dict[str, Any] | str]] = []
-    for clip_name, path in (find_real_clips() if real is None else real).items():
-        if path is None:
-            real_rows.append((clip_name, "not found"))
-            continue
-        (run,) = run_variants(Path(path), out / clip_name, settings, ["full"], clip_name,
-                              shared_prefix=False)
-        if run.ctx is None:
-            failures += 1
-            real_rows.append((clip_name, f"failed: {run.error}"))
-            continue
-        r = real_scores(run.ctx) | {"clip": clip_name, "path": str(path)}
-        real_rows.append((clip_name, r))
-        timings.append((f"{clip_name} (real)", r))
+    real_rows, real_times, real_failures = run_real_clips(
+        find_real_clips() if real is None else real, out, settings)
+    failures += real_failures
+    timings += [(f"{name} (real)", r) for name, r in real_times]
     print("\n## Synthetic cases (vs ground truth)\n")
     main = report.write_report(scores, out / "scores.json", out / "scores.md")
     real_md = real_table(real_rows) if real_rows else ""

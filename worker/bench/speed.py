@@ -13,22 +13,17 @@ peak memory; a second prints what the run measured without ground truth.
 
 from __future__ import annotations
 
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from api_schemas.jobs import MonocularOptions
 from doppel import media
-from doppel.footage import SELF_ROTATION, WALK, find_real
+from doppel.footage import SELF_ROTATION, find_real
 from doppel.settings import Settings
-from worker.bench.runner import BenchReporter, real_scores, real_table, timing_table
-from worker.context import JobContext
-from worker.pipeline import run_pipeline
+from worker.bench.runner import find_real_clips, real_table, run_real_clips, timing_table
 
 LOOPED_SIZE = (1280, 720)  # width, height in pixels
 LOOPED_SECONDS = 10.0
@@ -58,15 +53,12 @@ def looped_clip(src: Path, out: Path, size: tuple[int, int] = LOOPED_SIZE,
     return out
 
 
-def default_clips(out: Path) -> dict[str, Path]:
-    """The real clips found beside the checkout, and the looped 10 s 720p clip made from
-    the self-rotation one (written under `out`)."""
-    clips: dict[str, Path] = {}
-    rot, walk = find_real(SELF_ROTATION), find_real(WALK)
-    if rot is not None:
-        clips["self_rotation_iper"] = rot
-    if walk is not None:
-        clips["walk_sports2d"] = walk
+def default_clips(out: Path) -> dict[str, Path | None]:
+    """The benchmark's real clips (`runner.REAL_CLIPS`; None where not found beside the
+    checkout) and the looped 10 s 720p clip made from the self-rotation one (written
+    under `out`)."""
+    clips = find_real_clips()
+    rot = find_real(SELF_ROTATION)
     if rot is not None:
         out.mkdir(parents=True, exist_ok=True)
         looped = out / "self_rotation_looped_720p_10s.mp4"
@@ -76,37 +68,19 @@ def default_clips(out: Path) -> dict[str, Path]:
     return clips
 
 
-def run_speed(clips: dict[str, Path], out: Path, settings: Settings,
+def run_speed(clips: dict[str, Path | None], out: Path, settings: Settings,
               options: dict[str, Any] | None = None) -> int:
     """Run each clip through the monocular pipeline; print the timing and real tables and
     write them to `out`/speed.md. Returns 0, 1 if a run failed, 2 if there is no clip."""
-    if not clips:
+    if not any(clips.values()):
         print("doppel: no clip to time (no footage found; give files)", file=sys.stderr)
         return 2
     from worker.runner import set_torch_threads
 
     set_torch_threads(settings)
     out.mkdir(parents=True, exist_ok=True)
-    timings: list[tuple[str, dict[str, Any]]] = []
-    real: list[tuple[str, dict[str, Any] | str]] = []
-    failed = 0
-    for name, path in clips.items():
-        workdir = Path(tempfile.mkdtemp(prefix="doppel-speed-"))
-        ctx = JobContext(job_id=name, options=MonocularOptions(**(options or {})),
-                         inputs=[Path(path)], workdir=workdir, settings=settings,
-                         reporter=BenchReporter(out / name, name))
-        try:
-            run_pipeline(ctx, "monocular")
-        except Exception as exc:  # noqa: BLE001 - a failed run is a row of the table
-            failed += 1
-            real.append((name, f"failed: {exc}"))
-            continue
-        finally:
-            shutil.rmtree(workdir, ignore_errors=True)
-        s = real_scores(ctx)
-        timings.append((name, s))
-        real.append((name, s))
-    text = f"{timing_table(timings)}\n\n{real_table(real)}\n"
+    rows, timings, failed = run_real_clips(clips, out, settings, options)
+    text = f"{timing_table(timings)}\n\n{real_table(rows)}\n"
     (out / "speed.md").write_text(text)
     print(text)
     return 1 if failed else 0
