@@ -56,6 +56,13 @@ def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.n
     return rasterize(vertices, faces, camera).mask
 
 
+def mesh_iou(vertices: np.ndarray, faces: np.ndarray, camera: Camera, mask: np.ndarray
+             ) -> float:
+    """IoU of the mesh's silhouette seen by `camera` with the (H, W) person mask.
+    vertices: (V, 3) metres, world."""
+    return iou(render_mask(vertices, faces, camera), mask)
+
+
 def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
                       frags: Fragments | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Vertices on the rendered silhouette's boundary.

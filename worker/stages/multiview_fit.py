@@ -207,9 +207,8 @@ def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarra
         kp = body.keypoint_regressor()(model()).double().numpy()
     verts = avatar.posed(with_offsets=False)
     C, T = masks.shape[:2]
-    iou = np.array([[silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cams[c]),
-                                    masks[c, t]) if masks[c, t].any() else np.nan
-                     for t in range(T)] for c in range(C)])
+    iou = np.array([[silhouette.mesh_iou(verts[t], avatar.faces, cams[c], masks[c, t])
+                     if masks[c, t].any() else np.nan for t in range(T)] for c in range(C)])
     err, _ = reprojection_px(cams, kp, xy, conf)
     return iou, err
 

@@ -33,8 +33,7 @@ def ious(av: Avatar, masks: np.ndarray, frames: np.ndarray, refined: bool) -> li
     out = []
     for t in frames:
         v = av.posed(int(t), refined=refined)
-        out.append(silhouette.iou(silhouette.render_mask(v, av.faces, av.camera),
-                                  masks[av.sample_indices[t]]))
+        out.append(silhouette.mesh_iou(v, av.faces, av.camera, masks[av.sample_indices[t]]))
     return out
 
 
