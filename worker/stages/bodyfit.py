@@ -145,11 +145,15 @@ class BodyModel(torch.nn.Module):
 
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         iters: tuple[int, int, int] | None = None, progress=None) -> tuple[BodyModel, dict]:
-    """Fit the body to the used frames. Returns the fitted model and per-frame numbers."""
+    """Fit the body to the used frames (left and right swapped where MediaPipe took the
+    back for the front, `keypoints.facing_flips`). Returns the fitted model and a dict:
+    energy terms per stage, torso_m, flips (T,) bool, targets (keypoints (T, 23, 2) px,
+    confidences (T, 23))."""
     torch.manual_seed(0)
     iters = iters or ITERS
     times = torch.tensor(frames.times_s[used], dtype=torch.float32)
-    lm, wl = oriented_landmarks(per, used)
+    flips = keypoints.facing_flips(per.world[used])
+    lm, wl = keypoints.unflip(per.landmarks[used], per.world[used], flips)
     xy_np, conf_np = keypoints.targets(lm)
     world_np = keypoints.world_targets(wl)
     T = len(used)
@@ -222,7 +226,8 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             (1, iters[1], list(model.parameters()), 0.02),
             (2, iters[2], list(model.parameters()), POLISH_LR)]
     history += run_adam(plan, energy, progress)
-    return model, {"energy": history, "torso_m": torso_m}
+    return model, {"energy": history, "torso_m": torso_m, "flips": flips,
+                   "targets": (xy_np, conf_np)}
 
 
 def run_adam(plan, energy, progress=None, total_steps: int | None = None,
@@ -263,13 +268,6 @@ def boundary_samples(masks: np.ndarray, used: np.ndarray, s: float, n: int = 160
     return torch.tensor(pts), torch.tensor(ok)
 
 
-def oriented_landmarks(per: Perception, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The used frames' landmarks (T, 33, 4) and world landmarks (T, 33, 3) with left and
-    right swapped where MediaPipe took the back for the front (`keypoints.facing_flips`)."""
-    flips = keypoints.facing_flips(per.world[used])
-    return keypoints.unflip(per.landmarks[used], per.world[used], flips)
-
-
 def cv2_resize(mask: np.ndarray, s: float) -> np.ndarray:
     import cv2
 
@@ -304,9 +302,10 @@ def to_avatar(model: BodyModel, frames: Frames, used: np.ndarray, cam: Camera) -
     )
 
 
-def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera) -> dict:
-    """Per-frame keypoint error (px, visible points) and naked-body mask IoU."""
-    xy, conf = keypoints.targets(oriented_landmarks(per, avatar.sample_indices)[0])
+def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
+                  xy: np.ndarray, conf: np.ndarray) -> dict:
+    """Per-frame keypoint error (px, visible points) and naked-body mask IoU.
+    xy, conf: (T, 23, 2) px and (T, 23) keypoint targets of the used frames (`fit`'s)."""
     with torch.no_grad():
         kp = body.keypoint_regressor()(model())
         uv, _ = cam.project_torch(kp)
@@ -315,8 +314,8 @@ def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera
     per_frame = [float(err[t][vis[t]].mean()) if vis[t].any() else float("nan")
                  for t in range(len(err))]
     verts = avatar.posed(with_offsets=False)
-    ious = [silhouette.iou(silhouette.render_mask(verts[t], avatar.faces, cam),
-                           per.masks[avatar.sample_indices[t]]) for t in range(len(verts))]
+    ious = [silhouette.mesh_iou(verts[t], avatar.faces, cam, per.masks[avatar.sample_indices[t]])
+            for t in range(len(verts))]
     return {"keypoint_error_px": per_frame, "mask_iou": ious}
 
 
@@ -338,14 +337,14 @@ def run(ctx: JobContext) -> None:
     cam = camera_for(frames, getattr(ctx.options, "focal_length_px", None))
     model, info = fit(frames, per, used, cam, progress=lambda f: ctx.progress(0.95 * f))
     avatar = to_avatar(model, frames, used, cam)
-    fm = frame_metrics(avatar, per, model, cam)
+    fm = frame_metrics(avatar, per, model, cam, *info["targets"])
     ctx.progress(1.0)
     ctx.data["avatar"] = avatar
     ctx.data["fit_model"] = model
     err = np.array(fm["keypoint_error_px"])
     ctx.metrics["body_fit"] = {
         "frames_used": int(len(used)),
-        "frames_turned_back": int(keypoints.facing_flips(per.world[used]).sum()),
+        "frames_turned_back": int(info["flips"].sum()),
         "frames_dropped": int(len(per.found) - len(used)),
         "focal_px": float(cam.K[0, 0]),
         "focal_source": "options" if getattr(ctx.options, "focal_length_px", None)
