@@ -410,12 +410,19 @@ def test_api_key_field(open_page, keyed_api, clips):
     pg.reload()
     item = pg.wait_for_selector(f'li.job-item[data-job-id="{job["id"]}"]')
     assert item.get_attribute("data-state") == "succeeded"
-    pg.goto(f"/jobs/{job['id']}")
-    pg.wait_for_selector('button[data-artifact="keypoints.json"]')
+    download_matches(pg, job["id"], arts["keypoints.json"])
+
+
+def download_matches(pg, job_id: str, artifact: dict) -> None:
+    """On the job's page, the artifact's download button delivers the bytes the API lists
+    (sha256)."""
+    pg.goto(f"/jobs/{job_id}")
+    button = f'button[data-artifact="{artifact["name"]}"]'
+    pg.wait_for_selector(button)
     with pg.expect_download() as dl:
-        pg.click('button[data-artifact="keypoints.json"]')
+        pg.click(button)
     data = Path(dl.value.path()).read_bytes()
-    assert hashlib.sha256(data).hexdigest() == arts["keypoints.json"]["sha256"]
+    assert hashlib.sha256(data).hexdigest() == artifact["sha256"]
 
 
 def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
@@ -438,12 +445,7 @@ def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
         pg.add_init_script(f"localStorage.setItem('doppel.apiKey', {json.dumps(token)})")
         answers: list[tuple[int, str]] = []
         pg.on("response", lambda r: answers.append((r.status, r.url)))
-        pg.goto(f"/jobs/{job['id']}")
-        pg.wait_for_selector('button[data-artifact="keypoints.json"]')
-        with pg.expect_download() as dl:
-            pg.click('button[data-artifact="keypoints.json"]')
-        data = Path(dl.value.path()).read_bytes()
-        assert hashlib.sha256(data).hexdigest() == arts["keypoints.json"]["sha256"]
+        download_matches(pg, job["id"], arts["keypoints.json"])
         store = s3_env["DOPPEL_S3_ENDPOINT_URL"]
         assert (307, f"{a.url}/v1/jobs/{job['id']}/artifacts/keypoints.json") in answers
         assert any(st == 200 and u.startswith(store) and "keypoints.json" in u
