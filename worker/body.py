@@ -46,6 +46,15 @@ def keypoint_regressor():
     return anny.KeypointsRegressor.coco(model())
 
 
+def skin_transforms(skin_indices: np.ndarray, skin_weights: np.ndarray,
+                    bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
+    """(V, 4, 4) float64 blended skinning transform of every vertex (rest -> posed), the
+    matrices `lbs` applies. skin_indices, skin_weights: (V, K); bone_poses,
+    rest_bone_poses: (B, 4, 4) world transforms of the bones (one frame)."""
+    rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
+    return np.einsum("vk,vkij->vij", np.asarray(skin_weights, np.float64), rel[skin_indices])
+
+
 def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,
         bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
     """Linear blend skinning of rest-pose points.

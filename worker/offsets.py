@@ -132,13 +132,11 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
 
 def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
     """Rest-pose directions (V, 3) rotated by each vertex's blended bone rotation."""
-    rel = av.bone_poses[t] @ np.linalg.inv(av.rest_bone_poses)
-    R = rel[:, :3, :3]
-    out = np.zeros_like(dirs, dtype=np.float64)
-    for k in range(av.skin_indices.shape[1]):
-        out += av.skin_weights[:, k, None] * np.einsum("vij,vj->vi", R[av.skin_indices[:, k]],
-                                                       dirs)
-    return out
+    from worker.body import skin_transforms
+
+    M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
+                        av.rest_bone_poses)
+    return np.einsum("vij,vj->vi", M[:, :3, :3], dirs)
 
 
 def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.Tensor,

@@ -29,8 +29,8 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from worker import body, parts
 from worker import deformation as D
-from worker import parts
 from worker.avatar import Avatar
 from worker.context import JobContext
 from worker.partmasks import part_masks
@@ -53,9 +53,8 @@ MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
     """(V, 4, 4) float64 blended LBS transform of every vertex in frame t (rest -> posed),
     the matrices `worker.body.lbs` applies."""
-    rel = avatar.bone_poses[t] @ np.linalg.inv(avatar.rest_bone_poses)  # (B, 4, 4)
-    return np.einsum("vk,vkij->vij", avatar.skin_weights.astype(np.float64),
-                     rel[avatar.skin_indices])
+    return body.skin_transforms(avatar.skin_indices, avatar.skin_weights,
+                                avatar.bone_poses[t], avatar.rest_bone_poses)
 
 
 def unpose(avatar: Avatar, t: int, posed: np.ndarray) -> np.ndarray:
