@@ -183,19 +183,23 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     torso = torch.tensor([5, 6, 11, 12])
     history = []
 
+    # the targets' constant parts: torso-only confidences for stage 0, MediaPipe's limb
+    # directions and their confidences
+    conf_torso = conf * torch.isin(torch.arange(23), torso)
+    d_mp = world[:, seg[:, 1]] - world[:, seg[:, 0]]
+    cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
+
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
         out = model.forward_subset(subset)
         kp = subset.keypoints(out["vertices"])
         uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
-        c = conf if stage else conf * torch.isin(torch.arange(23), torso)
+        c = conf if stage else conf_torso
         e2d = (c * gmof(r2, sigma)).sum() / (c.sum() + 1e-6) / sigma**2
         # 3D limb directions, compared in camera axes (MediaPipe world ~ camera axes)
         kc = kp @ R_cam.T
         d_fit = kc[:, seg[:, 1]] - kc[:, seg[:, 0]]
-        d_mp = world[:, seg[:, 1]] - world[:, seg[:, 0]]
         cs = torch.nn.functional.cosine_similarity(d_fit, d_mp, dim=-1)
-        cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
         e3d = (cseg * (1 - cs)).sum() / (cseg.sum() + 1e-6)
         terms = {"kp2d": e2d, "dir3d": e3d}
         W = POLISH_WEIGHTS if stage == 2 else WEIGHTS
