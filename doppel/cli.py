@@ -88,10 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     settings = get_settings()
-    return {
-        "serve": cmd_serve, "worker": cmd_worker, "demo": cmd_demo, "run": cmd_run,
-        "keys": cmd_keys, "bench": cmd_bench,
-    }[args.command](args, settings) or 0
+    from pydantic import ValidationError
+
+    try:
+        return {
+            "serve": cmd_serve, "worker": cmd_worker, "demo": cmd_demo, "run": cmd_run,
+            "keys": cmd_keys, "bench": cmd_bench,
+        }[args.command](args, settings) or 0
+    except (ValidationError, json.JSONDecodeError) as e:  # --options that are not valid
+        print(f"doppel: invalid --options: {e}", file=sys.stderr)
+        return 2
 
 
 def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:

@@ -38,6 +38,17 @@ def test_run_reports_bad_input_with_its_code(tmp_path, clips):
     assert "no_person" in out.stderr and "lighting" in out.stderr
 
 
+def test_invalid_options_exit_2_with_a_message(tmp_path, clips):
+    from doppel.cli import main
+
+    for args in (["run", str(clips["real"]), "--out", str(tmp_path / "o"),
+                  "--options", '{"texture_size": 256}'],
+                 ["bench", "speed", str(clips["real"]), "--out", str(tmp_path / "s"),
+                  "--options", "{not json"]):
+        assert main(args) == 2
+    assert not (tmp_path / "s").exists()  # nothing ran
+
+
 def test_demo_runs_the_main_job_through_the_service(tmp_path):
     out = doppel("demo", "--out", str(tmp_path / "demo"), "--options", '{"until": "perception"}',
                  cwd=tmp_path.parent)

@@ -20,6 +20,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from api_schemas.jobs import MonocularOptions
 from doppel import media
 from doppel.footage import SELF_ROTATION, find_real
 from doppel.settings import Settings
@@ -77,6 +78,7 @@ def run_speed(clips: dict[str, Path | None], out: Path, settings: Settings,
         return 2
     from worker.runner import set_torch_threads
 
+    MonocularOptions(**(options or {}))  # bad options fail here, before any clip runs
     set_torch_threads(settings)
     out.mkdir(parents=True, exist_ok=True)
     rows, timings, failed = run_real_clips(clips, out, settings, options)
