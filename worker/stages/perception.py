@@ -294,20 +294,35 @@ def _bbox_area(pts: np.ndarray) -> float:
     return float(span[0] * span[1])
 
 
-MIN_MASK_SUPPORT = 0.3  # share of the landmarks' box the person mask must fill
+MIN_MASK_SUPPORT = 0.5  # share of the skeleton's bone points the person mask must hold
+SUPPORT_SAMPLES = 5  # points per bone
+SUPPORT_TOLERANCE = 0.02  # px of slack around the mask, share of the skeleton's box side
 
 
 def mask_support(mask: np.ndarray, pts: np.ndarray) -> float:
-    """Share of the visible landmarks' bounding box covered by the person mask: a
-    skeleton with no body under it is not a person."""
-    vis = pts[pts[:, 3] > VISIBLE, :2]
-    if len(vis) < 2:
+    """Share of points along the visible bones (`BONES`, both ends seen) that lie on the
+    person mask, within a small tolerance: a skeleton with no body under it is not a
+    person. Unlike the mask's share of the skeleton's box, this does not fall when the
+    limbs are spread."""
+    seen = pts[:, 3] > VISIBLE
+    bones = [(a, b) for a, b in BONES if seen[a] and seen[b]]
+    if not bones:
         return 0.0
+    t = np.linspace(0.0, 1.0, SUPPORT_SAMPLES)[:, None]
+    q = np.concatenate([pts[a, :2] + t * (pts[b, :2] - pts[a, :2]) for a, b in bones])
     h, w = mask.shape
-    x0, y0 = np.clip(vis.min(0).astype(int), 0, [w - 1, h - 1])
-    x1, y1 = np.clip(vis.max(0).astype(int) + 1, 1, [w, h])
-    box = mask[y0:y1, x0:x1]
-    return float(box.mean()) if box.size else 0.0
+    side = float(max(np.ptp(q[:, 0]), np.ptp(q[:, 1]), 1.0))
+    r = max(1, round(SUPPORT_TOLERANCE * side))
+    x0, y0 = np.clip(q.min(0).astype(int) - r, 0, [w - 1, h - 1])
+    x1, y1 = np.clip(q.max(0).astype(int) + r + 1, 1, [w, h])
+    box = cv2.dilate((mask[y0:y1, x0:x1] > 0).astype(np.uint8),
+                     cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    qi = np.round(q).astype(int) - [x0, y0]
+    inside = (qi[:, 0] >= 0) & (qi[:, 1] >= 0) & (qi[:, 0] < box.shape[1]) & \
+        (qi[:, 1] < box.shape[0])
+    hit = np.zeros(len(q), bool)
+    hit[inside] = box[qi[inside, 1], qi[inside, 0]] > 0
+    return float(hit.mean())
 
 
 def draw(img: np.ndarray, landmarks: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
