@@ -51,3 +51,19 @@ def test_leave_one_out_residual_flags_the_wrong_view():
     bad[3, :, 5] += 80.0
     r = tri.loo_residuals(cams, bad, np.ones(xy.shape[:-1]))
     assert (r[3, :, 5] > 40).all() and np.nanmedian(r[:, :, :5]) < 1e-3
+
+
+def test_a_view_following_somebody_else_is_flagged_per_frame():
+    from worker.stages.triangulate import other_person
+
+    cams, X, xy = scene(T=4)
+    conf = np.ones(xy.shape[:3])
+    bad = xy.copy()
+    bad[2, 1] += 200.0  # view 2 tracked a bystander 200 px away in frame 1
+    bad[1, 3, :5] += 300.0  # view 1 got five joints wrong in frame 3: still the person
+    flags = other_person(cams, X, bad, conf, 20.0)
+    assert flags.shape == conf.shape[:2]
+    assert flags[2, 1] and flags.sum() == 1
+    few = conf.copy()
+    few[2, 1, 3:] = 0.0  # three confident joints are too few to judge
+    assert not other_person(cams, X, bad, few, 20.0)[2, 1]

@@ -8,7 +8,9 @@ meet in 3D, and the job fails with ``inconsistent_calibration``.
 Leaves ``ctx.data["skeleton"]`` ((T, 23, 3) metres, NaN where no two views agree),
 ``["view_keypoints"]`` ((C, T, 23, 2) px) and ``["view_confidence"]`` ((C, T, 23)), and
 adds ``metrics["triangulation"]`` (reprojection error in px on the fit views and, for a
-held-out view, on it).
+held-out view, on it). A view's detection in a frame that does not meet the triangulated
+person (`other_person`: its tracker followed a bystander) is dropped, its mask cleared
+in ``["view_masks"]``, and counted in ``frames_of_another_person``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,11 @@ from worker.scoring import model as scoring
 INLIER_SHARE = 0.02  # RANSAC inlier radius, share of the longer image side
 BAD_REPROJECTION = 0.04  # a fit view's median reprojection error (share of the longer side)
 # beyond which its calibration cannot belong to it
+# a view's detection in a frame is of somebody else when fewer than this share of its
+# confident joints land within AGREEMENT_RADIUS inlier radii of the triangulated skeleton
+MIN_AGREEMENT = 0.4
+AGREEMENT_RADIUS = 2.0
+MIN_JOINTS = 4  # confident joints needed to judge a detection
 
 
 def view_targets(pers, fitted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -58,6 +65,18 @@ def reprojection_px(cams, X: np.ndarray, xy: np.ndarray, conf: np.ndarray
     return mean, med
 
 
+def other_person(cams, X: np.ndarray, xy: np.ndarray, conf: np.ndarray, radius_px: float
+                 ) -> np.ndarray:
+    """(C, T) bool: view detections that do not belong to the triangulated person X
+    (T, J, 3) (a bystander the view's tracker followed). xy: (C, T, J, 2) px; conf:
+    (C, T, J)."""
+    r = triangulation.residuals(cams, X, xy)
+    ok = (conf > 0.5 * keypoints.WEIGHTS) & np.isfinite(r)
+    n = ok.sum(-1)
+    share = (ok & (r < radius_px)).sum(-1) / np.maximum(n, 1)
+    return (n >= MIN_JOINTS) & (share < MIN_AGREEMENT)
+
+
 def run(ctx: JobContext) -> None:
     cams = ctx.data["cameras"]
     fit = ctx.data["fit_views"]
@@ -66,9 +85,11 @@ def run(ctx: JobContext) -> None:
     xy, conf = view_targets(ctx.data["view_perception"], fitted)
     side = max(cams[0].width, cams[0].height)
     fit_idx = np.flatnonzero(fit)
-    X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx],
-                          INLIER_SHARE * side)
-    ctx.progress(0.8)
+    tau = INLIER_SHARE * side
+    X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
+    ctx.progress(0.5)
+    # the calibration check first, on every detection: a wrong calibration would make
+    # every view's detections look like somebody else's
     err, med = reprojection_px(cams, X, xy, conf)
     valid = np.isfinite(X).all(-1)
     fm = med[fit_idx]
@@ -80,6 +101,18 @@ def run(ctx: JobContext) -> None:
             f"reprojection error is {med[worst]:.1f} px, {100 * valid.mean():.0f}% of the "
             "joints triangulated",
             "check that the calibration belongs to these views (camera names, order, units)")
+    other = other_person(cams, X, xy, conf, AGREEMENT_RADIUS * tau)
+    conf = np.where(other[..., None], 0.0, conf)
+    if other[fit_idx].any():  # once more without them: they may have pulled some joints
+        X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
+        valid = np.isfinite(X).all(-1)
+    if other.any():
+        ctx.data["view_masks"] = ctx.data["view_masks"] & ~other[..., None, None]
+        ctx.warn("a view's tracker followed somebody else in " + ", ".join(
+            f"{names[c]} ({int(k)} frames)" for c, k in enumerate(other.sum(1)) if k) +
+            ": those detections and masks are not used")
+    err, med = reprojection_px(cams, X, xy, conf)
+    ctx.progress(0.8)
     ctx.data.update(skeleton=X, view_keypoints=xy, view_confidence=conf)
     ctx.metrics["triangulation"] = info | {
         "frames": int(len(fitted)),
@@ -90,5 +123,7 @@ def run(ctx: JobContext) -> None:
         "reprojection_px_fit_views": round(float(np.nanmean(err[fit_idx])), 2),
         "reprojection_px_held_out": round(float(np.nanmean(err[~fit])), 2)
         if (~fit).any() else None,
-        "inlier_radius_px": round(INLIER_SHARE * side, 1),
+        "inlier_radius_px": round(tau, 1),
+        "frames_of_another_person": {n: int(k) for n, k in zip(names, other.sum(1),
+                                                                strict=True)},
     }
