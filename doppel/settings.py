@@ -70,6 +70,8 @@ class Settings(BaseSettings):
     min_video_s: float = Field(d.MIN_VIDEO_S, description="Shortest accepted video, seconds.")
     max_frames: int = Field(d.MAX_FRAMES, description="Frames sampled from a video.")
     max_frame_side: int = Field(d.MAX_FRAME_SIDE, description="Longest frame side, pixels.")
+    multiview_frames_mib: int = Field(d.MULTIVIEW_FRAMES_MIB,
+                                      description="Multi-view frames' memory budget, MiB.")
     blur_threshold: float = Field(d.BLUR_THRESHOLD, description="Laplacian variance floor.")
     min_visible_landmarks: float = Field(d.MIN_VISIBLE_LANDMARKS, description="Share visible.")
     min_detection_rate: float = Field(d.MIN_DETECTION_RATE, description="Share of frames.")

@@ -7,6 +7,8 @@ calibration file. A view is named by its file or folder stem and matched to a ca
 camera by name (`worker.calibration.match_views`). Views are decoded with `doppel.media`
 (the same sampling for all: they are synchronised), undistorted with OpenCV into their
 calibrated K and padded (right and bottom, so K does not change) to the largest view size.
+The sampled frames per view are fewer than ``max_frames`` when all views' frames would
+not fit in ``Settings.multiview_frames_mib`` (a warning says so).
 
 Leaves ``ctx.data``: ``view_frames`` (list of C `doppel.media.Frames`, undistorted, padded),
 ``cameras`` (list of C `Camera` for those frames), ``view_names`` (C str),
@@ -30,6 +32,7 @@ from worker.render.camera import Camera
 
 CALIBRATION_EXTS = (".json", ".toml", ".yml", ".yaml", ".xml", ".txt")
 MAX_SIZE_MISMATCH = 0.02  # video vs calibration image size, relative
+BYTES_PER_PIXEL = 8  # a sampled frame's cost over the job: RGB frame, RGB copy, two masks
 
 
 def _zip_folder(folder: Path, images: list[Path], out: Path) -> Path:
@@ -127,6 +130,14 @@ def _extract(p: Path, dest: Path) -> list[Path]:
     return folders + rest
 
 
+def frames_within_budget(frames: media.Frames, views: int, budget_mib: int) -> int:
+    """How many sampled frames per view (at least 1, at most as many as decoded) keep
+    `views` views of frames this size under `budget_mib` MiB."""
+    w, h = frames.size
+    per_frame = views * w * h * BYTES_PER_PIXEL
+    return int(max(1, min(len(frames.images), budget_mib * 2**20 // per_frame)))
+
+
 def common_size(cams: list[Camera]) -> tuple[int, int]:
     return max(c.width for c in cams), max(c.height for c in cams)
 
@@ -154,7 +165,17 @@ def run(ctx: JobContext) -> None:
         if mtype not in media.VIDEO_OR_FRAMES:
             raise DoppelError(ErrorCode.unsupported_media, f"view {stem} is {mtype}",
                               "each view is a video or a folder / zip of frames")
-        decoded.append(media.read_frames(path, mtype, max_frames, ctx.settings.max_frame_side))
+        f = media.read_frames(path, mtype, max_frames, ctx.settings.max_frame_side)
+        if k == 0:
+            fits = frames_within_budget(f, len(views), ctx.settings.multiview_frames_mib)
+            if fits < len(f.images):
+                ctx.warn(f"{len(views)} views of {len(f.images)} frames at {f.size[0]}x"
+                         f"{f.size[1]} px would need more than "
+                         f"{ctx.settings.multiview_frames_mib} MiB: {fits} frames are "
+                         "sampled from each view instead")
+                max_frames = fits
+                f = media.read_frames(path, mtype, max_frames, ctx.settings.max_frame_side)
+        decoded.append(f)
         ctx.progress(0.05 + 0.6 * (k + 1) / len(views))
     totals = [f.total for f in decoded]
     if len(set(totals)) != 1:

@@ -89,3 +89,21 @@ def test_several_files_and_their_errors(tmp_path):
         multiview_ingest.run(_ctx(tmp_path / "c", [*vids, _calib(tmp_path, [(128, 96)] * 2)],
                                   held_out_view=1))
     assert e.value.code == ErrorCode.invalid_options
+
+
+def test_views_that_would_not_fit_the_memory_budget_are_sampled_sparser(tmp_path):
+    rng = np.random.default_rng(2)
+    vids = [write_video(tmp_path / f"cam{i:02d}.mp4",
+                        [rng.integers(0, 255, (96, 128, 3), np.uint8) for _ in range(20)])
+            for i in range(2)]
+    # 2 views x 128 x 96 px x 8 bytes = 0.1875 MiB a frame: 1 MiB holds 5 frames a view
+    inputs = [*vids, _calib(tmp_path, [(128, 96)] * 2)]
+    ctx = JobContext("t", MultiviewOptions(max_frames=10), inputs, tmp_path / "work",
+                     Settings(multiview_frames_mib=1), Quiet())
+    ctx.workdir.mkdir(parents=True)
+    ctx._stage_weights = [("ingest", 1.0)]
+    multiview_ingest.run(ctx)
+    frames = ctx.data["view_frames"]
+    assert [len(f.images) for f in frames] == [5, 5]
+    assert frames[0].indices.tolist() == frames[1].indices.tolist() == [0, 4, 8, 12, 16]
+    assert any("5 frames are sampled from each view" in w for w in ctx.warnings)
