@@ -200,17 +200,17 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
 
 
 def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
-                model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """Per view, the naked body's mask IoU (C, T) (NaN where the view lost the person)
-    and mean keypoint error px (C,)."""
+                model: BodyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per view, the naked body's mask IoU (C, T) (NaN where the view lost the person),
+    and the mean and median keypoint error px (C,), (C,)."""
     with torch.no_grad():
         kp = body.keypoint_regressor()(model()).double().numpy()
     verts = avatar.posed(with_offsets=False)
     C, T = masks.shape[:2]
     iou = np.array([[silhouette.mesh_iou(verts[t], avatar.faces, cams[c], masks[c, t])
                      if masks[c, t].any() else np.nan for t in range(T)] for c in range(C)])
-    err, _ = reprojection_px(cams, kp, xy, conf)
-    return iou, err
+    err, med = reprojection_px(cams, kp, xy, conf)
+    return iou, err, med
 
 
 def run(ctx: JobContext) -> None:
@@ -226,7 +226,7 @@ def run(ctx: JobContext) -> None:
     first = int(idx[0])
     frames = ctx.data["view_frames"][first]
     avatar = to_avatar(model, frames, fitted, cams[first])
-    iou, err = view_scores(avatar, cams, xy, conf, masks, model)
+    iou, err, med = view_scores(avatar, cams, xy, conf, masks, model)
     ctx.data["avatar"] = avatar
     ctx.data["fit_model"] = model
     held = ~fit_v
@@ -237,6 +237,8 @@ def run(ctx: JobContext) -> None:
         "mask_iou_per_view": {n: round(float(np.nanmean(iou[c])), 4) for c, n in enumerate(names)},
         "keypoint_error_px_per_view": {n: round(float(err[c]), 2)
                                        for c, n in enumerate(names)},
+        "keypoint_error_px_median_per_view": {n: round(float(med[c]), 2)
+                                              for c, n in enumerate(names)},
         "mask_iou_fit_views": round(float(np.nanmean(iou[fit_v])), 4),
         "mask_iou_held_out": round(float(np.nanmean(iou[held])), 4) if held.any() else None,
         "keypoint_error_px_fit_views": round(float(np.nanmean(err[fit_v])), 2),
