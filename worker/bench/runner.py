@@ -37,7 +37,7 @@ import tempfile
 import time
 import traceback
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -310,9 +310,17 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     row["mpjpe_triangulated_pelvis_mm"] = float(np.nanmean(rel) * 1000)
     row["triangulated_share"] = float(np.isfinite(err).mean())
     row |= joint_scores(av, truth)
-    row |= surface_scores(av, truth, spread(av.num_frames, SURFACE_FRAMES))
+    frames = spread(av.num_frames, SURFACE_FRAMES)
+    row |= surface_scores(av, truth, frames)
+    # the fitted body alone (no deformation), so the deformation's gain shows
+    naked = replace(av, offsets=np.zeros_like(av.offsets), frame_offsets=None)
+    row |= {f"fitted_{k}": v for k, v in surface_scores(naked, truth, frames).items()
+            if k in ("p2s_mm", "chamfer_mm", "normal_consistency")}
     bf = ctx.metrics["body_fit"]
     row["iou_held_out_view_mediapipe"] = bf["mask_iou_held_out"]
+    if "deformation" in ctx.metrics:
+        row["iou_held_out_view_deformed"] = \
+            ctx.metrics["deformation"]["held_out_views"]["iou_deformed"]
     stages = ctx.metrics.get("stages", {})
     row["runtime_s"] = ctx.metrics.get("total_wall_s")
     row["peak_rss_mb"] = peak_rss_mb(stages)
