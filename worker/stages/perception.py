@@ -296,7 +296,7 @@ def _bbox_area(pts: np.ndarray) -> float:
 
 MIN_MASK_SUPPORT = 0.5  # share of the skeleton's bone points the person mask must hold
 SUPPORT_SAMPLES = 5  # points per bone
-SUPPORT_TOLERANCE = 0.02  # px of slack around the mask, share of the skeleton's box side
+SUPPORT_TOLERANCE = 0.02  # slack around the mask, as a share of the skeleton's longer side
 
 
 def mask_support(mask: np.ndarray, pts: np.ndarray) -> float:
