@@ -7,6 +7,7 @@ worker's ingest stage (which decodes the frames).
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,15 +231,18 @@ def _fit(img: np.ndarray, max_side: int) -> tuple[np.ndarray, float]:
 
 
 def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
-                fps_hint: float = 30.0) -> Frames:
+                fps_hint: float = 30.0, indices: Sequence[int] | None = None) -> Frames:
     """Decode the frames of a video (or zip of images), keeping at most `max_frames`
-    evenly spaced ones. Frames are decoded in order (no seeking), so any container OpenCV
-    reads works, and a truncated tail just ends the sequence."""
+    evenly spaced ones, or exactly the source frames `indices` (ascending; those past
+    the end are left out) when given. Frames are decoded in order (no seeking), so any
+    container OpenCV reads works, and a truncated tail just ends the sequence.
+    ``Frames.fps`` is the sampled rate: the source rate over the mean sampling step."""
     if media_type in ARCHIVE_TYPES:
         names = zip_images(path)
         total = len(names)
         step = max(1, -(-total // max_frames))
-        keep = list(range(0, total, step))[:max_frames]
+        keep = list(range(0, total, step))[:max_frames] if indices is None else \
+            [int(i) for i in indices if 0 <= i < total]
         imgs, scale, size = [], 1.0, (0, 0)
         with zipfile.ZipFile(path) as z:
             for i in keep:
@@ -248,16 +252,19 @@ def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
                 size = (bgr.shape[1], bgr.shape[0])
                 img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
                 imgs.append(img)
-        return Frames(imgs, np.array(keep), fps_hint / step, fps_hint, size, scale, total)
+        return Frames(imgs, np.array(keep), fps_hint / _step(keep, step), fps_hint, size,
+                      scale, total)
 
     info = probe_video(path)
     step = max(1, -(-info.frames // max_frames))
+    wanted = None if indices is None else {int(i) for i in indices}
+    last = max(wanted, default=-1) if wanted is not None else -1
     cap = cv2.VideoCapture(str(path))
     imgs, idx, scale = [], [], 1.0
     i = 0
     try:
-        while len(imgs) < max_frames:
-            if i % step == 0:
+        while (len(imgs) < max_frames) if wanted is None else (i <= last):
+            if (i % step == 0) if wanted is None else (i in wanted):
                 ok, bgr = cap.read()
                 if not ok:
                     break
@@ -269,8 +276,13 @@ def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
             i += 1
     finally:
         cap.release()
-    return Frames(imgs, np.array(idx), info.fps / step, info.fps, (info.width, info.height),
-                  scale, info.frames)
+    return Frames(imgs, np.array(idx), info.fps / _step(idx, step), info.fps,
+                  (info.width, info.height), scale, info.frames)
+
+
+def _step(indices: Sequence[int], step: int) -> float:
+    """The mean gap between sampled indices (`step` when fewer than two)."""
+    return float(np.diff(indices).mean()) if len(indices) > 1 else float(step)
 
 
 def sharpness(img: np.ndarray) -> float:

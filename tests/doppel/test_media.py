@@ -43,6 +43,17 @@ def test_read_frames_samples_evenly_and_scales():
     assert f.scale == pytest.approx(640 / 1768)
 
 
+def test_read_frames_at_given_indices_matches_sequential_decoding():
+    full = media.read_frames(WALK, "video/mp4", max_frames=30, max_side=320)  # every 23rd
+    picked = [int(i) for i in full.indices[[3, 4, 9]]]
+    f = media.read_frames(WALK, "video/mp4", max_frames=99, max_side=320,
+                          indices=[*picked, 10**6])  # one past the end: left out
+    assert f.indices.tolist() == picked
+    for got, k in zip(f.images, (3, 4, 9), strict=True):
+        assert (got == full.images[k]).all()
+    assert f.fps == pytest.approx(full.source_fps / ((picked[2] - picked[0]) / 2))
+
+
 def test_zip_of_frames(tmp_path):
     cap = cv2.VideoCapture(str(SELF_ROTATION))
     z = tmp_path / "frames.zip"
@@ -54,6 +65,8 @@ def test_zip_of_frames(tmp_path):
     f = media.read_frames(z, "application/zip", max_frames=6, max_side=256)
     assert len(f.images) == 6 and list(f.indices) == [0, 2, 4, 6, 8, 10]
     assert f.images[0].shape == (256, 256, 3)
+    g = media.read_frames(z, "application/zip", max_frames=6, max_side=256, indices=[1, 5, 40])
+    assert list(g.indices) == [1, 5] and len(g.images) == 2
 
 
 @pytest.mark.parametrize("ext, fourcc, media_type", [
