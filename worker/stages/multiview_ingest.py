@@ -5,12 +5,14 @@ The upload is either several files (one video or zip of frames per camera plus o
 calibration file) or one zip holding, per camera, a video or a folder of frames, and the
 calibration file. A view is named by its file or folder stem and matched to a calibrated
 camera by name (`worker.calibration.match_views`). Views are decoded with `doppel.media`
-(the same sampling for all: they are synchronised), undistorted with OpenCV into their
+(the same sampling for all: they are taken as synchronised unless the synchronization
+stage, opt-in, shifts them), undistorted with OpenCV into their
 calibrated K and padded (right and bottom, so K does not change) to the largest view size.
 The sampled frames per view are fewer than ``max_frames`` when all views' frames would
 not fit in ``Settings.multiview_frames_mib`` (a warning says so).
 
 Leaves ``ctx.data``: ``view_frames`` (list of C `doppel.media.Frames`, undistorted, padded),
+``view_sources`` (C (path, media type), for `decode_at`),
 ``cameras`` (list of C `Camera` for those frames), ``view_names`` (C str),
 ``calibration`` (list of `CalibratedView` in view order), ``fit_views`` ((C,) bool) and
 ``frames`` (the first fit view's frames, for exporters that show one video).
@@ -151,6 +153,22 @@ def pad(image: np.ndarray, width: int, height: int) -> np.ndarray:
     return out
 
 
+def prepare(frames: media.Frames, view: calibration.CalibratedView, width: int, height: int
+            ) -> media.Frames:
+    """A view's decoded frames undistorted into its calibrated K and padded to one size."""
+    return replace(frames, images=[pad(calibration.undistort_image(view, im, frames.scale),
+                                       width, height) for im in frames.images])
+
+
+def decode_at(ctx: JobContext, view: int, indices: list[int]) -> media.Frames:
+    """View `view`'s source frames `indices`, decoded and prepared as the ingest did."""
+    path, mtype = ctx.data["view_sources"][view]
+    cam = ctx.data["cameras"][view]
+    f = media.read_frames(path, mtype, len(indices), ctx.settings.max_frame_side,
+                          indices=indices)
+    return prepare(f, ctx.data["calibration"][view], cam.width, cam.height)
+
+
 def run(ctx: JobContext) -> None:
     opts = ctx.options
     views, cal_path = gather(ctx.inputs, ctx.workdir, getattr(opts, "calibration", None))
@@ -160,11 +178,13 @@ def run(ctx: JobContext) -> None:
     ctx.progress(0.05)
     max_frames = int(getattr(opts, "max_frames", ctx.settings.max_frames))
     decoded: list[media.Frames] = []
+    sources: list[tuple[Path, str]] = []
     for k, (stem, path) in enumerate(views):
         mtype = media.probe(path, path.name)
         if mtype not in media.VIDEO_OR_FRAMES:
             raise DoppelError(ErrorCode.unsupported_media, f"view {stem} is {mtype}",
                               "each view is a video or a folder / zip of frames")
+        sources.append((path, mtype))
         f = media.read_frames(path, mtype, max_frames, ctx.settings.max_frame_side)
         if k == 0:
             fits = frames_within_budget(f, len(views), ctx.settings.multiview_frames_mib)
@@ -201,9 +221,7 @@ def run(ctx: JobContext) -> None:
         cams.append(cv.camera.scaled(f.scale) if f.scale != 1.0 else cv.camera)
     W, H = common_size(cams)
     cams = [Camera(c.K, c.R, c.t, W, H) for c in cams]
-    frames = [replace(f, images=[pad(calibration.undistort_image(cv, im, f.scale), W, H)
-                                 for im in f.images])
-              for f, cv in zip(decoded, cal, strict=True)]
+    frames = [prepare(f, cv, W, H) for f, cv in zip(decoded, cal, strict=True)]
     fit = np.ones(len(views), bool)
     held = getattr(opts, "held_out_view", None)
     if held is not None:
@@ -221,7 +239,8 @@ def run(ctx: JobContext) -> None:
                         "doc": "the undistorted, padded sampled frames' pinhole camera; "
                                "dist_source: the source video's OpenCV distortion"}
         for (s, _), c, cv, f in zip(views, cams, cal, fit, strict=True)]
-    ctx.data.update(view_frames=frames, cameras=cams, view_names=[s for s, _ in views],
+    ctx.data.update(view_frames=frames, view_sources=sources, cameras=cams,
+                    view_names=[s for s, _ in views],
                     calibration=cal, fit_views=fit, frames=frames[int(np.flatnonzero(fit)[0])])
     ctx.metrics["input"] = {
         "views": [s for s, _ in views],
