@@ -66,6 +66,10 @@ class MultiviewOptions(_Options):
                                                         "side, px.")
     deformation: bool = Field(True, description="Deform the body to the views' silhouettes "
                               "(else the fitted naked body is the result).")
+    synchronize: bool = Field(False, description="Search each view's frame offset (up to "
+                              "0.2 s) against the first fit view and remove it; detects every "
+                              "frame of up to 120, so it costs time (else the views are taken "
+                              "as synchronised).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
                               "all stages when empty.")
 

@@ -45,6 +45,7 @@ PIPELINES: dict[str, tuple[Stage, ...]] = {
     ),
     "multiview": (
         Stage("ingest", "multiview_ingest", 0.05),
+        Stage("synchronization", "synchronize", 0.2, switch="synchronize"),
         Stage("perception", "multiview_perception", 0.2),
         Stage("triangulation", "triangulate", 0.03),
         Stage("body fit", "multiview_fit", 0.3),
