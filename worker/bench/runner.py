@@ -37,7 +37,7 @@ import tempfile
 import time
 import traceback
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -313,9 +313,8 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     frames = spread(av.num_frames, SURFACE_FRAMES)
     row |= surface_scores(av, truth, frames)
     # the fitted body alone (no deformation), so the deformation's gain shows
-    naked = replace(av, offsets=np.zeros_like(av.offsets), frame_offsets=None)
-    row |= {f"fitted_{k}": v for k, v in surface_scores(naked, truth, frames).items()
-            if k in ("p2s_mm", "chamfer_mm", "normal_consistency")}
+    naked = surface_scores(av, truth, frames, with_offsets=False)
+    row |= {f"fitted_{k}": naked[k] for k in ("p2s_mm", "chamfer_mm", "normal_consistency")}
     bf = ctx.metrics["body_fit"]
     row["iou_held_out_view_mediapipe"] = bf["mask_iou_held_out"]
     if "deformation" in ctx.metrics:

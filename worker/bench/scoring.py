@@ -112,12 +112,14 @@ def surface_distances(vertices_a: np.ndarray, faces_a: np.ndarray, vertices_b: n
 
 
 def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
-                   naked_truth: bool = False, samples: int = SURFACE_SAMPLES) -> dict:
+                   naked_truth: bool = False, samples: int = SURFACE_SAMPLES,
+                   with_offsets: bool = True) -> dict:
     """Mean P2S (avatar vertices -> true surface), Chamfer (mm) and normal consistency over
     the avatar frames `frames`, each aligned to the truth by height + translation ICP.
 
     The avatar's surface is what it shows in the frame (`avatar.posed(t)`: body + D + the
-    frame's refinement, whichever exist). naked_truth: compare with the naked GT body
+    frame's refinement, whichever exist; with_offsets False: the fitted naked body alone,
+    as `Avatar.posed`). naked_truth: compare with the naked GT body
     instead of the clothed surface. Returns p2s_mm, chamfer_mm, normal_consistency and
     per-frame lists (mm, source frame indices); the means are None without frames.
     """
@@ -125,7 +127,7 @@ def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
     for t in frames:
         s = int(avatar.frame_indices[t])
         gv, gf = truth.mesh(s, naked=naked_truth)
-        pv = avatar.camera.to_camera(avatar.posed(int(t)))
+        pv = avatar.camera.to_camera(avatar.posed(int(t), with_offsets=with_offsets))
         al = M.align_height_translation(pv, gv, gf, up=truth.up)
         pa = al.apply(pv)
         a, b, c = surface_distances(pa, avatar.faces, gv, gf, samples)

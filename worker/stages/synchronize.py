@@ -27,11 +27,17 @@ from dataclasses import replace
 import numpy as np
 
 from doppel.media import Frames
-from worker import keypoints, sync
+from worker import sync
 from worker.context import JobContext
 from worker.stages.multiview_ingest import decode_at
 from worker.stages.perception import detect
-from worker.stages.triangulate import AGREEMENT_RADIUS, INLIER_SHARE, other_person, triangulate
+from worker.stages.triangulate import (
+    AGREEMENT_RADIUS,
+    INLIER_SHARE,
+    other_person,
+    triangulate,
+    view_targets,
+)
 
 WINDOW_FRAMES = 120  # consecutive source frames searched (the whole clip when shorter)
 MAX_OFFSET_S = 0.2  # the largest offset searched, seconds
@@ -54,9 +60,9 @@ def run(ctx: JobContext) -> None:
     for c in range(C):
         per = detect(decode_at(ctx, c, window), ctx.settings.min_visible_landmarks,
                      lambda p, c=c: ctx.progress(0.8 * (c + p) / C))
-        a, b = keypoints.targets(per.landmarks)
-        xy.append(a)
-        conf.append(np.where(per.found[:, None], b, 0.0))
+        a, b = view_targets([per], np.arange(n))  # one view at a time: its masks go
+        xy.append(a[0])
+        conf.append(b[0])
     xy_a, conf_a = np.stack(xy).astype(np.float64), np.stack(conf)
     tau = INLIER_SHARE * max(cams[0].width, cams[0].height)
     X, _ = triangulate(cams, xy_a, conf_a, tau)

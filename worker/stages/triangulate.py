@@ -111,7 +111,7 @@ def run(ctx: JobContext) -> None:
         ctx.warn("a view's tracker followed somebody else in " + ", ".join(
             f"{names[c]} ({int(k)} frames)" for c, k in enumerate(other.sum(1)) if k) +
             ": those detections and masks are not used")
-    err, med = reprojection_px(cams, X, xy, conf)
+        err, med = reprojection_px(cams, X, xy, conf)
     ctx.progress(0.8)
     ctx.data.update(skeleton=X, view_keypoints=xy, view_confidence=conf)
     ctx.metrics["triangulation"] = info | {
