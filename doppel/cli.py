@@ -368,6 +368,6 @@ def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
 
         clips = {f.stem: f for f in args.files} if args.files else default_clips(args.out)
         return run_speed(clips, args.out, settings, json.loads(args.options))
-    from worker.bench.runner import run_bench
+    from worker.bench.suite import run_bench
 
     return run_bench(Path(args.cases), Path(args.out), settings)

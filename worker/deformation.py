@@ -2,7 +2,7 @@
 
 The graph (Sumner et al. 2007): nodes are body vertices picked by farthest-point sampling at
 a spacing (distances on the rest mesh, where anny's A-pose keeps limbs apart); every vertex is
-blended from its k nearest nodes of its own or a touching part (`worker.parts.adjacency`, so a
+blended from its k nearest nodes of its own or a touching part (`worker.body.parts.adjacency`, so a
 thigh never follows the other thigh), weights (1 - d / d_max)^2. Node j carries an affine map
 A_j = I + E_j and a translation t_j; a vertex moves to
 
@@ -19,7 +19,7 @@ Energy, all residuals in metres (pixel residuals times depth / focal length):
   on the target side a part's border with a touching part (a possible seam) is no target.
 - smoothness, E_r (eq. 8-9): E_j (g_k - g_j) + t_j - t_k for graph neighbours, weighted
   exp(-|g_j - g_k|^2 / 2 sigma^2), sigma the spacing, times 3 on hands and 5 on the head
-  (`worker.parts.REGULARISATION`);
+  (`worker.body.parts.REGULARISATION`);
 - rigidity (Sumner's E_rot): columns of A_j orthonormal, weighted with the smoothness;
 - sliding (ours, `tangent_rows`): node translations along the surface, weight lambda_t. The
   paper has no such term; without it silhouettes leave sliding free and whole regions
@@ -43,7 +43,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from worker.parts import BACKGROUND, PARTS, face_parts, regularisation
+from worker.body.parts import BACKGROUND, PARTS, face_parts, regularisation
 from worker.render.camera import Camera
 from worker.render.raster import rasterize, vertex_normals
 
@@ -536,7 +536,7 @@ def silhouette_scores(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
     """(IoU, boundary error px) of the mesh's silhouette against a person mask (H, W) bool:
     the boundary error is the mean over both contours of each contour pixel's distance to
     the other contour."""
-    from worker.silhouette import boundary_pixels, iou
+    from worker.fitting.silhouette import boundary_pixels, iou
 
     rend = rasterize(vertices, faces, camera).mask
     a, b = boundary_pixels(rend), boundary_pixels(mask)

@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 import scipy.sparse as sp
 
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
 from worker.render.camera import Camera
 from worker.render.raster import rasterize, vertex_normals
 

@@ -16,11 +16,11 @@ import torch
 
 from tests.worker.deform_scene import scene
 from worker import deformation as D
-from worker import parts
 from worker.bench.metrics import Surface
 from worker.bench.motion import Rig, _rot, walking
-from worker.body import model
-from worker.partmasks import part_masks
+from worker.body import parts
+from worker.body.model import model
+from worker.clothing.partmasks import part_masks
 from worker.stages.deform import REFERENCE_LEVELS
 
 FIT, HELD = [0, 1, 2, 3], 4

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from worker.avatar import Avatar
-from worker.partmasks import render_parts
-from worker.parts import PART_INDEX, bone_parts
+from worker.body.avatar import Avatar
+from worker.body.parts import PART_INDEX, bone_parts
+from worker.clothing.partmasks import render_parts
 from worker.render.camera import Camera, look_at_camera
 from worker.render.raster import vertex_normals
 
@@ -53,8 +53,8 @@ def _thickness(skin_indices: np.ndarray, skin_weights: np.ndarray, bone_labels: 
 @functools.lru_cache(maxsize=4)
 def scene(frames: int = 1, views: int = 5, width: int = 240, height: int = 320) -> Scene:
     from worker.bench.motion import Rig, walking
-    from worker.body import model
-    from worker.parts import face_parts, vertex_parts
+    from worker.body.model import model
+    from worker.body.parts import face_parts, vertex_parts
 
     m = model()
     rig = Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))

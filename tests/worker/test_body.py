@@ -3,7 +3,7 @@
 import roma
 import torch
 
-from worker import body
+from worker.body import model as body
 
 
 def _poses(T: int = 4) -> torch.Tensor:

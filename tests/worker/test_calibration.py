@@ -11,8 +11,8 @@ import pytest
 
 from api_schemas.errors import DoppelError, ErrorCode
 from tests.servers import REAL
-from worker import calibration as C
 from worker.bench.generate import cameras_json
+from worker.multiview import calibration as C
 from worker.render.camera import look_at_camera
 
 QCA = REAL / "multiview_pose2sim" / "Demo_SinglePerson" / "calibration" / "Calib.qca.txt"

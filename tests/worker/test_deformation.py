@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 from tests.worker.deform_scene import scene
 from worker import deformation as D
-from worker import parts
 from worker.bench.metrics import Surface
-from worker.partmasks import part_masks
+from worker.body import parts
+from worker.clothing.partmasks import part_masks
 
 FIT, HELD = [0, 1, 2, 3], 4
 FAST = D.schedule((0.08, 0.04), steps=2)

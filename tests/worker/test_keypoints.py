@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import keypoints
+from worker.body import keypoints
 
 
 def turning_world(yaws: np.ndarray) -> np.ndarray:

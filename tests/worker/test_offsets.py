@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from worker import body, offsets
+from worker.body import model as body
+from worker.clothing import offsets
 
 
 def rest_mesh():

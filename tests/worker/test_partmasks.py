@@ -9,8 +9,8 @@ import functools
 import numpy as np
 
 from tests.worker.deform_scene import scene
-from worker import partmasks as PM
-from worker import parts
+from worker.body import parts
+from worker.clothing import partmasks as PM
 
 
 @functools.lru_cache(maxsize=1)

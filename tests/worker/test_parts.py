@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from worker import parts
-from worker.body import model
+from worker.body import parts
+from worker.body.model import model
 
 
 def test_bone_names_map_to_the_paper_parts():

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker import triangulation
-from worker.scoring import model as M
-from worker.scoring.features import NUM_FEATURES, features
-from worker.scoring.synth import make_case, random_keypoints
-from worker.scoring.train import SCORED
+from worker.multiview import triangulation
+from worker.multiview.view_scorer import model as M
+from worker.multiview.view_scorer.features import NUM_FEATURES, features
+from worker.multiview.view_scorer.synth import make_case, random_keypoints
+from worker.multiview.view_scorer.train import SCORED
 
 
 @pytest.fixture(scope="module")

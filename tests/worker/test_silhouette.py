@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import silhouette
+from worker.fitting import silhouette
 
 
 def test_correspondence_takes_the_farthest_voter():

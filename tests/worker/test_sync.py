@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tests.worker.test_calibration import ring
-from worker import sync
+from worker.multiview import sync
 
 
 def _moving(N: int, J: int = 23, seed: int = 0) -> np.ndarray:

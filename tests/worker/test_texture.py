@@ -7,7 +7,7 @@ import functools
 import numpy as np
 import torch
 
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
 from worker.render.camera import look_at_camera
 from worker.render.raster import rasterize, sample_bilinear, shade_texture
 from worker.texture import (
@@ -41,7 +41,7 @@ def synthetic_avatar(frames: int = 8, width: int = 256, height: int = 384) -> Av
     clothed offset D along the rest normals and a small per-frame refinement. All answers
     are known: poses, vertices (anny's own forward pass), camera."""
     from worker.bench.motion import Rig, self_rotation
-    from worker.body import model
+    from worker.body.model import model
     from worker.render.raster import vertex_normals
 
     m = model()

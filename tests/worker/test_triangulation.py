@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tests.worker.test_calibration import ring
-from worker import triangulation as tri
+from worker.multiview import triangulation as tri
 
 
 def scene(T: int = 3, J: int = 23, seed: int = 0):

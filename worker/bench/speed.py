@@ -24,7 +24,7 @@ from api_schemas.jobs import MonocularOptions
 from doppel import media
 from doppel.footage import SELF_ROTATION, find_real
 from doppel.settings import Settings
-from worker.bench.runner import find_real_clips, real_table, run_real_clips, timing_table
+from worker.bench.suite import find_real_clips, real_table, run_real_clips, timing_table
 
 LOOPED_SIZE = (1280, 720)  # width, height in pixels
 LOOPED_SECONDS = 10.0

@@ -30,8 +30,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from worker.avatar import Avatar
-from worker.body import ANNY_TO_GLTF
+from worker.body.avatar import Avatar
+from worker.body.model import ANNY_TO_GLTF
 from worker.render.raster import vertex_normals
 
 FLOAT, UBYTE, USHORT, UINT = 5126, 5121, 5123, 5125

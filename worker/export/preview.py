@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
 from worker.render.camera import Camera, look_at_camera
 from worker.render.raster import (
     interpolate_vertex,

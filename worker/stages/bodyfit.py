@@ -7,7 +7,7 @@ Energy (seed 000 Sec. 3.2, with what we have instead of OpenPose/DensePose/POF):
   order of limbs, which way the body faces);
 - a silhouette term: every vertex projects inside the person mask (the distance transform
   of the mask's outside, sampled at the projected vertices);
-- the pose prior of `worker.prior` and temporal smoothness of the 3D joints.
+- the pose prior of `worker.body.prior` and temporal smoothness of the 3D joints.
 Frames are batched; the fit runs in stages: root and translation first, then everything,
 then everything again with more weight on the silhouette and a smaller step.
 The camera sits at the origin looking along anny's +Y; its focal length comes from the
@@ -21,9 +21,11 @@ import roma
 import torch
 
 from doppel.media import Frames
-from worker import body, keypoints, prior, silhouette
-from worker.avatar import Avatar
+from worker.body import keypoints, prior
+from worker.body import model as body
+from worker.body.avatar import Avatar
 from worker.context import JobContext
+from worker.fitting import silhouette
 from worker.render.camera import Camera
 from worker.stages.perception import Perception
 

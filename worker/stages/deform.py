@@ -29,11 +29,12 @@ import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from worker import body, parts
 from worker import deformation as D
-from worker.avatar import Avatar
+from worker.body import model as body
+from worker.body import parts
+from worker.body.avatar import Avatar
+from worker.clothing.partmasks import part_masks
 from worker.context import JobContext
-from worker.partmasks import part_masks
 from worker.render.camera import Camera
 
 # The paper's levels and lambda_m; lambda_r ends at 5 instead of 0.8: measured on the
@@ -52,7 +53,7 @@ MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 
 def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
     """(V, 4, 4) float64 blended LBS transform of every vertex in frame t (rest -> posed),
-    the matrices `worker.body.lbs` applies."""
+    the matrices `worker.body.model.lbs` applies."""
     return body.skin_transforms(avatar.skin_indices, avatar.skin_weights,
                                 avatar.bone_poses[t], avatar.rest_bone_poses)
 

@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from doppel.media import Frames
-from worker.avatar import Avatar
-from worker.body import ANNY_TO_GLTF
+from worker.body.avatar import Avatar
+from worker.body.model import ANNY_TO_GLTF
 from worker.context import JobContext
 from worker.export import gltf, preview, validate
 

@@ -11,7 +11,7 @@ Energy (seed 002's skeleton-driven fit, with anny in place of SMPL):
 - silhouette: the body's vertices project inside every fit view's person mask;
 - interpenetration: the hands and feet keep out of the torso (a capsule from pelvis to
   neck, per frame);
-- the pose prior of `worker.prior`, a pull of the phenotype to the mean, temporal
+- the pose prior of `worker.body.prior`, a pull of the phenotype to the mean, temporal
   smoothness of the joints.
 Root rotation and translation are initialised from the triangulated hips and shoulders,
 fitted alone first (Adam), then everything (Adam), then an L-BFGS (strong Wolfe) polish
@@ -28,8 +28,10 @@ import numpy as np
 import roma
 import torch
 
-from worker import body, keypoints, prior, silhouette
+from worker.body import keypoints, prior
+from worker.body import model as body
 from worker.context import JobContext
+from worker.fitting import silhouette
 from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, run_adam, to_avatar
 from worker.stages.triangulate import reprojection_px
 

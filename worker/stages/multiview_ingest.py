@@ -4,7 +4,7 @@ undistort its frames and bring all views to one image size.
 The upload is either several files (one video or zip of frames per camera plus one
 calibration file) or one zip holding, per camera, a video or a folder of frames, and the
 calibration file. A view is named by its file or folder stem and matched to a calibrated
-camera by name (`worker.calibration.match_views`). Views are decoded with `doppel.media`
+camera by name (`worker.multiview.calibration.match_views`). Views are decoded with `doppel.media`
 (the same sampling for all: they are taken as synchronised unless the synchronization
 stage, opt-in, shifts them), undistorted with OpenCV into their
 calibrated K and padded (right and bottom, so K does not change) to the largest view size.
@@ -28,8 +28,8 @@ import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
 from doppel import media
-from worker import calibration
 from worker.context import JobContext
+from worker.multiview import calibration
 from worker.render.camera import Camera
 
 CALIBRATION_EXTS = (".json", ".toml", ".yml", ".yaml", ".xml", ".txt")

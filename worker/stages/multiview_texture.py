@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
 from worker.context import JobContext
 from worker.export.preview import write_png
 from worker.texture import Shot, bake_shots, pick_views

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import offsets
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
+from worker.clothing import offsets
 from worker.context import JobContext
 from worker.render.raster import vertex_normals
 from worker.stages.shape import ious

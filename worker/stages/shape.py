@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import offsets, silhouette
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
+from worker.clothing import offsets
 from worker.context import JobContext
+from worker.fitting import silhouette
 from worker.render.raster import vertex_normals
 
 MAX_KEY_FRAMES = 16

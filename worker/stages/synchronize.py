@@ -7,7 +7,7 @@ decodes every frame of a window of up to `WINDOW_FRAMES` consecutive source fram
 middle of the clip) in every view, detects the person (`perception.detect`), drops the
 detections of somebody else (`triangulate.other_person`, against a first triangulation
 with every offset zero), and searches each view's integer offset against the first fit
-view (`worker.sync.estimate_offsets`; all views: the timing is the data's, not the
+view (`worker.multiview.sync.estimate_offsets`; all views: the timing is the data's, not the
 fit's). When the offsets lower the views' disagreement clearly, every view's sampled
 frames are decoded again at the reference's frames plus its offset.
 
@@ -27,8 +27,8 @@ from dataclasses import replace
 import numpy as np
 
 from doppel.media import Frames
-from worker import sync
 from worker.context import JobContext
+from worker.multiview import sync
 from worker.stages.multiview_ingest import decode_at
 from worker.stages.perception import detect
 from worker.stages.triangulate import (

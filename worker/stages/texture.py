@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from doppel.media import Frames
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
 from worker.context import JobContext
 from worker.export.preview import write_png
 from worker.texture import bake_texture

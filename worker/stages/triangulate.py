@@ -1,7 +1,7 @@
 """Triangulation: anny's 23 keypoints in 3D from the fit views' MediaPipe detections.
 
-RANSAC over views per joint (`worker.triangulation.ransac`), then, when its weights are
-installed, the learned view scorer (`worker.scoring`) sets each view's say. A
+RANSAC over views per joint (`worker.multiview.triangulation.ransac`), then, when its weights are
+installed, the learned view scorer (`worker.multiview.view_scorer`) sets each view's say. A
 calibration that does not belong to the views shows here: the views' detections do not
 meet in 3D, and the job fails with ``inconsistent_calibration``.
 
@@ -18,9 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
-from worker import keypoints, triangulation
+from worker.body import keypoints
 from worker.context import JobContext
-from worker.scoring import model as scoring
+from worker.multiview import triangulation
+from worker.multiview.view_scorer import model as scoring
 
 INLIER_SHARE = 0.02  # RANSAC inlier radius, share of the longer image side
 BAD_REPROJECTION = 0.04  # a fit view's median reprojection error (share of the longer side)

@@ -10,13 +10,11 @@ import pytest
 import torch
 
 from doppel.settings import Settings
-from worker.avatar import Avatar
 from worker.bench import metrics as M
 from worker.bench import subjects as S
 from worker.bench.generate import CASES, generate, read_ply
 from worker.bench.motion import Rig, self_rotation
-from worker.bench.runner import BenchReporter, case_kind, run_bench, score_run, timing_table
-from worker.bench.scoring import (
+from worker.bench.scores import (
     GroundTruth,
     joint_scores,
     silhouette_scores,
@@ -25,7 +23,9 @@ from worker.bench.scoring import (
     surface_scores,
     texture_psnr,
 )
-from worker.body import FIT_BONES
+from worker.bench.suite import BenchReporter, case_kind, run_bench, score_run, timing_table
+from worker.body.avatar import Avatar
+from worker.body.model import FIT_BONES
 from worker.context import JobContext
 from worker.pipeline import AVAILABLE_KINDS
 from worker.render.camera import Camera

@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.worker.test_texture import baked
-from worker.body import ANNY_TO_GLTF
+from worker.body.model import ANNY_TO_GLTF
 from worker.export import validate
 from worker.export.gltf import (
     frames_glb,

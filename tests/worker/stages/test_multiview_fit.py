@@ -6,7 +6,7 @@ import numpy as np
 import roma
 import torch
 
-from worker import body
+from worker.body import model as body
 from worker.stages.multiview_fit import init_root, segment_lengths
 
 

@@ -18,10 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from worker.avatar import Avatar
 from worker.bench import metrics as M
 from worker.bench.generate import read_ply
-from worker.body import FIT_BONES
+from worker.body.avatar import Avatar
+from worker.body.model import FIT_BONES
 from worker.render.camera import Camera
 from worker.render.raster import rasterize, shade_texture
 

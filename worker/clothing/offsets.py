@@ -18,8 +18,8 @@ import scipy.sparse as sp
 import torch
 from scipy.spatial import cKDTree
 
-from worker import silhouette
-from worker.avatar import Avatar
+from worker.body.avatar import Avatar
+from worker.fitting import silhouette
 from worker.render.raster import rasterize, vertex_normals
 
 
@@ -28,7 +28,7 @@ def face_parts() -> dict[str, np.ndarray]:
     """Per-face part masks (F,) bool from anny's segmentation."""
     from anny.face_segmentation import get_face_segmentation_mask
 
-    from worker import body
+    from worker.body import model as body
 
     m = body.model()
 
@@ -113,7 +113,7 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
             mask: np.ndarray, max_px: float, stride: int = 2) -> Observation:
     """Render frame t of the rest mesh `base_rest` (V, 3) plus offsets d (V,) along
     `normals`, and match its silhouette boundary to the person mask (Algorithm 1)."""
-    from worker.body import lbs
+    from worker.body.model import lbs
 
     av = avatar
     rest = base_rest.astype(np.float64) + d[:, None] * normals
@@ -132,7 +132,7 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
 
 def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
     """Rest-pose directions (V, 3) rotated by each vertex's blended bone rotation."""
-    from worker.body import skin_transforms
+    from worker.body.model import skin_transforms
 
     M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
                         av.rest_bone_poses)

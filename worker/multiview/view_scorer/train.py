@@ -1,9 +1,10 @@
 """Train the view scorer on synthetic multi-view data and measure it.
 
-    OMP_NUM_THREADS=1 python -m worker.scoring.train [--train 1500] [--test 400] [--seed 0]
+    OMP_NUM_THREADS=1 python -m worker.multiview.view_scorer.train \
+        [--train 1500] [--test 400] [--seed 0]
 
-Writes `worker/scoring/view_scorer.npz` (the weights) and `view_scorer.json` (how it was
-trained and the held-out numbers: MPJPE in mm of confidence-weighted DLT, RANSAC and
+Writes `view_scorer.npz` (the weights) and `view_scorer.json` beside this file (how it
+was trained and the held-out numbers: MPJPE in mm of confidence-weighted DLT, RANSAC and
 RANSAC + scorer on test cases drawn with another seed).
 """
 
@@ -17,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from worker import triangulation
-from worker.scoring import model as M
-from worker.scoring.features import NUM_FEATURES, features
-from worker.scoring.synth import Case, make_case, random_keypoints
+from worker.multiview import triangulation
+from worker.multiview.view_scorer import model as M
+from worker.multiview.view_scorer.features import NUM_FEATURES, features
+from worker.multiview.view_scorer.synth import Case, make_case, random_keypoints
 
 HIDDEN = 32
 SCORED = np.array([j for j in range(23) if j not in (19, 20)])  # small toes: no detection

@@ -1,5 +1,5 @@
 """Synthetic multi-view detections with ground truth, for training and scoring the view
-scorer: anny bodies in random poses (`worker.body`, bones rotated within `worker.prior`'s
+scorer: anny bodies in random poses (`worker.body.model`, bones rotated within `worker.body.prior`'s
 limits), their 23 keypoints projected into 3-8 random cameras around them, corrupted the
 way MediaPipe fails: pixel noise, whole-body and leg-only left/right swaps (confidently
 reported), occluded joints guessed far off with a middling confidence, and outliers.
@@ -13,9 +13,10 @@ import numpy as np
 import roma
 import torch
 
-from worker import body, keypoints, prior
+from worker.body import keypoints, prior
+from worker.body import model as body
+from worker.multiview.view_scorer.features import MIRROR
 from worker.render.camera import look_at_camera
-from worker.scoring.features import MIRROR
 
 GOOD = 0.5  # a detection within this share of the inlier radius counts as right
 LEGS = np.array([13, 14, 15, 16, 17, 18, 19, 20, 21, 22])

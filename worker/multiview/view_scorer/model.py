@@ -1,6 +1,6 @@
-"""The learned view scorer: a small MLP over `worker.scoring.features`, run in numpy.
+"""The learned view scorer: a small MLP over `worker.multiview.view_scorer.features`, run in numpy.
 
-Its weights (`view_scorer.npz`, a few kB) are trained by `worker.scoring.train` on
+Its weights (`view_scorer.npz`, a few kB) are trained by `worker.multiview.view_scorer.train` on
 synthetic multi-view data; `ViewScorer.weights` turns its scores into DLT weights.
 """
 
@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from worker import triangulation
-from worker.scoring.features import features
+from worker.multiview import triangulation
+from worker.multiview.view_scorer.features import features
 
 WEIGHTS_PATH = Path(__file__).with_name("view_scorer.npz")
 KEEP = 0.5  # a view whose score is below this does not count for the joint

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from worker.body import lbs
+from worker.body.model import lbs
 from worker.render.camera import Camera
 
 

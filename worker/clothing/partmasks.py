@@ -1,7 +1,7 @@
 """View-consistent body-part masks from a fitted body and person masks (seed 002, Sec. 5.1).
 
 1. `render_parts`: the fitted body, its triangles labelled with their part
-   (`worker.parts`), rasterised into each view (`worker.render.raster`).
+   (`worker.body.parts`), rasterised into each view (`worker.render.raster`).
 2. `refine`: each person-mask pixel takes the most frequent rendered label within a radius
    r around it (the paper's vote); mask pixels with no labelled pixel within r (gaps
    between the body and loose clothes) take the label of the nearest labelled pixel (the
@@ -16,7 +16,7 @@
    of its votes agree (the hull is fatter than the body, so weakly agreed voxels, often
    phantom volume between limbs, keep each view's own label).
 
-Label maps are (H, W) int8 with `worker.parts.BACKGROUND` (-1) outside the person.
+Label maps are (H, W) int8 with `worker.body.parts.BACKGROUND` (-1) outside the person.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from worker.parts import BACKGROUND, PARTS, face_parts
+from worker.body.parts import BACKGROUND, PARTS, face_parts
 from worker.render.camera import Camera
 from worker.render.raster import Fragments, rasterize
 

@@ -67,7 +67,7 @@ def vertex_parts(skin_indices: np.ndarray, skin_weights: np.ndarray,
                  bone_labels: list[str] | tuple[str, ...]) -> np.ndarray:
     """(V,) int8 part of each vertex: the part holding most of its skinning weight.
 
-    skin_indices, skin_weights: (V, K) bone influences (as in `worker.avatar.Avatar`).
+    skin_indices, skin_weights: (V, K) bone influences (as in `worker.body.avatar.Avatar`).
     """
     bp = bone_parts(bone_labels)
     V = len(skin_indices)
@@ -110,7 +110,7 @@ def regularisation(labels: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=1)
 def anny_vertex_parts() -> np.ndarray:
     """(V,) int8 parts of anny's default topology (13718 vertices)."""
-    from worker import body
+    from worker.body import model as body
 
     m = body.model()
     return vertex_parts(m.vertex_bone_indices.cpu().numpy(),

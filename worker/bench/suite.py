@@ -12,7 +12,7 @@ Variants differ only in their last stages, and the stages before the first switc
 one are deterministic (body fit seeds torch), so by default those run once per clip and
 each variant continues from a copy of their result (`shared_prefix=False` runs each
 variant from scratch). Each variant is scored against the ground truth
-(`worker.bench.scoring`): surface P2S / Chamfer (mm) / normal consistency on a few evenly
+(`worker.bench.scores`): surface P2S / Chamfer (mm) / normal consistency on a few evenly
 spaced frames, MPJPE / PA-MPJPE (mm) on all frames, silhouette IoU on the frames held out
 of the consensus shape, texture PSNR when the avatar has a texture, seconds per stage
 and peak memory (MiB).
@@ -47,7 +47,7 @@ from api_schemas.jobs import MonocularOptions
 from doppel.footage import SELF_ROTATION, WALK, find_real
 from doppel.settings import Settings
 from worker.bench import report
-from worker.bench.scoring import (
+from worker.bench.scores import (
     SURFACE_SAMPLES,
     GroundTruth,
     joint_scores,

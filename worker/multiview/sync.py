@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worker import triangulation
+from worker.multiview import triangulation
 from worker.render.camera import Camera
 
 MIN_CONF = 0.5  # detections with at least this confidence count

@@ -5,7 +5,8 @@
   (reprojection within a threshold), re-triangulated from those inliers: one wrong view
   (a left/right swap, an occluded joint MediaPipe guessed) does not pull the point;
 - `loo_residuals`: each view's reprojection residual against the triangulation from the
-  *other* views, the consistency feature the learned view scorer (`worker.scoring`) uses.
+  *other* views, the consistency feature the learned view scorer
+  (`worker.multiview.view_scorer`) uses.
 
 Shapes: C views, J joints. Pixels are undistorted (pinhole `Camera`), metres in the world.
 """

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker import triangulation
+from worker.multiview import triangulation
 
 # anny keypoint neighbours along the skeleton (face, arms, torso, legs, feet)
 LINKS = ((0, 1), (0, 2), (1, 3), (2, 4), (0, 5), (0, 6), (5, 6), (5, 7), (7, 9), (6, 8),
