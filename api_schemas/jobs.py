@@ -6,19 +6,19 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationInfo,
+    field_validator,
+)
 
 from api_schemas.errors import ErrorInfo
+from api_schemas.kinds import STAGES, JobKind, stages_that_run
 
-
-class JobKind(StrEnum):
-    """What the upload is and so which pipeline runs."""
-
-    monocular = "monocular"  # one video of one person
-    multiview = "multiview"  # synchronized calibrated views
-    parts = "parts"  # separate body, head and hand videos
-    multi_person = "multi_person"  # one video of several people
-    image = "image"  # one photo
+__all__ = ["JobKind"]  # re-exported: a job's kind is part of what the API shows
 
 
 class JobState(StrEnum):
@@ -35,6 +35,24 @@ IN_FLIGHT_STATES = frozenset({JobState.queued, JobState.running})
 
 class _Options(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+    @field_validator("until", check_fields=False)
+    @classmethod
+    def _until_runs(cls, until: str | None, info: ValidationInfo) -> str | None:
+        """``until`` names a stage this job runs: one of its kind's stages, and not one
+        that its own options switch off. The only check of ``until``: the API and the
+        worker both rely on it (fields are validated in order, so the switches, declared
+        before ``until``, are in ``info.data``)."""
+        if not until:
+            return None
+        kind = cls.model_fields["kind"].default
+        names = stages_that_run(kind, info.data)
+        if until not in names:
+            off = [s.name for s in STAGES.get(JobKind(kind), ()) if s.name == until]
+            why = "is switched off by these options" if off else "is not a stage of this kind"
+            raise ValueError(f"{until!r} {why}; the stages of this {kind} job: "
+                             f"{', '.join(names)}")
+        return until
 
 
 class MonocularOptions(_Options):

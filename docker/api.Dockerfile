@@ -22,9 +22,9 @@ RUN sh /usr/local/bin/doppel-install deps
 RUN sh /usr/local/bin/doppel-install anny-cache
 
 COPY api_schemas ./api_schemas
+COPY cli ./cli
 COPY doppel ./doppel
 COPY service ./service
-COPY worker ./worker
 RUN sh /usr/local/bin/doppel-install project
 
 USER doppel

@@ -24,6 +24,7 @@ RUN sh /usr/local/bin/doppel-install deps
 RUN sh /usr/local/bin/doppel-install anny-cache
 
 COPY api_schemas ./api_schemas
+COPY cli ./cli
 COPY doppel ./doppel
 COPY service ./service
 COPY worker ./worker

@@ -24,6 +24,7 @@ from api_schemas.jobs import (
     JobPage,
     JobState,
 )
+from api_schemas.kinds import AVAILABLE_KINDS
 from doppel import media
 from doppel import queue as q
 from doppel.records import now_iso
@@ -31,7 +32,6 @@ from doppel.storage import artifact_key, input_key, job_prefix
 from service.keys import Principal
 from service.state import AppState, app_state, principal
 from service.uploads import Upload, receive
-from worker.pipeline import AVAILABLE_KINDS
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 State = Annotated[AppState, Depends(app_state)]
@@ -85,7 +85,7 @@ def parse_options(raw: str | None) -> dict:
         opts = JOB_OPTIONS.validate_python(data)
     except ValidationError as e:
         err = e.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
+        loc = ".".join(str(p) for p in option_path(err["loc"], data["kind"]))
         raise DoppelError(ErrorCode.invalid_options, f"options.{loc}: {err['msg']}",
                           "see the JobOptions schema in /docs", field=f"options.{loc}") from e
     if opts.kind not in AVAILABLE_KINDS:
@@ -93,16 +93,13 @@ def parse_options(raw: str | None) -> dict:
                           f"{opts.kind} jobs are not available in this version",
                           f"available kinds: {', '.join(sorted(AVAILABLE_KINDS))}",
                           field="options.kind")
-    until = getattr(opts, "until", None)
-    if until:
-        from worker.pipeline import PIPELINES
-
-        names = [st.name for st in PIPELINES[opts.kind]]
-        if until not in names:
-            raise DoppelError(ErrorCode.invalid_options, f"options.until: no stage {until!r}",
-                              f"stages of a {opts.kind} job: {', '.join(names)}",
-                              field="options.until")
     return opts.model_dump(mode="json")
+
+
+def option_path(loc: tuple, kind: object) -> tuple:
+    """A validation error's location as the user wrote it: without the kind that pydantic
+    puts first for a tagged union (``("monocular", "max_frames")`` -> ``("max_frames",)``)."""
+    return loc[1:] if loc and loc[0] == kind and len(loc) > 1 else loc
 
 
 def body_digest(options: dict, up: Upload) -> str:

@@ -112,7 +112,7 @@ def stop(proc: subprocess.Popen | None, sig: int = signal.SIGTERM) -> None:
 def spawn(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     """A `doppel ...` child in its own process group (so a test can kill it whole)."""
     full = {**os.environ, **env, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen([sys.executable, "-m", "doppel", *args], env=full, cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "cli", *args], env=full, cwd=ROOT,
                             stdout=open(log, "ab"), stderr=subprocess.STDOUT,
                             start_new_session=True)
 

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.real
 
 def doppel(*args: str, cwd=ROOT, timeout=300) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DOPPEL_")}
-    return subprocess.run([sys.executable, "-m", "doppel", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -39,7 +39,7 @@ def test_run_reports_bad_input_with_its_code(tmp_path, clips):
 
 
 def test_invalid_options_exit_2_with_a_message(tmp_path, clips):
-    from doppel.cli import main
+    from cli.main import main
 
     for args in (["run", str(clips["real"]), "--out", str(tmp_path / "o"),
                   "--options", '{"texture_size": 256}'],

@@ -16,7 +16,7 @@ from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 
 from api_schemas.jobs import JOB_OPTIONS
-from worker.pipeline import AVAILABLE_KINDS
+from api_schemas.kinds import AVAILABLE_KINDS
 
 HERE = Path(__file__).parent
 STATIC = HERE / "static"

@@ -19,7 +19,7 @@ from unittest import mock
 import pytest
 import yaml
 
-from doppel.cli import build_parser
+from cli.main import build_parser
 from doppel.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -473,17 +473,22 @@ def project_packages() -> set[str]:
 
 
 def test_dockerfiles_copy_every_package():
-    """A package the image does not COPY would be missing from `pip install .` silently."""
+    """A package the image does not COPY would be missing from `pip install .` silently.
+    The API image is the exception that proves the layering: it ships no `worker/` (the
+    service imports nothing from it, `tests/test_layers.py`)."""
     packages = project_packages()
-    assert "doppel" in packages
+    assert {"doppel", "cli", "worker"} <= packages
     for path in DOCKERFILES:
         copied = set()
         for instr, rest in parse_dockerfile(path):
             if instr in ("COPY", "ADD"):
                 copied |= {src.strip("/").split("/")[0] for src in copy_sources(rest) or []}
         if "." not in copied:
-            assert packages <= copied, f"{rel(path)} does not copy {sorted(packages - copied)}"
+            needed = packages - {"worker"} if path.name == "api.Dockerfile" else packages
+            assert needed <= copied, f"{rel(path)} does not copy {sorted(needed - copied)}"
             assert "pyproject.toml" in copied, rel(path)
+            if path.name == "api.Dockerfile":
+                assert "worker" not in copied, "the API image ships the reconstruction code"
 
 
 def test_dockerfiles_run_as_non_root():

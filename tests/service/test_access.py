@@ -22,7 +22,7 @@ SETTINGS_TOKEN = "dpl_from-settings-0123456789"
 def cli(env: dict, *args: str) -> str:
     import os
 
-    out = subprocess.run([sys.executable, "-m", "doppel", *args], env={**os.environ, **env},
+    out = subprocess.run([sys.executable, "-m", "cli", *args], env={**os.environ, **env},
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     return out.stdout.strip()
@@ -112,7 +112,7 @@ def test_serve_refuses_a_public_address_without_keys(root, redis_server):
     import os
 
     env = stack_env(root, "public", redis_server.url.rsplit("/", 1)[0] + "/5")
-    out = subprocess.run([sys.executable, "-m", "doppel", "serve", "--host", "0.0.0.0",
+    out = subprocess.run([sys.executable, "-m", "cli", "serve", "--host", "0.0.0.0",
                           "--port", "1", "--no-embedded-worker"], env={**os.environ, **env},
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2

@@ -155,11 +155,17 @@ def test_wrong_options_name_the_field(client, clips):
     r = submit(client, clips["small"], options={"kind": "monocular", "max_frames": -3})
     assert r.status_code == 422
     err = r.json()["error"]
-    assert err["code"] == "invalid_options" and err["field"] == "options.monocular.max_frames"
+    assert err["code"] == "invalid_options" and err["field"] == "options.max_frames"
     r = submit(client, clips["small"], options={"kind": "monocular", "colour": "red"})
     assert r.status_code == 422 and "colour" in r.json()["error"]["field"]
     r = submit(client, clips["small"], options={"kind": "monocular", "until": "nap"})
     assert r.status_code == 422 and r.json()["error"]["field"] == "options.until"
+    # a stage these very options switch off is refused here, not failed in the worker
+    r = submit(client, clips["small"], options={"kind": "monocular", "until": "consensus shape",
+                                                "consensus_shape": False})
+    err = r.json()["error"]
+    assert r.status_code == 422 and err["field"] == "options.until"
+    assert "switched off" in err["message"]
     r = client.post("/v1/jobs", files={"files": ("a.mp4", b"x")}, data={"options": "{not json"})
     assert r.status_code == 422 and r.json()["error"]["field"] == "options"
 

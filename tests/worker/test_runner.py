@@ -40,7 +40,7 @@ def test_transient_storage_failure_is_retried_then_fails(root, redis_server):
         "owner": "local", "inputs_bytes": 1, "warnings": [], "metrics": {},
     })
     q.enqueue(conn, settings, "transient1")
-    out = subprocess.run([sys.executable, "-m", "doppel", "worker", "--burst", "--name", "wt"],
+    out = subprocess.run([sys.executable, "-m", "cli", "worker", "--burst", "--name", "wt"],
                          env={**os.environ, **env}, cwd=ROOT, capture_output=True, text=True,
                          timeout=180)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -13,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from cli.console import progress_line
 from doppel.settings import Settings, get_settings
 
 
@@ -140,7 +141,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
             if args.quiet:
                 Path("var").mkdir(exist_ok=True)
                 out = open(f"var/worker-{n}.log", "ab")  # kept open for the child
-            workers.append(subprocess.Popen([sys.executable, "-m", "doppel", "worker"], env=env,
+            workers.append(subprocess.Popen([sys.executable, "-m", "cli", "worker"], env=env,
                                             start_new_session=True, stdout=out,
                                             stderr=subprocess.STDOUT if out else None))
     os.environ["DOPPEL_REDIS_URL"] = settings.redis_url
@@ -208,13 +209,6 @@ def cmd_worker(args: argparse.Namespace, settings: Settings) -> int:
     return 0
 
 
-def progress_line(stage: str, stage_p: float, p: float, eta: float | None) -> str:
-    width = 30
-    bar = "#" * round(p * width) + "-" * (width - round(p * width))
-    eta_s = f" eta {eta:4.0f}s" if eta is not None else ""
-    return f"\r[{bar}] {p * 100:5.1f}%  {stage:<14} {stage_p * 100:5.1f}%{eta_s}   "
-
-
 def resolve_input(file: str | None) -> Path:
     if file:
         return Path(file)
@@ -240,7 +234,7 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "DOPPEL_REDIS_URL"}
     env |= {"DOPPEL_HOST": "127.0.0.1", "DOPPEL_STORAGE_BACKEND": "local"}
-    server = subprocess.Popen([sys.executable, "-m", "doppel", "serve", "--port", str(port),
+    server = subprocess.Popen([sys.executable, "-m", "cli", "serve", "--port", str(port),
                                "--quiet"], env=env)
     base = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
@@ -297,8 +291,8 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
 def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
     from api_schemas.errors import DoppelError
     from api_schemas.jobs import JOB_OPTIONS
+    from cli.console import ConsoleReporter
     from worker.context import JobContext
-    from worker.local import ConsoleReporter
     from worker.pipeline import AVAILABLE_KINDS, run_pipeline
 
     opts = json.loads(args.options) | {"kind": args.kind}
