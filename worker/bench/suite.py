@@ -233,10 +233,10 @@ def _run_stages(ctx: JobContext, stages: Sequence, first_index: int) -> None:
 
 def held_out_frames(ctx: JobContext) -> list[int]:
     """Avatar frames held out of the consensus shape: the shape stage's own split, or the
-    split it would make (`worker.stages.shape.split_frames`) when it did not run."""
+    split it would make (`worker.clothing.consensus.split_frames`) when it did not run."""
     held = ctx.metrics.get("consensus_shape", {}).get("held_out_frames")
     if held is None:
-        from worker.stages.shape import split_frames
+        from worker.clothing.consensus import split_frames
 
         held = split_frames(ctx.data["avatar"].num_frames)[1].tolist()
     return [int(t) for t in held]

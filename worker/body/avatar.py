@@ -8,7 +8,7 @@ camera maps that world into the image (`worker.render.camera.Camera`, OpenCV con
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -59,11 +59,17 @@ class Avatar:
     phenotype: np.ndarray
     frame_offsets: np.ndarray | None = None
     texture: np.ndarray | None = None
-    extras: dict = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
         return int(self.bone_poses.shape[0])
+
+    def with_root_shifts(self, shifts: np.ndarray) -> Avatar:
+        """A copy whose whole body in frame t is moved by shifts[t] ((T, 3) metres, anny
+        world): every bone's world translation shifts with the root."""
+        poses = self.bone_poses.copy()
+        poses[:, :, :3, 3] += np.asarray(shifts, np.float64)[:, None, :]
+        return replace(self, bone_poses=poses)
 
     @property
     def clothed_rest(self) -> np.ndarray:

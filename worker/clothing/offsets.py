@@ -97,6 +97,23 @@ def mirror_map(rest: np.ndarray) -> np.ndarray:
     return cKDTree(rest).query(flipped)[1]
 
 
+@dataclass(frozen=True)
+class OffsetWeights:
+    """The weights of `solve`'s energy (one set per fit that uses it)."""
+
+    data: float = 1e4
+    """Squared reprojection distance of each matched vertex to its mask point, in image
+    diagonals, averaged over the matches."""
+    laplacian: float = 5.0
+    """Squared Laplacian of the offsets (metres): smoothness over the mesh."""
+    symmetry: float = 0.5
+    """Squared difference to the mirrored vertex's offset (metres); 0 leaves it out."""
+    step: float = 0.02
+    """Squared change from the previous round's offsets (metres): damping."""
+    l2: float = 0.002
+    """Squared offset (metres): a small pull to the naked body."""
+
+
 @dataclass
 class Observation:
     """Correspondences of one frame: vertices (M,) with their matched mask points (M, 2),
@@ -140,7 +157,7 @@ def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
 
 
 def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.Tensor,
-          mirror: np.ndarray | None, avatar: Avatar, weights: dict[str, float],
+          mirror: np.ndarray | None, avatar: Avatar, weights: OffsetWeights,
           iters: int = 40, bounds: tuple[float, float] = (-0.03, 0.30)) -> np.ndarray:
     """Signed normal offsets d (V,) metres minimising, over the observations, the squared
     reprojection distance (px, normalised by the image diagonal) of each matched vertex to
@@ -165,13 +182,13 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
         for v, y, base, dirn in tensors:
             uv, _ = cam.project_torch(base + dd[v, None] * dirn)
             e = e + (((uv - y) / diag) ** 2).sum()
-        e = e / n_obs * weights.get("data", 1e4)
+        e = e / n_obs * weights.data
         lap_d = torch.sparse.mm(lap, dd[:, None])[:, 0]
-        e = e + weights["laplacian"] * (lap_d**2).sum()
+        e = e + weights.laplacian * (lap_d**2).sum()
         if mir is not None:
-            e = e + weights["symmetry"] * ((dd - dd[mir]) ** 2).sum()
-        e = e + weights["step"] * ((dd - d_prior) ** 2).sum()
-        e = e + weights["l2"] * (dd**2).sum()
+            e = e + weights.symmetry * ((dd - dd[mir]) ** 2).sum()
+        e = e + weights.step * ((dd - d_prior) ** 2).sum()
+        e = e + weights.l2 * (dd**2).sum()
         e.backward()
         return e
 

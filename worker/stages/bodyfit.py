@@ -304,7 +304,6 @@ def to_avatar(model: BodyModel, frames: Frames, used: np.ndarray, cam: Camera) -
         sample_indices=np.asarray(used, np.int64),
         fps=float(frames.fps),
         phenotype=model.phenotype().detach().numpy().astype(np.float32),
-        extras={"pose_parameters": model.pose_parameters().detach().numpy()},
     )
 
 

@@ -1,0 +1,42 @@
+"""Frame refinement (seed 000 Sec. 3.3.3): a small, smooth per-frame offset on top of the
+consensus shape D, so that each frame's mesh follows its own silhouette (a swinging coat,
+a bent sleeve). Stronger smoothness and an L2 pull keep the unseen side where D put it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from worker.body.avatar import Avatar
+from worker.clothing import offsets
+from worker.render.raster import vertex_normals
+
+ROUNDS = 2  # correspondence-and-solve rounds per frame
+SOLVER_ITERS = 20  # L-BFGS iterations per round
+MAX_MATCH_SHARE = 0.05  # longest correspondence, as a share of the longer image side
+WEIGHTS = offsets.OffsetWeights(data=1e4, laplacian=60.0, symmetry=0.0, step=0.05, l2=0.05)
+BOUNDS = (-0.03, 0.05)  # metres around D
+
+
+def refine(av: Avatar, masks: np.ndarray, progress: Callable[[float], None] | None = None,
+           weights: offsets.OffsetWeights = WEIGHTS) -> np.ndarray:
+    """Per-frame offsets (T, V, 3) float32 metres, rest pose, on top of D, each fitted to
+    its frame's silhouette. masks: (N, H, W) per sampled frame (``av.sample_indices``)."""
+    base = av.clothed_rest
+    normals = vertex_normals(base, av.faces).astype(np.float64)
+    reg = offsets.regions(av.rest_vertices, av.faces)
+    lap = offsets.laplacian(av.faces, len(base))
+    max_px = MAX_MATCH_SHARE * max(av.camera.width, av.camera.height)
+    out = np.zeros((av.num_frames, len(base), 3), np.float32)
+    for t in range(av.num_frames):
+        d = np.zeros(len(base))
+        for _ in range(ROUNDS):
+            obs = offsets.observe(av, t, base, d, normals, masks[av.sample_indices[t]], max_px)
+            d = offsets.solve([obs], d, reg.free, lap, None, av, weights, iters=SOLVER_ITERS,
+                              bounds=BOUNDS)
+        out[t] = d[:, None] * normals
+        if progress:
+            progress((t + 1) / av.num_frames)
+    return out
