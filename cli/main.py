@@ -291,9 +291,10 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
 def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
     from api_schemas.errors import DoppelError
     from api_schemas.jobs import JOB_OPTIONS
+    from api_schemas.kinds import AVAILABLE_KINDS
     from cli.console import ConsoleReporter
     from worker.context import JobContext
-    from worker.pipeline import AVAILABLE_KINDS, run_pipeline
+    from worker.pipeline import run_pipeline
 
     opts = json.loads(args.options) | {"kind": args.kind}
     options = JOB_OPTIONS.validate_python(opts)
@@ -314,7 +315,7 @@ def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
         ctx = JobContext(job_id="local", options=options, inputs=inputs, workdir=workdir,
                          settings=settings, reporter=ConsoleReporter(out))
         try:
-            run_pipeline(ctx, options.kind)
+            run_pipeline(ctx)
         except DoppelError as e:
             print(f"\ndoppel: failed: {e.info.code}: {e.info.message} ({e.info.hint})",
                   file=sys.stderr)

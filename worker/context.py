@@ -1,8 +1,10 @@
-"""What a stage sees of its job: inputs, options, a place to work, and ways to report.
+"""What a stage sees of its job besides its kind's state: inputs, settings, a place to
+work, and ways to report.
 
 The same stages run under the RQ worker (reporting to the job's Redis record and writing
-artifacts to the object store) and under `doppel run` (a progress bar and a directory):
-the difference is the `Reporter`.
+artifacts to the object store), under `doppel run` (a progress bar and a directory) and
+in the benchmark: the difference is the `Reporter`. What the stages hand each other is
+not here but in their kind's typed state (`worker.stages.<kind>.state`).
 """
 
 from __future__ import annotations
@@ -14,9 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel
-
 from api_schemas.errors import ErrorCode, ErrorInfo
+from api_schemas.jobs import JobOptions
 from doppel.settings import Settings
 
 
@@ -51,26 +52,26 @@ class Reporter(abc.ABC):
 
 @dataclass
 class JobContext:
-    """The state of one job while its stages run.
+    """One job while its stages run.
 
+    options: the job's options (its kind's model from `api_schemas.jobs`).
     inputs: the uploaded files as local paths, in upload order.
     workdir: a private directory for intermediate files, removed when the job ends.
-    data: what stages hand to later stages (frames, keypoints, fits).
     metrics: what ends in ``metrics.json``; stages add their own sections.
+    plan: (stage name, weight) of every stage this job runs, in order, set by
+        `worker.pipeline` before the first stage; a weight is the stage's rough share of
+        the job's time, for the whole-job progress and ETA.
     """
 
     job_id: str
-    options: BaseModel
+    options: JobOptions
     inputs: list[Path]
     workdir: Path
     settings: Settings
     reporter: Reporter
-    data: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
-    # set by the pipeline runner
-    _stage: str = ""
-    _stage_weights: list[tuple[str, float]] = field(default_factory=list)
+    plan: list[tuple[str, float]] = field(default_factory=list)
     _stage_index: int = 0
     _t0: float = field(default_factory=time.monotonic)
     _last_report: float = 0.0
@@ -84,15 +85,21 @@ class JobContext:
 
         return "cuda" if torch.cuda.is_available() else "cpu"
 
+    @property
+    def stage(self) -> str:
+        """The name of the stage running now ("" before the first)."""
+        return self.plan[self._stage_index][0] if self.plan else ""
+
     def begin_stage(self, index: int) -> None:
+        """Stage `index` of the plan starts."""
         self._stage_index = index
-        self._stage = self._stage_weights[index][0]
         self.progress(0.0, force=True)
 
     def job_progress(self, stage_progress: float) -> float:
-        total = sum(w for _, w in self._stage_weights) or 1.0
-        done = sum(w for _, w in self._stage_weights[: self._stage_index])
-        cur = self._stage_weights[self._stage_index][1] if self._stage_weights else 0.0
+        """The whole job's progress (0..1) when the current stage is `stage_progress` done."""
+        total = sum(w for _, w in self.plan) or 1.0
+        done = sum(w for _, w in self.plan[: self._stage_index])
+        cur = self.plan[self._stage_index][1] if self.plan else 0.0
         return min(1.0, (done + cur * stage_progress) / total)
 
     def progress(self, stage_progress: float, *, force: bool = False) -> None:
@@ -108,7 +115,7 @@ class JobContext:
         p = self.job_progress(stage_progress)
         elapsed = now - self._t0
         eta = elapsed / p * (1.0 - p) if p > 0.03 else None
-        self.reporter.progress(self._stage, stage_progress, p, eta)
+        self.reporter.progress(self.stage, stage_progress, p, eta)
 
     def warn(self, message: str) -> None:
         if message not in self.warnings:

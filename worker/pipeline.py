@@ -1,87 +1,129 @@
-"""Which stages each kind of job runs, with each stage's share of the job's time.
+"""Which code runs each stage of each kind of job, and the loop that runs them.
 
-Kinds not listed here are not available yet: the API refuses them with
-``kind_not_available`` rather than queueing work that cannot run.
+The kinds, their stages' names and the options that switch stages off are
+`api_schemas.kinds.STAGES` (what the API and the worker agree on); here each named stage
+gets its function and its share of the job's time. A stage is a function
+``run(ctx, state) -> state``: it reads what earlier stages left in its kind's typed state
+(`worker.stages.<kind>.state`) and returns the state with its own results added.
 """
 
 from __future__ import annotations
 
-import importlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
+from api_schemas.jobs import JobOptions
+from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
 from worker.profiling import measure
+from worker.stages import monocular, multiview
+
+S = TypeVar("S")
 
 
 @dataclass(frozen=True)
-class Stage:
-    """name: shown as the job's stage; module: `worker.stages.<module>` with ``run(ctx)``;
-    weight: its rough share of the job's wall time, for whole-job progress; switch: the
-    boolean job option that turns the stage off, if any (for ablations and quick runs)."""
+class Stage(Generic[S]):
+    """name: as in `api_schemas.kinds.STAGES`; run: the stage's function; weight: its
+    rough share of the job's wall time (whole-job progress and ETA); switch: the boolean
+    option that turns it off, if any."""
 
     name: str
-    module: str
+    run: Callable[[JobContext, S], S]
     weight: float
     switch: str | None = None
 
-    def enabled(self, options: object) -> bool:
-        return self.switch is None or bool(getattr(options, self.switch, True))
-
-    def load(self) -> Callable[[JobContext], None]:
-        return importlib.import_module(f"worker.stages.{self.module}").run
+    def enabled(self, options: JobOptions) -> bool:
+        return self.switch is None or bool(getattr(options, self.switch))
 
 
-PIPELINES: dict[str, tuple[Stage, ...]] = {
-    "monocular": (
-        Stage("ingest", "ingest", 0.02),
-        Stage("perception", "perception", 0.08),
-        Stage("body fit", "bodyfit", 0.35),
-        Stage("consensus shape", "shape", 0.2, switch="consensus_shape"),
-        Stage("frame refinement", "refine", 0.25, switch="frame_refinement"),
-        Stage("texture", "texture", 0.06),
-        Stage("export", "export", 0.04),
-    ),
-    "multiview": (
-        Stage("ingest", "multiview_ingest", 0.05),
-        Stage("synchronization", "synchronize", 0.2, switch="synchronize"),
-        Stage("perception", "multiview_perception", 0.2),
-        Stage("triangulation", "triangulate", 0.03),
-        Stage("body fit", "multiview_fit", 0.3),
-        Stage("deformation", "deform", 0.2, switch="deformation"),
-        Stage("texture", "multiview_texture", 0.1),
-        Stage("export", "export", 0.1),
-    ),
+@dataclass(frozen=True)
+class Pipeline(Generic[S]):
+    """A kind's stages in order, and how its state begins (from the job's options)."""
+
+    kind: JobKind
+    stages: tuple[Stage[S], ...]
+    start: Callable[[Any], S]
+
+    def plan(self, options: JobOptions) -> tuple[Stage[S], ...]:
+        """The stages a job with these options runs: the enabled ones, up to and including
+        ``options.until`` when set (the options model has checked that it runs)."""
+        stages = tuple(s for s in self.stages if s.enabled(options))
+        until = getattr(options, "until", None)
+        if until:
+            names = [s.name for s in stages]
+            stages = stages[: names.index(until) + 1]
+        return stages
+
+
+def _pipeline(kind: JobKind, start: Callable[[Any], S],
+              steps: dict[str, tuple[Callable[[JobContext, S], S], float]]) -> Pipeline[S]:
+    """The pipeline of `kind` from its stage functions and weights by name; the names must
+    be exactly the kind's in `api_schemas.kinds.STAGES`, whose order and switches win."""
+    specs = STAGES[kind]
+    if [s.name for s in specs] != list(steps):
+        raise RuntimeError(f"{kind} stages {list(steps)} differ from api_schemas "
+                           f"{[s.name for s in specs]}")
+    return Pipeline(kind, tuple(Stage(s.name, *steps[s.name], switch=s.switch)
+                                for s in specs), start)
+
+
+PIPELINES: dict[JobKind, Pipeline[Any]] = {
+    JobKind.monocular: _pipeline(JobKind.monocular, monocular.MonocularState, {
+        "ingest": (monocular.ingest.run, 0.02),
+        "perception": (monocular.perception.run, 0.08),
+        "body fit": (monocular.bodyfit.run, 0.35),
+        "consensus shape": (monocular.shape.run, 0.2),
+        "frame refinement": (monocular.refine.run, 0.25),
+        "texture": (monocular.texture.run, 0.06),
+        "export": (monocular.export.run, 0.04),
+    }),
+    JobKind.multiview: _pipeline(JobKind.multiview, multiview.MultiviewState, {
+        "ingest": (multiview.ingest.run, 0.05),
+        "synchronization": (multiview.synchronize.run, 0.2),
+        "perception": (multiview.perception.run, 0.2),
+        "triangulation": (multiview.triangulate.run, 0.03),
+        "body fit": (multiview.bodyfit.run, 0.3),
+        "deformation": (multiview.deform.run, 0.2),
+        "texture": (multiview.texture.run, 0.1),
+        "export": (multiview.export.run, 0.1),
+    }),
 }
 
-AVAILABLE_KINDS = frozenset(PIPELINES)
 
-
-def run_pipeline(ctx: JobContext, kind: str) -> None:
-    """Run every stage of `kind` in order, timing each; then publish ``metrics.json``."""
-    stages = [s for s in PIPELINES[kind] if s.enabled(ctx.options)]
-    until = getattr(ctx.options, "until", None)
-    if until:
-        names = [s.name for s in stages]
-        if until not in names:
-            from api_schemas.errors import DoppelError, ErrorCode
-
-            raise DoppelError(ErrorCode.invalid_options, f"no stage {until!r} in a {kind} job",
-                              f"stages: {', '.join(names)}", field="options.until")
-        stages = stages[: names.index(until) + 1]
-    ctx._stage_weights = [(s.name, s.weight) for s in stages]
+def run_stages(ctx: JobContext, stages: Sequence[Stage[S]], state: S, first: int = 0) -> S:
+    """Run `stages` in order from `state`, timing each into ``ctx.metrics["stages"]``;
+    returns the last stage's state. first: the index of ``stages[0]`` in ``ctx.plan``
+    (a run that continues a plan another run began, as the benchmark's variants do)."""
     timings = ctx.metrics.setdefault("stages", {})
-    t0 = time.perf_counter()
     for i, stage in enumerate(stages):
-        fn = stage.load()
-        ctx.begin_stage(i)
+        ctx.begin_stage(first + i)
         with measure() as m:
-            fn(ctx)
-        timings[stage.name] = {"wall_s": round(m.wall_s, 3), "peak_rss_mb": round(m.peak_rss_mb, 1)}
+            state = stage.run(ctx, state)
+        timings[stage.name] = {"wall_s": round(m.wall_s, 3),
+                               "peak_rss_mb": round(m.peak_rss_mb, 1)}
         ctx.reporter.stage_done(stage.name, m.wall_s)
         ctx.progress(1.0, force=True)
-    ctx.metrics["total_wall_s"] = round(time.perf_counter() - t0, 3)
+    return state
+
+
+def finish(ctx: JobContext, wall_s: float) -> None:
+    """Close the job's metrics (total wall time, warnings, device) and publish
+    ``metrics.json``."""
+    ctx.metrics["total_wall_s"] = round(wall_s, 3)
     ctx.metrics["warnings"] = list(ctx.warnings)
     ctx.metrics["device"] = ctx.device
     ctx.publish_json("metrics.json", ctx.metrics)
+
+
+def run_pipeline(ctx: JobContext) -> Any:
+    """Run every stage the job's options ask for, in order; then publish ``metrics.json``.
+    Returns the final state (its kind's state dataclass)."""
+    pipe = PIPELINES[JobKind(ctx.options.kind)]
+    stages = pipe.plan(ctx.options)
+    ctx.plan = [(s.name, s.weight) for s in stages]
+    t0 = time.perf_counter()
+    state = run_stages(ctx, stages, pipe.start(ctx.options))
+    finish(ctx, time.perf_counter() - t0)
+    return state

@@ -147,7 +147,7 @@ def execute(job_id: str, recs: Records, store: Store, settings: Settings,
                 reporter=StoreReporter(recs, store, job_id),
             )
             metrics = ctx.metrics
-            run_pipeline(ctx, rec["kind"])
+            run_pipeline(ctx)
             recs.update(job_id, expect=(JobState.running,), state=JobState.succeeded,
                         progress=1.0, stage_progress=1.0, eta_s=0.0, finished_at=now_iso(),
                         metrics=headline(ctx.metrics))

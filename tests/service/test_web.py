@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 from api_schemas.jobs import JOB_OPTIONS, JobKind
+from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
 from tests.servers import Api, wait_state
 from tests.service.test_jobs import QUICK, submit
-from worker.pipeline import AVAILABLE_KINDS
 
 pytestmark = pytest.mark.real
 playwright_api = pytest.importorskip("playwright.sync_api")

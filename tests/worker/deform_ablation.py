@@ -15,13 +15,13 @@ import numpy as np
 import torch
 
 from tests.worker.deform_scene import scene
-from worker import deformation as D
 from worker.bench.metrics import Surface
 from worker.bench.motion import Rig, _rot, walking
 from worker.body import parts
 from worker.body.model import model
+from worker.clothing import deformation as D
 from worker.clothing.partmasks import part_masks
-from worker.stages.deform import REFERENCE_LEVELS
+from worker.clothing.shape_matching import REFERENCE_LEVELS
 
 FIT, HELD = [0, 1, 2, 3], 4
 

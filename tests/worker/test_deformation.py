@@ -10,9 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.worker.deform_scene import scene
-from worker import deformation as D
 from worker.bench.metrics import Surface
 from worker.body import parts
+from worker.clothing import deformation as D
 from worker.clothing.partmasks import part_masks
 
 FIT, HELD = [0, 1, 2, 3], 4

@@ -10,7 +10,7 @@ import torch
 from worker.body.avatar import Avatar
 from worker.render.camera import look_at_camera
 from worker.render.raster import rasterize, sample_bilinear, shade_texture
-from worker.texture import (
+from worker.texture.bake import (
     bake_texture,
     diffuse_vertex_colors,
     pick_views,
@@ -225,7 +225,7 @@ def test_fill_helpers():
 
 
 def test_borders_extend_from_the_nearest_known_texel():
-    from worker.texture import extend_borders
+    from worker.texture.bake import extend_borders
 
     color = np.zeros((20, 20, 3), np.float32)
     known = np.zeros((20, 20), bool)

@@ -54,7 +54,7 @@ def test_leave_one_out_residual_flags_the_wrong_view():
 
 
 def test_a_view_following_somebody_else_is_flagged_per_frame():
-    from worker.stages.triangulate import other_person
+    from worker.multiview.skeleton import other_person
 
     cams, X, xy = scene(T=4)
     conf = np.ones(xy.shape[:3])

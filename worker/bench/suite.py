@@ -29,6 +29,7 @@ real.json / real.md, timings.md, report.md (all tables) and, per run,
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import math
 import shutil
@@ -44,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from api_schemas.jobs import MonocularOptions
+from api_schemas.kinds import AVAILABLE_KINDS, JobKind
 from doppel.footage import SELF_ROTATION, WALK, find_real
 from doppel.settings import Settings
 from worker.bench import report
@@ -57,9 +59,10 @@ from worker.bench.scores import (
     texture_psnr,
 )
 from worker.context import JobContext, Reporter
-from worker.pipeline import AVAILABLE_KINDS, PIPELINES, run_pipeline
-from worker.profiling import measure
+from worker.pipeline import PIPELINES, finish, run_pipeline, run_stages
 from worker.render.camera import Camera
+from worker.stages.monocular import MonocularState
+from worker.stages.state import need
 
 # Generated case name -> job kind (`api_schemas.jobs.JobKind` values).
 CASE_KINDS = {
@@ -135,10 +138,12 @@ def find_real_clips(names: dict[str, str] = REAL_CLIPS) -> dict[str, Path | None
 
 @dataclass
 class Run:
-    """One pipeline run: its context (None if it failed), error text, wall seconds."""
+    """One pipeline run: its context and final state (both None if it failed), the error
+    text, the stages' timings."""
 
     label: str
     ctx: JobContext | None
+    state: MonocularState | None = None
     error: str | None = None
     stages: dict[str, dict] = field(default_factory=dict)
 
@@ -155,7 +160,7 @@ def _failed(label: str, out: Path, ctx: JobContext | None) -> Run:
     print(f"bench: {label}: the pipeline failed:\n{tb}", file=sys.stderr, flush=True)
     out.mkdir(parents=True, exist_ok=True)
     (out / "error.txt").write_text(tb)
-    return Run(label, None, tb.strip().splitlines()[-1])
+    return Run(label, None, None, tb.strip().splitlines()[-1])
 
 
 def run_variants(inp: Path, out: Path, settings: Settings, variants: Sequence[str],
@@ -168,25 +173,26 @@ def run_variants(inp: Path, out: Path, settings: Settings, variants: Sequence[st
     variant continues from a copy of their state; their timings appear in every variant.
     """
     base = base or {}
-    stages = PIPELINES["monocular"]
+    pipe = PIPELINES[JobKind.monocular]
     if not shared_prefix:
         runs = []
         for v in variants:
             opts = MonocularOptions(**(base | VARIANTS[v]))
             ctx = _context(inp, out / v, settings, opts, f"{label}/{v}")
             try:
-                run_pipeline(ctx, "monocular")
-                runs.append(Run(f"{label}/{v}", ctx, stages=dict(ctx.metrics["stages"])))
+                state = run_pipeline(ctx)
+                runs.append(Run(f"{label}/{v}", ctx, state, stages=dict(ctx.metrics["stages"])))
             except Exception:
                 runs.append(_failed(f"{label}/{v}", out / v, ctx))
             finally:
                 shutil.rmtree(ctx.workdir, ignore_errors=True)
         return runs
+    stages = pipe.stages
     n_prefix = next(i for i, s in enumerate(stages) if s.switch is not None)
     prefix = _context(inp, out / "shared", settings, MonocularOptions(**base), f"{label}")
-    prefix._stage_weights = [(s.name, s.weight) for s in stages]
+    prefix.plan = [(s.name, s.weight) for s in stages]
     try:
-        _run_stages(prefix, stages[:n_prefix], 0)
+        shared = run_stages(prefix, stages[:n_prefix], pipe.start(prefix.options))
     except Exception:
         return [_failed(f"{label}/{v}", out / v, None) for v in variants]
     finally:
@@ -195,22 +201,20 @@ def run_variants(inp: Path, out: Path, settings: Settings, variants: Sequence[st
     for v in variants:
         opts = MonocularOptions(**(base | VARIANTS[v]))
         ctx = _context(inp, out / v, settings, opts, f"{label}/{v}")
-        ctx.data = dict(prefix.data)
-        ctx.data["avatar"] = copy.deepcopy(prefix.data["avatar"])
+        # the states are frozen and the stages return new ones: the variants share the
+        # prefix's results without copying them
+        state = dataclasses.replace(shared, options=opts)
         ctx.metrics = copy.deepcopy(prefix.metrics)
         ctx.warnings = list(prefix.warnings)
-        tail = [s for s in stages[n_prefix:] if s.enabled(opts)]
-        ctx._stage_weights = [(s.name, s.weight) for s in stages[:n_prefix] + tuple(tail)]
+        tail = pipe.plan(opts)[n_prefix:]
+        ctx.plan = [(s.name, s.weight) for s in (*stages[:n_prefix], *tail)]
         try:
             t0 = time.perf_counter()
-            _run_stages(ctx, tail, n_prefix)
+            state = run_stages(ctx, tail, state, first=n_prefix)
             st = ctx.metrics["stages"]
-            ctx.metrics["total_wall_s"] = round(sum(x["wall_s"] for x in st.values()), 3)
             ctx.metrics["tail_wall_s"] = round(time.perf_counter() - t0, 3)
-            ctx.metrics["warnings"] = list(ctx.warnings)
-            ctx.metrics["device"] = ctx.device
-            ctx.publish_json("metrics.json", ctx.metrics)
-            runs.append(Run(f"{label}/{v}", ctx, stages=dict(st)))
+            finish(ctx, sum(x["wall_s"] for x in st.values()))
+            runs.append(Run(f"{label}/{v}", ctx, state, stages=dict(st)))
         except Exception:
             runs.append(_failed(f"{label}/{v}", out / v, ctx))
         finally:
@@ -218,27 +222,14 @@ def run_variants(inp: Path, out: Path, settings: Settings, variants: Sequence[st
     return runs
 
 
-def _run_stages(ctx: JobContext, stages: Sequence, first_index: int) -> None:
-    """Run stages in order, timing each into ctx.metrics["stages"] (as `run_pipeline`)."""
-    timings = ctx.metrics.setdefault("stages", {})
-    for i, stage in enumerate(stages):
-        fn = stage.load()
-        ctx.begin_stage(first_index + i)
-        with measure() as m:
-            fn(ctx)
-        timings[stage.name] = {"wall_s": round(m.wall_s, 3),
-                               "peak_rss_mb": round(m.peak_rss_mb, 1)}
-        ctx.reporter.stage_done(stage.name, m.wall_s)
-
-
-def held_out_frames(ctx: JobContext) -> list[int]:
+def held_out_frames(ctx: JobContext, num_frames: int) -> list[int]:
     """Avatar frames held out of the consensus shape: the shape stage's own split, or the
     split it would make (`worker.clothing.consensus.split_frames`) when it did not run."""
     held = ctx.metrics.get("consensus_shape", {}).get("held_out_frames")
     if held is None:
         from worker.clothing.consensus import split_frames
 
-        held = split_frames(ctx.data["avatar"].num_frames)[1].tolist()
+        held = split_frames(num_frames)[1].tolist()
     return [int(t) for t in held]
 
 
@@ -248,15 +239,16 @@ def peak_rss_mb(stages: dict[str, dict]) -> float | None:
     return max(vals) if vals else None
 
 
-def score_run(ctx: JobContext, truth: GroundTruth, surface_frames: int = SURFACE_FRAMES,
+def score_run(ctx: JobContext, state: MonocularState, truth: GroundTruth,
+              surface_frames: int = SURFACE_FRAMES,
               surface_samples: int = SURFACE_SAMPLES) -> dict[str, Any]:
     """Scores of one finished monocular run against the truth (keys as `report`, plus
     per-frame detail, stage timings and peak_rss_mb). surface_frames: how many evenly
     spaced frames get the surface metrics (0: none); surface_samples: area samples per
     mesh for Chamfer and normal consistency."""
-    av = ctx.data["avatar"]
-    held = held_out_frames(ctx)
-    frames = ctx.data.get("frames")
+    av = need(state.avatar, "avatar")
+    held = held_out_frames(ctx, av.num_frames)
+    frames = state.frames
     score: dict[str, Any] = {}
     score |= surface_scores(av, truth, spread(av.num_frames, surface_frames),
                             samples=surface_samples)
@@ -291,7 +283,7 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     ctx = JobContext(job_id=name, options=opts, inputs=inputs, workdir=workdir,
                      settings=settings, reporter=BenchReporter(out, f"{name}/full"))
     try:
-        run_pipeline(ctx, "multiview")
+        state = run_pipeline(ctx)
     except Exception:  # noqa: BLE001 - a failed run is a row of the table
         run = _failed(f"{name}/full", out, ctx)
         return row | {"method": "full: failed", "error": run.error}
@@ -299,12 +291,12 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     cams = json.loads((gt / "cameras.json").read_text())["cameras"]
     truth = GroundTruth(gt, Camera.from_dict(cams[0]),
                         np.load(gt / "joints3d.npy").astype(np.float64), float(clip["fps"]))
-    av = ctx.data["avatar"]
+    av = need(state.avatar, "avatar")
+    sk = need(state.skeleton, "skeleton").points
     kp_true = np.load(gt / "keypoints3d.npy")[av.frame_indices]
-    err = np.linalg.norm(ctx.data["skeleton"] - kp_true, axis=-1)
+    err = np.linalg.norm(sk - kp_true, axis=-1)
     row["mpjpe_triangulated_mm"] = float(np.nanmean(err) * 1000)
     # seed 002 Table 1 measures relative to the pelvis: the hips' midpoint here
-    sk = ctx.data["skeleton"]
     rel = np.linalg.norm((sk - sk[:, [11, 12]].mean(1, keepdims=True))
                          - (kp_true - kp_true[:, [11, 12]].mean(1, keepdims=True)), axis=-1)
     row["mpjpe_triangulated_pelvis_mm"] = float(np.nanmean(rel) * 1000)
@@ -372,7 +364,7 @@ def run_real_clips(clips: dict[str, Path | None], out: Path, settings: Settings,
         r = real_scores(run.ctx) | {"clip": name, "path": str(path)}
         rows.append((name, r))
         timings.append((name, r))
-        run.ctx = None  # free the frames and fits before the next clip
+        run.ctx = run.state = None  # free the frames and fits before the next clip
     return rows, timings, failures
 
 
@@ -398,7 +390,7 @@ def timing_table(rows: Sequence[tuple[str, dict[str, Any]]]) -> str:
     is faster than the video lasts) and peak memory. rows: (label, score dict with
     stages_s, runtime_s, video_s, peak_rss_mb)."""
     names: list[str] = []
-    for stage in (s.name for p in PIPELINES.values() for s in p):
+    for stage in (s.name for p in PIPELINES.values() for s in p.stages):
         if stage not in names:
             names.append(stage)
     names = [n for n in names if any(n in r.get("stages_s", {}) for _, r in rows)]
@@ -483,13 +475,13 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
                 continue
             t0 = time.perf_counter()
             s = {"case": name, "method": variant, "kind": kind}
-            s |= score_run(run.ctx, truth, surface_frames)
+            s |= score_run(run.ctx, run.state, truth, surface_frames)
             s["scoring_s"] = round(time.perf_counter() - t0, 2)
             s["warnings"] = list(run.ctx.warnings)
             (out / name / variant / "scores.json").write_text(json.dumps(s, indent=1))
             scores.append(s)
             timings.append((f"{name}/{variant}", s))
-            run.ctx = None  # free the frames and fits before the next run
+            run.ctx = run.state = None  # free the frames and fits before the next run
     real_rows, real_times, real_failures = run_real_clips(
         find_real_clips() if real is None else real, out, settings)
     failures += real_failures

@@ -34,7 +34,7 @@ class Avatar:
     camera: the camera of the video (world -> camera; fixed for a static camera).
     frame_indices: (T,) int64, each used frame's index in the source video.
     sample_indices: (T,) int64, each used frame's index into the sampled frames
-        (``ctx.data["frames"].images`` and the perception arrays).
+        (the state's ``frames.images`` and the perception arrays).
     fps: frames a second of the used frames (for the animation).
     phenotype: (6,) float32 anny phenotype (gender, age, muscle, weight, height,
         proportions) in 0..1.

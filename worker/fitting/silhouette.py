@@ -110,3 +110,28 @@ def misaligned(rendered: np.ndarray, observed: np.ndarray, stride: int = 1) -> n
         diff &= keep
     ys, xs = np.nonzero(diff)
     return np.stack([xs, ys], 1).astype(np.float32)
+
+
+def resize_mask(mask: np.ndarray, s: float) -> np.ndarray:
+    """`mask` (H, W) scaled by s < 1 (nearest neighbour; as it is when s >= 1)."""
+    import cv2
+
+    if s >= 1.0:
+        return mask
+    h, w = mask.shape
+    return cv2.resize(mask, (round(w * s), round(h * s)), interpolation=cv2.INTER_NEAREST)
+
+
+def boundary_samples(masks: np.ndarray, used: np.ndarray, s: float, n: int = 160
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to n boundary pixels of each used mask at scale s: (T, n, 2) and validity (T, n)."""
+    rng = np.random.default_rng(0)
+    pts = np.zeros((len(used), n, 2), np.float32)
+    ok = np.zeros((len(used), n), np.float32)
+    for i, f in enumerate(used):
+        b = boundary_pixels(resize_mask(masks[f], s))
+        if len(b):
+            pick = rng.choice(len(b), size=min(n, len(b)), replace=False)
+            pts[i, : len(pick)] = b[pick]
+            ok[i, : len(pick)] = 1.0
+    return torch.tensor(pts), torch.tensor(ok)

@@ -1,73 +1,55 @@
-"""Export: the avatar as files a user downloads.
+"""Export stage, the same for every kind: the avatar as files a user downloads.
 
 Publishes ``avatar.glb`` (rigged, textured, animated; `worker.export.gltf`), ``frames.glb``
-(the refined surface of every used frame), ``body.json`` (phenotype, skeleton, per-frame
-bone poses, camera), ``overlay.mp4`` (the fit over the input frames) and
-``turntable.png`` (front, side and back of the textured avatar). When the Khronos
-validator is installed (`worker.export.validate`) both .glb files are checked and the
-counts land in ``metrics["export"]["validation"]``. Adds ``metrics["export"]``.
+(the refined surface of every used frame), ``body.json`` (`worker.export.body_json`; a
+multi-view job's also lists every calibrated camera), ``overlay.mp4`` (the fit over the
+frames of the video or of the first fit view) and ``turntable.png`` (front, side and back
+of the textured avatar). When the Khronos validator is installed
+(`worker.export.validate`) both .glb files are checked and the counts land in
+``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
 """
 
 from __future__ import annotations
 
 import json
 import time
-
-import numpy as np
+from collections.abc import Callable
+from pathlib import Path
+from typing import Protocol, TypeVar
 
 from doppel.media import Frames
 from worker.body.avatar import Avatar
-from worker.body.model import ANNY_TO_GLTF
 from worker.context import JobContext
 from worker.export import gltf, preview, validate
-
-PHENOTYPE_LABELS = ("gender", "age", "muscle", "weight", "height", "proportions")
-
-
-def body_record(avatar: Avatar, decimals: int = 6) -> dict:
-    """body.json: what the fit found, JSON-ready (units and conventions stated inside)."""
-
-    def r(a: np.ndarray) -> list:
-        return np.round(np.asarray(a, np.float64), decimals).tolist()
-
-    return {
-        "units": {"length": "metres", "angles": "rotation matrices", "time": "seconds",
-                  "camera_K": "pixels", "frames": "indices"},
-        "axes": "anny world: Z up, the body faces -Y at rest, its left is +X. glTF files use "
-                "Y up: p_gltf = gltf_from_anny @ p_anny",
-        "gltf_from_anny": ANNY_TO_GLTF.tolist(),
-        "phenotype": dict(zip(PHENOTYPE_LABELS, r(avatar.phenotype), strict=True)),
-        "bones": {"labels": list(avatar.bone_labels),
-                  "parents": [int(p) for p in avatar.bone_parents]},
-        "rest_bone_poses": {
-            "doc": "(B, 4, 4) world transforms of each bone at rest (head at [:3, 3])",
-            "value": r(avatar.rest_bone_poses)},
-        "bone_poses": {
-            "doc": "(T, B, 4, 4) world transforms of each bone in each used frame; the "
-                   "skinning transform of a bone is bone_poses[t, b] @ inv(rest_bone_poses[b])"
-                   "; the root's translation is bone_poses[t, 0, :3, 3]",
-            "value": r(avatar.bone_poses)},
-        "camera": avatar.camera.to_dict("video") | {
-            "convention": "OpenCV pinhole: x_cam = R @ x_world + t (metres); x right, y down, "
-                          "z forward; pixel = K @ x_cam / z, pixel centres at integers; no "
-                          "distortion; size of the sampled frames"},
-        "fps": float(avatar.fps),
-        "frame_indices": {"doc": "each used frame's index in the source video",
-                          "value": [int(i) for i in avatar.frame_indices]},
-        "sample_indices": {"doc": "each used frame's index among the sampled frames",
-                           "value": [int(i) for i in avatar.sample_indices]},
-        "frames": avatar.num_frames,
-    }
+from worker.export.body_json import body_record
+from worker.stages.state import need
 
 
-def run(ctx: JobContext) -> None:
-    avatar: Avatar = ctx.data["avatar"]
-    frames: Frames = ctx.data["frames"]
+class Exportable(Protocol):
+    """What a kind's state offers the export: its avatar, the frames to draw the overlay
+    on, and its calibrated cameras (None for one video)."""
+
+    @property
+    def avatar(self) -> Avatar | None: ...
+
+    @property
+    def video_frames(self) -> Frames | None: ...
+
+    @property
+    def camera_records(self) -> list[dict] | None: ...
+
+
+S = TypeVar("S", bound=Exportable)
+
+
+def run(ctx: JobContext, state: S) -> S:
+    avatar = need(state.avatar, "avatar")
+    frames = need(state.video_frames, "frames")
     wd = ctx.workdir
     walls: dict[str, float] = {}
     files: dict[str, int] = {}
 
-    def timed(name: str, fn, media_type: str, done: float):
+    def timed(name: str, fn: Callable[[], Path], media_type: str, done: float) -> Path:
         t0 = time.perf_counter()
         path = fn()
         walls[name] = round(time.perf_counter() - t0, 3)
@@ -81,18 +63,18 @@ def run(ctx: JobContext) -> None:
     fglb = timed("frames.glb", lambda: gltf.write_frames_glb(avatar, wd / "frames.glb"),
                  "model/gltf-binary", 0.35)
 
-    def body_json():
+    def body_json() -> Path:
         path = wd / "body.json"
         rec = body_record(avatar)
-        if "camera_records" in ctx.data:  # a multi-view capture: every calibrated camera
-            rec["cameras"] = ctx.data["camera_records"]
+        if state.camera_records is not None:  # a multi-view capture: every camera
+            rec["cameras"] = state.camera_records
         path.write_text(json.dumps(rec, separators=(",", ":")))
         return path
 
     timed("body.json", body_json, "application/json", 0.4)
     codec: dict[str, str] = {}
 
-    def overlay():
+    def overlay() -> Path:
         path = wd / "overlay.mp4"
         codec["overlay"] = preview.overlay_video(
             avatar, frames.images, path, progress=lambda f: ctx.progress(0.4 + 0.45 * f))
@@ -126,3 +108,4 @@ def run(ctx: JobContext) -> None:
         "frames": avatar.num_frames,
         "validation": report or None,
     }
+    return state

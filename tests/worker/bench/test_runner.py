@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from api_schemas.kinds import AVAILABLE_KINDS
 from doppel.settings import Settings
 from worker.bench import metrics as M
 from worker.bench import subjects as S
@@ -27,7 +28,6 @@ from worker.bench.suite import BenchReporter, case_kind, run_bench, score_run, t
 from worker.body.avatar import Avatar
 from worker.body.model import FIT_BONES
 from worker.context import JobContext
-from worker.pipeline import AVAILABLE_KINDS
 from worker.render.camera import Camera
 from worker.render.raster import rasterize
 
@@ -142,10 +142,11 @@ def test_texture_psnr_known_answer(case, gt_avatar):
 def test_score_run_reads_the_context(case, gt_avatar, tmp_path):
     _, _, truth = case
     from api_schemas.jobs import MonocularOptions
+    from worker.stages.monocular import MonocularState
 
     ctx = JobContext("t", MonocularOptions(), [], tmp_path, Settings(),
                      BenchReporter(tmp_path / "out"))
-    ctx.data["avatar"] = gt_avatar
+    state = MonocularState(MonocularOptions(), avatar=gt_avatar)
     ctx.metrics["stages"] = {"ingest": {"wall_s": 1.0, "peak_rss_mb": 300.0},
                              "body fit": {"wall_s": 3.0, "peak_rss_mb": 900.0}}
     ctx.metrics["input"] = {"duration_s": 2.0}
@@ -155,7 +156,7 @@ def test_score_run_reads_the_context(case, gt_avatar, tmp_path):
     naked.mkdir()
     for sub, target in (("meshes", "naked"), ("masks", "masks")):
         (naked / sub).symlink_to(truth.directory / target)
-    s = score_run(ctx, dataclasses.replace(truth, directory=naked), surface_frames=2,
+    s = score_run(ctx, state, dataclasses.replace(truth, directory=naked), surface_frames=2,
                   surface_samples=2000)
     assert s["surface_frames"] == [0, truth.frames - 1]
     assert s["p2s_mm"] < 0.05 and s["chamfer_mm"] < 0.05
@@ -163,7 +164,7 @@ def test_score_run_reads_the_context(case, gt_avatar, tmp_path):
     assert s["iou_frames"] and 0 not in s["iou_frames"]
     assert s["mpjpe_mm"] < 1e-3 and s["peak_rss_mb"] == 900.0 and s["runtime_s"] == 4.0
     ctx.metrics["consensus_shape"] = {"held_out_frames": [2, 7]}
-    again = score_run(ctx, truth, surface_frames=0)
+    again = score_run(ctx, state, truth, surface_frames=0)
     assert again["iou_frames"] == [2, 7] and again["p2s_mm"] is None
     t = timing_table([("self_rotation/naked", s)])
     assert "| self_rotation/naked | 1.0 " in t and "| 2.0 " in t and " 900.0 " in t

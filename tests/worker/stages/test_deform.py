@@ -14,10 +14,13 @@ import pytest
 from api_schemas.jobs import MultiviewOptions
 from doppel.settings import Settings
 from tests.worker.deform_scene import scene
-from worker import deformation as D
 from worker.bench.metrics import Surface
+from worker.clothing import deformation as D
+from worker.clothing import shape_matching
 from worker.context import JobContext, Reporter
-from worker.stages import deform
+from worker.pipeline import PIPELINES
+from worker.stages.multiview import deform
+from worker.stages.multiview.state import Detections, MultiviewState, Views
 
 FAST = D.schedule((0.08, 0.04), steps=2)
 FIT = np.array([True, True, True, True, False])
@@ -42,33 +45,39 @@ class Recorder(Reporter):
 def staged(tmp_path_factory):
     """The stage run once (fast levels) on two frames; five views, view 4 held out."""
     s = scene(frames=2)
-    av = copy.deepcopy(s.avatar)
+    fitted = copy.deepcopy(s.avatar)
     rec = Recorder()
     ctx = JobContext("job", MultiviewOptions(), [], tmp_path_factory.mktemp("deform"),
-                     Settings(), rec,
-                     data={"avatar": av, "cameras": s.cameras, "view_images": s.images,
-                           "view_masks": s.masks, "fit_views": FIT})
-    ctx._stage_weights = [("deformation", 1.0)]
+                     Settings(), rec, plan=[("deformation", 1.0)])
     ctx.begin_stage(0)
+    C = len(s.cameras)
+    state = MultiviewState(
+        MultiviewOptions(),
+        views=Views(names=[f"cam{c}" for c in range(C)], frames=[], sources=[],
+                    calibration=[], cameras=s.cameras, fit=FIT, records=[]),
+        detections=Detections(per_view=[], fitted=np.arange(2), images=s.images,
+                              masks=s.masks),
+        avatar=fitted)
     mp = pytest.MonkeyPatch()
-    mp.setattr(deform, "REFERENCE_LEVELS", FAST)
+    mp.setattr(shape_matching, "REFERENCE_LEVELS", FAST)
     try:
-        deform.run(ctx)
+        out = deform.run(ctx, state)
     finally:
         mp.undo()
-    return s, av, ctx, rec
+    # the stage returns a new avatar and leaves the fitted one as it was
+    assert not fitted.offsets.any() and fitted.frame_offsets is None
+    return s, out.avatar, ctx, rec, out.deformation
 
 
 def test_unpose_inverts_the_skinning():
     s = scene(frames=2)
     av = s.avatar
     posed = av.posed(1).astype(np.float64)
-    np.testing.assert_allclose(deform.unpose(av, 1, posed), av.rest_vertices, atol=1e-5)
+    np.testing.assert_allclose(shape_matching.unpose(av, 1, posed), av.rest_vertices, atol=1e-5)
 
 
 def test_the_rigged_avatar_wears_the_deformed_surface(staged):
-    s, av, ctx, _ = staged
-    out = ctx.data["deformation"]
+    s, av, ctx, _, out = staged
     r = out.reference
     assert av.offsets.shape == av.rest_vertices.shape and av.offsets.dtype == np.float32
     assert av.frame_offsets.shape == (2,) + av.rest_vertices.shape
@@ -81,7 +90,7 @@ def test_the_rigged_avatar_wears_the_deformed_surface(staged):
 
 
 def test_deformed_sequence_is_closer_to_the_true_clothed_surface(staged):
-    s, av, _, _ = staged
+    s, av, _, _, _ = staged
     faces = av.faces
     for t in range(2):
         truth = Surface(s.clothed[t], faces)
@@ -96,7 +105,7 @@ def test_deformed_sequence_is_closer_to_the_true_clothed_surface(staged):
 
 
 def test_stage_run_writes_metrics_and_part_masks(staged):
-    s, av, ctx, rec = staged
+    s, av, ctx, rec, _ = staged
     m = ctx.metrics["deformation"]
     print(m)
     held, fit = m["held_out_views"], m["fit_views"]
@@ -117,19 +126,16 @@ def test_stage_run_writes_metrics_and_part_masks(staged):
     assert labels.shape == (4, 320, 240) and ((labels >= 0) == s.masks[FIT, frame]).all()
 
 
-def test_stage_is_skipped_when_switched_off(tmp_path):
-    s = scene(frames=2)
-    av = copy.deepcopy(s.avatar)
-    ctx = JobContext("job", MultiviewOptions(deformation=False), [], tmp_path, Settings(),
-                     Recorder(), data={"avatar": av})
-    deform.run(ctx)
-    assert "deformation" not in ctx.metrics and not av.offsets.any()
+def test_stage_is_skipped_when_switched_off():
+    plan = [s.name for s in PIPELINES["multiview"].plan(MultiviewOptions(deformation=False))]
+    assert "deformation" not in plan and "texture" in plan
+    assert "deformation" in [s.name for s in PIPELINES["multiview"].plan(MultiviewOptions())]
 
 
 def test_reference_frame_is_seen_by_most_views_nearest_the_middle():
     m = np.ones((3, 5, 4, 4), bool)
-    assert deform.reference_frame(m) == 2
+    assert shape_matching.reference_frame(m) == 2
     m[1, 2] = False  # the middle frame lost in one view
-    assert deform.reference_frame(m) in (1, 3)
+    assert shape_matching.reference_frame(m) in (1, 3)
     m[:, :4] = False
-    assert deform.reference_frame(m) == 4
+    assert shape_matching.reference_frame(m) == 4

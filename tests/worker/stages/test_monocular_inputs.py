@@ -10,21 +10,21 @@ import pytest
 
 from api_schemas.errors import DoppelError
 from api_schemas.jobs import MonocularOptions
+from cli.console import ConsoleReporter
 from doppel.settings import Settings
 from tests.conftest import REAL, gif_frames, write_video
 from worker.context import JobContext
-from worker.local import ConsoleReporter
 from worker.pipeline import run_pipeline
+from worker.stages.monocular import MonocularState
 
 pytestmark = pytest.mark.real
 
 
-def run_until_perception(path: Path, out: Path) -> JobContext:
+def run_until_perception(path: Path, out: Path) -> tuple[JobContext, MonocularState]:
     out.mkdir(exist_ok=True)
     ctx = JobContext("t", MonocularOptions(until="perception"), [path], out, Settings(),
                      ConsoleReporter(out))
-    run_pipeline(ctx, "monocular")
-    return ctx
+    return ctx, run_pipeline(ctx)
 
 
 def test_a_person_never_fully_in_view(tmp_path):
@@ -44,13 +44,14 @@ def test_extreme_blur(tmp_path):
 
 
 def test_several_people_keep_one_and_warn(tmp_path):
-    ctx = run_until_perception(REAL / "clips_3dpw" / "multi_person_demo.mp4", tmp_path / "o")
+    ctx, _ = run_until_perception(REAL / "clips_3dpw" / "multi_person_demo.mp4",
+                                  tmp_path / "o")
     assert any("several people" in w for w in ctx.warnings)
     assert ctx.metrics["perception"]["probes_with_another_person"] >= 2
 
 
 def test_one_person_gives_no_crowd_warning(tmp_path):
-    ctx = run_until_perception(REAL / "self_rotation_iper" / "input.gif", tmp_path / "o")
+    ctx, state = run_until_perception(REAL / "self_rotation_iper" / "input.gif", tmp_path / "o")
     assert not any("several people" in w for w in ctx.warnings)
     assert ctx.metrics["perception"]["frames_fully_in_view"] >= 50  # 51: a hand hidden twice
-    assert np.isfinite(ctx.data["perception"].landmarks).all()
+    assert np.isfinite(state.perception.landmarks).all()

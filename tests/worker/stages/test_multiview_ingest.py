@@ -17,7 +17,8 @@ from tests.conftest import write_video
 from tests.worker.test_calibration import ring
 from worker.bench.generate import cameras_json
 from worker.context import JobContext, Reporter
-from worker.stages import multiview_ingest
+from worker.stages.multiview import ingest
+from worker.stages.multiview.state import MultiviewState, Views
 
 
 class Quiet(Reporter):
@@ -32,8 +33,13 @@ def _ctx(tmp_path, inputs, **opts) -> JobContext:
     ctx = JobContext("t", MultiviewOptions(**opts), inputs, tmp_path / "work", Settings(),
                      Quiet())
     ctx.workdir.mkdir(parents=True)
-    ctx._stage_weights = [("ingest", 1.0)]
+    ctx.plan = [("ingest", 1.0)]
     return ctx
+
+
+def _ingest(ctx: JobContext) -> Views:
+    """The ingest stage's views for the context's upload and options."""
+    return ingest.run(ctx, MultiviewState(ctx.options)).views
 
 
 def _calib(tmp_path, sizes, dist=None):
@@ -59,19 +65,18 @@ def test_zip_of_frame_folders_with_calibration(tmp_path):
                 z.writestr(f"capture/cam{i:02d}/frame_{f:03d}.png", png.tobytes())
         z.write(_calib(tmp_path, sizes, dist=[0.3, 0.0, 0.0, 0.0, 0.0]),
                 "capture/calibration.json")
-    ctx = _ctx(tmp_path, [up], max_frames=6, held_out_view=2)
-    multiview_ingest.run(ctx)
-    assert ctx.data["view_names"] == ["cam00", "cam01", "cam02"]
-    assert ctx.data["fit_views"].tolist() == [True, True, False]
-    frames = ctx.data["view_frames"]
+    views = _ingest(_ctx(tmp_path, [up], max_frames=6, held_out_view=2))
+    assert views.names == ["cam00", "cam01", "cam02"]
+    assert views.fit.tolist() == [True, True, False]
+    frames = views.frames
     assert all(len(f.images) == 6 for f in frames)
     assert all(im.shape == (96, 128, 3) for f in frames for im in f.images)
-    assert all((c.width, c.height) == (128, 96) for c in ctx.data["cameras"])
+    assert all((c.width, c.height) == (128, 96) for c in views.cameras)
     # view 1 was 120 px wide: padded with black at the right, K unchanged
     assert not frames[1].images[0][:, 120:].any()
     # view 0 was undistorted (pincushion: its corners come from outside), view 2 was not
     assert not frames[0].images[0][0, 0].any() and frames[2].images[0][0, 0].any()
-    assert [c["name"] for c in ctx.data["camera_records"]] == ["cam00", "cam01", "cam02"]
+    assert [c["name"] for c in views.records] == ["cam00", "cam01", "cam02"]
 
 
 def test_several_files_and_their_errors(tmp_path):
@@ -79,15 +84,14 @@ def test_several_files_and_their_errors(tmp_path):
     vids = [write_video(tmp_path / f"clip_cam{i:02d}.mp4",
                         [rng.integers(0, 255, (96, 128, 3), np.uint8) for _ in range(20)])
             for i in range(2)]
-    ctx = _ctx(tmp_path, [*vids, _calib(tmp_path, [(128, 96)] * 2)], max_frames=5)
-    multiview_ingest.run(ctx)
-    assert ctx.data["view_names"] == ["clip_cam00", "clip_cam01"]
+    views = _ingest(_ctx(tmp_path, [*vids, _calib(tmp_path, [(128, 96)] * 2)], max_frames=5))
+    assert views.names == ["clip_cam00", "clip_cam01"]
     with pytest.raises(DoppelError) as e:
-        multiview_ingest.run(_ctx(tmp_path / "b", [*vids, _calib(tmp_path, [(640, 480)] * 2)]))
+        _ingest(_ctx(tmp_path / "b", [*vids, _calib(tmp_path, [(640, 480)] * 2)]))
     assert e.value.code == ErrorCode.inconsistent_calibration
     with pytest.raises(DoppelError) as e:
-        multiview_ingest.run(_ctx(tmp_path / "c", [*vids, _calib(tmp_path, [(128, 96)] * 2)],
-                                  held_out_view=1))
+        _ingest(_ctx(tmp_path / "c", [*vids, _calib(tmp_path, [(128, 96)] * 2)],
+                     held_out_view=1))
     assert e.value.code == ErrorCode.invalid_options
 
 
@@ -101,9 +105,8 @@ def test_views_that_would_not_fit_the_memory_budget_are_sampled_sparser(tmp_path
     ctx = JobContext("t", MultiviewOptions(max_frames=10), inputs, tmp_path / "work",
                      Settings(multiview_frames_mib=1), Quiet())
     ctx.workdir.mkdir(parents=True)
-    ctx._stage_weights = [("ingest", 1.0)]
-    multiview_ingest.run(ctx)
-    frames = ctx.data["view_frames"]
+    ctx.plan = [("ingest", 1.0)]
+    frames = _ingest(ctx).frames
     assert [len(f.images) for f in frames] == [5, 5]
     assert frames[0].indices.tolist() == frames[1].indices.tolist() == [0, 4, 8, 12, 16]
     assert any("5 frames are sampled from each view" in w for w in ctx.warnings)

@@ -15,8 +15,9 @@ from doppel.settings import Settings
 from tests.worker.test_texture import known_texture, render_frames, synthetic_avatar
 from worker.context import JobContext, Reporter
 from worker.export import validate
-from worker.stages import export, texture
-from worker.stages.perception import Perception
+from worker.perception.pose import Perception
+from worker.stages import export
+from worker.stages.monocular import MonocularState, texture
 
 
 class Recorder(Reporter):
@@ -43,11 +44,13 @@ def test_texture_then_export(tmp_path):
     per = Perception(np.zeros((n, 33, 4), np.float32), np.zeros((n, 33, 3), np.float32),
                      masks, np.ones(n, bool))
     rec = Recorder()
-    ctx = JobContext("job", MonocularOptions(texture_size=512), [], tmp_path, Settings(), rec,
-                     data={"avatar": av, "frames": frames, "perception": per})
-    ctx._stage_weights = [("texture", 1.0), ("export", 1.0)]
+    opts = MonocularOptions(texture_size=512)
+    ctx = JobContext("job", opts, [], tmp_path, Settings(), rec,
+                     plan=[("texture", 1.0), ("export", 1.0)])
     ctx.begin_stage(0)
-    texture.run(ctx)
+    state = texture.run(ctx, MonocularState(opts, frames=frames, perception=per, avatar=av))
+    assert av.texture is None  # the stage returns a new avatar
+    av = state.avatar
     assert av.texture.shape == (512, 512, 3)
     m = ctx.metrics["texture"]
     assert m["size"] == 512 and m["views_used"] == n and 0.75 < m["texels_seen_share"] < 0.9
@@ -56,7 +59,7 @@ def test_texture_then_export(tmp_path):
     np.testing.assert_array_equal(cv2.imread(str(path))[..., ::-1], av.texture)
 
     ctx.begin_stage(1)
-    export.run(ctx)
+    assert export.run(ctx, state) is state
     want = {"avatar.glb": "model/gltf-binary", "frames.glb": "model/gltf-binary",
             "body.json": "application/json", "overlay.mp4": "video/mp4",
             "turntable.png": "image/png"}

@@ -1,29 +1,29 @@
-"""Multi-view perception: MediaPipe Pose per view (`worker.stages.perception.detect`).
+"""Multi-view perception stage: MediaPipe Pose per view (`worker.perception.pose.detect`).
 
-A frame is fitted when the person is found in at least two fit views. Leaves
-``ctx.data["view_perception"]`` (C `Perception`, on the undistorted frames),
-``["fitted_frames"]`` ((T,) int64 sample indices), ``["view_images"]`` ((C, T, H, W, 3)
-uint8), ``["view_masks"]`` ((C, T, H, W) bool) and ``["perception"]`` (the first fit
-view's, for the texture and export stages); writes ``keypoints.json`` (one entry per view)
-and ``preview.png`` (one contact sheet row per view).
+A frame is fitted when the person is found in at least two fit views. Returns the state
+with ``detections`` (`Detections`, on the undistorted frames); writes ``keypoints.json``
+(one entry per view) and ``preview.png`` (one contact sheet row per view).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import cv2
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
-from doppel.media import Frames
 from worker.context import JobContext
 from worker.export.preview import write_png
-from worker.stages.perception import Perception, contact_sheet, detect, keypoints_doc
+from worker.perception.pose import Perception, detect
+from worker.perception.preview import contact_sheet, keypoints_doc
+from worker.stages.multiview.state import Detections, MultiviewState
+from worker.stages.state import need
 
 
-def run(ctx: JobContext) -> None:
-    frames: list[Frames] = ctx.data["view_frames"]
-    fit = ctx.data["fit_views"]
-    names = ctx.data["view_names"]
+def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
+    views = need(state.views, "views")
+    frames, fit, names = views.frames, views.fit, views.names
     C = len(frames)
     pers: list[Perception] = []
     for c, f in enumerate(frames):
@@ -43,12 +43,10 @@ def run(ctx: JobContext) -> None:
         raise DoppelError(ErrorCode.no_person,
                           "no frame shows the person in two or more of the fit views",
                           "make sure the whole body is in view of at least two cameras")
-    ctx.data["view_perception"] = pers
-    ctx.data["fitted_frames"] = fitted.astype(np.int64)
-    ctx.data["view_images"] = np.stack([np.stack([f.images[i] for i in fitted])
-                                        for f in frames])
-    ctx.data["view_masks"] = np.stack([p.masks[fitted] > 0 for p in pers])
-    ctx.data["perception"] = pers[int(np.flatnonzero(fit)[0])]
+    det = Detections(per_view=pers, fitted=fitted.astype(np.int64),
+                     images=np.stack([np.stack([f.images[i] for i in fitted])
+                                      for f in frames]),
+                     masks=np.stack([p.masks[fitted] > 0 for p in pers]))
     ctx.publish_json("keypoints.json", {
         "format": "multiview: one mediapipe-pose-33 record per view",
         "views": {n: keypoints_doc(f, p) for n, f, p in zip(names, frames, pers,
@@ -59,3 +57,4 @@ def run(ctx: JobContext) -> None:
                             for r in rows])
     ctx.publish("preview.png", write_png(ctx.workdir / "preview.png", sheet), "image/png")
     ctx.progress(1.0)
+    return replace(state, detections=det)

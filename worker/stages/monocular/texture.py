@@ -1,38 +1,33 @@
-"""Texture: bake the avatar's UV texture from the frames (see `worker.texture`).
+"""Texture stage: bake the avatar's UV texture from the frames (see `worker.texture`).
 
-Needs ``ctx.data["avatar"]`` (fitted), ``["frames"]`` and ``["perception"]`` (masks);
-sets ``avatar.texture`` ((S, S, 3) uint8 RGB, S = ``options.texture_size``) and
-``ctx.data["texture_weight"]`` ((S, S) float32 summed view weights per texel), publishes
-``texture.png`` and adds ``metrics["texture"]``.
+Returns the state with the avatar's ``texture`` ((S, S, 3) uint8 RGB, S =
+``options.texture_size``); publishes ``texture.png`` and adds ``metrics["texture"]``.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
-import numpy as np
-
-from doppel.media import Frames
-from worker.body.avatar import Avatar
 from worker.context import JobContext
 from worker.export.preview import write_png
-from worker.texture import bake_texture
+from worker.stages.monocular.state import MonocularState
+from worker.stages.state import need
+from worker.texture.bake import bake_texture
 
 MAX_VIEWS = 24  # frames used for baking, spread over the clip
 LOW_COVERAGE = 0.5  # warn below this share of texels seen
 
 
-def run(ctx: JobContext) -> None:
-    avatar: Avatar = ctx.data["avatar"]
-    frames: Frames = ctx.data["frames"]
-    per = ctx.data.get("perception")
-    size = int(getattr(ctx.options, "texture_size", 1024))
+def run(ctx: JobContext, state: MonocularState) -> MonocularState:
+    avatar = need(state.avatar, "fitted body")
+    frames = need(state.frames, "frames")
+    per = need(state.perception, "perception")
+    size = state.options.texture_size
     t0 = time.perf_counter()
-    bake = bake_texture(avatar, frames.images, per.masks if per is not None else None,
-                        size=size, max_views=MAX_VIEWS,
-                        found=per.found if per is not None else None,
-                        progress=lambda f: ctx.progress(0.95 * f))
-    avatar.texture = bake.texture
+    bake = bake_texture(avatar, frames.images, per.masks, size=size, max_views=MAX_VIEWS,
+                        found=per.found, progress=lambda f: ctx.progress(0.95 * f))
+    avatar = replace(avatar, texture=bake.texture)
     path = write_png(ctx.workdir / "texture.png", bake.texture)
     ctx.publish("texture.png", path, "image/png")
     seen = bake.seen_share
@@ -52,4 +47,4 @@ def run(ctx: JobContext) -> None:
     if seen < LOW_COVERAGE:
         ctx.warn(f"only {100 * seen:.0f}% of the texture was seen in the video; the rest is "
                  "filled in from neighbouring colours")
-    ctx.data["texture_weight"] = np.asarray(bake.weight)
+    return replace(state, avatar=avatar)

@@ -27,7 +27,7 @@ Energy, all residuals in metres (pixel residuals times depth / focal length):
   error against the true clothed surface 10.2 mm mean / 108 mm max without, 3.6 / 34 mm
   with lambda_t = 1000, point-to-surface 2.81 -> 2.05 mm, held-out IoU 0.945 -> 0.967).
 Coarse to fine: spacing 80 -> 40 -> 20 mm, lambda_m 20 -> 80, lambda_r 10 -> 0.8 (geometric in
-between; `worker.stages.deform` ends lambda_r at 5, measured better), each level a few
+between; `worker.clothing.shape_matching` ends lambda_r at 5, measured better), each level a few
 Gauss-Newton steps with an explicit sparse Jacobian and a damped normal-equation solve
 (correspondences re-found every step).
 """

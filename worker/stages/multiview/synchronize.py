@@ -4,8 +4,8 @@ between views that were started or cut by hand.
 A person moving at 2 m/s is several centimetres away from where the other views saw them
 when one view runs a few frames late, and no body then meets every view. This stage
 decodes every frame of a window of up to `WINDOW_FRAMES` consecutive source frames (the
-middle of the clip) in every view, detects the person (`perception.detect`), drops the
-detections of somebody else (`triangulate.other_person`, against a first triangulation
+middle of the clip) in every view, detects the person (`worker.perception.pose.detect`), drops the
+detections of somebody else (`worker.multiview.skeleton.other_person`, against a first triangulation
 with every offset zero), and searches each view's integer offset against the first fit
 view (`worker.multiview.sync.estimate_offsets`; all views: the timing is the data's, not the
 fit's). When the offsets lower the views' disagreement clearly, every view's sampled
@@ -16,7 +16,7 @@ bound, 50 gave 1 to 4 frames, the whole 100 frames 2 frames for cam03 and 0 for 
 The cost is a detection per frame of the window and view (about 3x a default job's
 perception for 4 views of 100 frames), so this is off unless asked for.
 
-Updates ``ctx.data["view_frames"]`` / ``["frames"]`` when offsets are applied; adds
+Returns the state with its views' frames decoded again when offsets are applied; adds
 ``metrics["synchronization"]``.
 """
 
@@ -29,15 +29,17 @@ import numpy as np
 from doppel.media import Frames
 from worker.context import JobContext
 from worker.multiview import sync
-from worker.stages.multiview_ingest import decode_at
-from worker.stages.perception import detect
-from worker.stages.triangulate import (
+from worker.multiview.skeleton import (
     AGREEMENT_RADIUS,
     INLIER_SHARE,
     other_person,
     triangulate,
     view_targets,
 )
+from worker.multiview.views import decode_at
+from worker.perception.pose import detect
+from worker.stages.multiview.state import MultiviewState
+from worker.stages.state import need
 
 WINDOW_FRAMES = 120  # consecutive source frames searched (the whole clip when shorter)
 MAX_OFFSET_S = 0.2  # the largest offset searched, seconds
@@ -46,11 +48,15 @@ MIN_GAIN_SHARE = 0.05
 MIN_GAIN_PX = 0.5
 
 
-def run(ctx: JobContext) -> None:
-    frames = ctx.data["view_frames"]
-    names = ctx.data["view_names"]
-    cams = ctx.data["cameras"]
-    ref = int(np.flatnonzero(ctx.data["fit_views"])[0])
+def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
+    views = need(state.views, "views")
+    frames, names, cams = views.frames, views.names, views.cameras
+    ref = views.first_fit
+
+    def decode(c: int, indices: list[int]) -> Frames:
+        return decode_at(views.sources[c], views.calibration[c], cams[c], indices,
+                         ctx.settings.max_frame_side)
+
     total, fps = frames[ref].total, frames[ref].source_fps
     n = min(total, WINDOW_FRAMES)
     start = (total - n) // 2
@@ -58,7 +64,7 @@ def run(ctx: JobContext) -> None:
     C = len(frames)
     xy, conf = [], []
     for c in range(C):
-        per = detect(decode_at(ctx, c, window), ctx.settings.min_visible_landmarks,
+        per = detect(decode(c, window), ctx.settings.min_visible_landmarks,
                      lambda p, c=c: ctx.progress(0.8 * (c + p) / C))
         a, b = view_targets([per], np.arange(n))  # one view at a time: its masks go
         xy.append(a[0])
@@ -78,12 +84,11 @@ def run(ctx: JobContext) -> None:
         base = np.unique(np.clip(frames[ref].indices, lo, hi - 1))
         new = []
         for c in range(C):
-            new.append(decode_at(ctx, c, [int(i) for i in base + offsets[c]]))
+            new.append(decode(c, [int(i) for i in base + offsets[c]]))
             ctx.progress(0.8 + 0.2 * (c + 1) / C)
         k = min(len(f.images) for f in new)  # a view that ended early: keep the common
         new = [_first(f, k) for f in new]
-        ctx.data["view_frames"] = new
-        ctx.data["frames"] = new[ref]
+        views = replace(views, frames=new)
         ctx.warn("the views were not synchronised: " + ", ".join(
             f"{nm} {int(o):+d}" for nm, o in zip(names, offsets, strict=True) if o) +
             f" frames (at {fps:g} fps) against {names[ref]}, removed")
@@ -99,6 +104,7 @@ def run(ctx: JobContext) -> None:
         "disagreement_px_after": round(float(after), 2),
     }
     ctx.progress(1.0)
+    return replace(state, views=views)
 
 
 def _first(f: Frames, k: int) -> Frames:

@@ -1,38 +1,40 @@
-"""Multi-view texture: bake the avatar's UV texture from every view of the fitted frames
-(`worker.texture.bake_shots`), each picture with its own calibrated camera.
+"""Multi-view texture stage: bake the avatar's UV texture from every view of the fitted
+frames (`worker.texture.bake.bake_shots`), each picture with its own calibrated camera.
 
-Needs ``ctx.data["avatar"]``, ``["cameras"]``, ``["view_images"]`` (C, T, H, W, 3) and
-``["view_masks"]`` (C, T, H, W); uses every view, a held-out one too (it is held out of
-the fit, not of the colours). Sets ``avatar.texture``, publishes ``texture.png``, adds
+Uses every view, a held-out one too (it is held out of the fit, not of the colours).
+Returns the state with the avatar's ``texture``; publishes ``texture.png``, adds
 ``metrics["texture"]``.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
-from worker.body.avatar import Avatar
 from worker.context import JobContext
 from worker.export.preview import write_png
-from worker.texture import Shot, bake_shots, pick_views
+from worker.stages.multiview.state import MultiviewState
+from worker.stages.state import need
+from worker.texture.bake import Shot, bake_shots, pick_views
 
 MAX_FRAMES = 6  # fitted frames baked from, spread over the sequence (each in every view)
 
 
-def run(ctx: JobContext) -> None:
-    avatar: Avatar = ctx.data["avatar"]
-    cams = ctx.data["cameras"]
-    images, masks = ctx.data["view_images"], ctx.data["view_masks"]
-    size = int(getattr(ctx.options, "texture_size", 1024))
+def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
+    avatar = need(state.avatar, "fitted body")
+    cams = need(state.views, "views").cameras
+    det = need(state.detections, "detections")
+    images, masks = det.images, det.masks
+    size = state.options.texture_size
     t0 = time.perf_counter()
     frames = pick_views(avatar.num_frames, MAX_FRAMES)
     shots = [Shot(int(t), images[c, t], masks[c, t].astype(np.uint8), cams[c])
              for t in frames for c in range(len(cams))]
     erode = max(2, round(min(cams[0].width, cams[0].height) / 200))
     bake = bake_shots(avatar, shots, size, erode, progress=lambda f: ctx.progress(0.95 * f))
-    avatar.texture = bake.texture
+    avatar = replace(avatar, texture=bake.texture)
     path = write_png(ctx.workdir / "texture.png", bake.texture)
     ctx.publish("texture.png", path, "image/png")
     ctx.metrics["texture"] = {
@@ -44,4 +46,4 @@ def run(ctx: JobContext) -> None:
         "png_bytes": path.stat().st_size,
         "wall_s": round(time.perf_counter() - t0, 3),
     }
-    ctx.data["texture_weight"] = np.asarray(bake.weight)
+    return replace(state, avatar=avatar)

@@ -1,28 +1,34 @@
-"""Consensus shape stage: D from the key frames' silhouettes (`worker.clothing.consensus`)."""
+"""Consensus shape stage: the clothed offsets D from the key frames' silhouettes
+(`worker.clothing.consensus`); the other frames are held out and scored.
+
+Returns the state with the clothed ``avatar`` and ``frame_ious``; adds
+``metrics["consensus_shape"]``.
+"""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from worker.body.avatar import Avatar
 from worker.clothing.consensus import consensus, ious, split_frames
 from worker.context import JobContext
+from worker.stages.monocular.state import MonocularState
+from worker.stages.state import need
 
 
-def run(ctx: JobContext) -> None:
-    av: Avatar = ctx.data["avatar"]
-    masks = ctx.data["perception"].masks
-    keys, held = split_frames(av.num_frames)
-    before_keys = ious(av, masks, keys, refined=False)
-    av = consensus(av, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
-    ctx.data["avatar"] = av
+def run(ctx: JobContext, state: MonocularState) -> MonocularState:
+    naked = need(state.avatar, "fitted body")
+    masks = need(state.perception, "perception").masks
+    keys, held = split_frames(naked.num_frames)
+    before_keys = ious(naked, masks, keys, refined=False)
+    av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
     used_iou = ious(av, masks, keys, refined=False)
     held_iou = ious(av, masks, held, refined=False)
     ctx.progress(1.0)
     mag = np.linalg.norm(av.offsets, axis=1)
     per_frame = np.zeros(av.num_frames)
     per_frame[keys], per_frame[held] = used_iou, held_iou
-    ctx.data["iou_unrefined"] = per_frame  # (T,) the clothed, unrefined mesh per frame
     ctx.metrics["consensus_shape"] = {
         "key_frames": keys.tolist(),
         "held_out_frames": held.tolist(),
@@ -34,3 +40,4 @@ def run(ctx: JobContext) -> None:
         "offset_mm_max": float(mag.max() * 1000),
         "correspondence": "seed 000 Appendix A (farthest misaligned pixel per boundary point)",
     }
+    return replace(state, avatar=av, frame_ious=per_frame)

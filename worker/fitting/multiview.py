@@ -17,12 +17,14 @@ Root rotation and translation are initialised from the triangulated hips and sho
 fitted alone first (Adam), then everything (Adam), then an L-BFGS (strong Wolfe) polish
 that is kept only when it lowers the energy.
 
-Leaves ``ctx.data["avatar"]`` (`Avatar`: T fitted frames, offsets zero, camera = the first
-fit view's) and ``["fit_model"]``; adds ``metrics["body_fit"]`` with the silhouette IoU and
-keypoint reprojection error per view, fit views and held-out view apart.
+`fit` returns the fitted `BodyModel`; `view_scores` scores it in every view, held-out
+ones included.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 import roma
@@ -30,21 +32,65 @@ import torch
 
 from worker.body import keypoints, prior
 from worker.body import model as body
-from worker.context import JobContext
+from worker.body.avatar import Avatar
 from worker.fitting import silhouette
-from worker.stages.bodyfit import BodyModel, cv2_resize, gmof, jitter_mm, run_adam, to_avatar
-from worker.stages.triangulate import reprojection_px
+from worker.fitting.model import BodyModel
+from worker.fitting.optimise import gmof, run_adam
+from worker.multiview.skeleton import reprojection_px
+from worker.render.camera import Camera
 
 SIL_SIDE = 256  # silhouette distance maps are computed at most this large
+
 TORSO_RADIUS_M = 0.12  # the torso capsule the hands and feet keep out of
+
 EXTREMITIES = (9, 10, 15, 16)  # wrists and ankles (anny keypoint indices)
-LBFGS_ITERS = 20
-# Geman-McClure scale of the 3D joint term: the skeleton is already robustly triangulated,
-# so only gross errors should be discounted (a small scale leaves far joints unpulled)
-SIGMA_3D_M = 0.5
-# joint acceleration weight (m^2 per sampled-frame step^2): sampled frames are far apart in
-# time, so this only keeps jumps out, it does not hold limbs back
-ACCEL_WEIGHT = 20.0
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Weights of the multi-view body-fit energy's terms (`fit`); the 3D joint term
+    (Geman-McClure over `sigma_3d_m`, in squared 5 cm) has weight 1."""
+
+    kp2d: float = 0.5
+    """Reprojection in every fit view, Geman-McClure over 5 % of the image side, in
+    squared scales, averaged over views."""
+    bones: float = 0.2
+    """Squared difference of anny's segment lengths to the median triangulated ones, in
+    squared 2 cm."""
+    sil: float = 0.3
+    """Squared distance outside each view's mask of the projected vertices, in 2 % of the
+    silhouette map's side, averaged over views."""
+    prior: float = 0.01
+    """The pose prior (`worker.body.prior.pose_prior`)."""
+    accel: float = 20.0
+    """Squared second difference of the joints per sampled-frame step (m^2): sampled
+    frames are far apart in time, so this only keeps jumps out, it does not hold limbs
+    back."""
+    pheno: float = 0.05
+    """Squared distance of the phenotype from the average (0.5 in every dimension)."""
+    penetration: float = 0.5
+    """Squared depth (in 2 cm) of the wrists and ankles inside the pelvis-neck capsule."""
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """The multi-view fit's schedule and weights: Adam on the root alone (torso joints),
+    Adam on everything, then an L-BFGS polish kept only when it lowers the energy."""
+
+    weights: FitWeights = field(default_factory=FitWeights)
+    iters: tuple[int, int] = (60, 160)
+    """Adam steps of the root-only and the full stage (both at `lr`)."""
+    lr: float = 0.02
+    """Adam step (radians, metres)."""
+    lbfgs_iters: int = 20
+    """Iterations of the L-BFGS polish."""
+    sigma_3d_m: float = 0.5
+    """Geman-McClure scale of the 3D joint term: the skeleton is already robustly
+    triangulated, so only gross errors should be discounted (a small scale leaves far
+    joints unpulled)."""
+
+
+CONFIG = FitConfig()
 
 
 def init_root(skeleton: np.ndarray, hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,12 +133,14 @@ def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
     return (kp[..., seg[:, 1], :] - kp[..., seg[:, 0], :]).norm(dim=-1)
 
 
-def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.ndarray,
-        iters: tuple[int, int] = (60, 160), progress=None) -> tuple[BodyModel, dict]:
+def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
+        skeleton: np.ndarray, config: FitConfig = CONFIG,
+        progress: Callable[[float], None] | None = None) -> tuple[BodyModel, dict]:
     """Fit the body to C fit views. xy: (C, T, 23, 2) px; conf: (C, T, 23); masks:
     (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
     the energy terms after each phase."""
     torch.manual_seed(0)
+    iters, W = config.iters, config.weights
     C, T = conf.shape[:2]
     m = body.model()
     reg = body.keypoint_regressor()
@@ -113,8 +161,8 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
     s = min(1.0, SIL_SIDE / max(W, H))
     seen = masks.any((2, 3))  # (C, T): views of frames where the person was found
     dist = torch.tensor(np.stack([[silhouette.outside_distance(
-        cv2_resize(masks[c, t].astype(np.uint8), s)) if seen[c, t] else
-        np.zeros_like(cv2_resize(masks[c, t].astype(np.uint8), s), np.float32)
+        silhouette.resize_mask(masks[c, t].astype(np.uint8), s)) if seen[c, t] else
+        np.zeros_like(silhouette.resize_mask(masks[c, t].astype(np.uint8), s), np.float32)
         for t in range(T)] for c in range(C)]))
     seen_t = torch.tensor(seen, dtype=torch.float32)
     limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
@@ -128,7 +176,7 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
         kp = reg(out)  # (T, 23, 3)
         d2 = ((kp - X) ** 2).sum(-1)
         w3 = ok3 if stage else ok3 * torch.isin(torch.arange(23), torso)
-        e3d = (w3 * gmof(d2, SIGMA_3D_M)).sum() / (w3.sum() + 1e-6) / 0.05**2
+        e3d = (w3 * gmof(d2, config.sigma_3d_m)).sum() / (w3.sum() + 1e-6) / 0.05**2
         e2d = kp.new_zeros(())
         for c, cam in enumerate(cams):
             uv, _ = cam.project_torch(kp)
@@ -136,7 +184,7 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
             cc = conf_t[c] if stage else conf_t[c] * torch.isin(torch.arange(23), torso)
             e2d = e2d + (cc * gmof(r2, sigma)).sum() / (cc.sum() + 1e-6) / sigma**2 / C
         terms = {"joints3d": e3d, "kp2d": e2d}
-        total = e3d + 0.5 * e2d
+        total = e3d + W.kp2d * e2d
         if stage:
             L = segment_lengths(kp)
             ebone = ((L - Lt) ** 2 * Lok).sum(-1).mean() / 0.02**2
@@ -163,19 +211,19 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
             epen = (torch.relu(TORSO_RADIUS_M - dcap) ** 2).mean() / 0.02**2
             terms |= {"bones": ebone, "sil": esil, "prior": eprior, "accel": eacc,
                       "pheno": epheno, "penetration": epen}
-            total = total + 0.2 * ebone + 0.3 * esil + 0.01 * eprior + ACCEL_WEIGHT * eacc \
-                + 0.05 * epheno + 0.5 * epen
+            total = total + W.bones * ebone + W.sil * esil + W.prior * eprior \
+                + W.accel * eacc + W.pheno * epheno + W.penetration * epen
         return total, terms
 
-    n_total = iters[0] + iters[1] + LBFGS_ITERS
-    history += run_adam([(0, iters[0], [model.root, model.transl], 0.02),
-                         (1, iters[1], list(model.parameters()), 0.02)],
+    n_total = iters[0] + iters[1] + config.lbfgs_iters
+    history += run_adam([(0, iters[0], [model.root, model.transl], config.lr),
+                         (1, iters[1], list(model.parameters()), config.lr)],
                         energy, progress, n_total)
     # polish with L-BFGS (strong Wolfe); kept only when it lowers the energy and stays finite
     before = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():
         e_before = float(energy(1)[0])
-    lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=LBFGS_ITERS,
+    lbfgs = torch.optim.LBFGS(list(model.parameters()), lr=1.0, max_iter=config.lbfgs_iters,
                               line_search_fn="strong_wolfe")
     state: dict = {}
 
@@ -201,8 +249,8 @@ def fit(cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray, skeleton: np.
     return model, {"energy": history, "lbfgs_kept": kept}
 
 
-def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
-                model: BodyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def view_scores(avatar: Avatar, cams: list[Camera], xy: np.ndarray, conf: np.ndarray,
+                masks: np.ndarray, model: BodyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per view, the naked body's mask IoU (C, T) (NaN where the view lost the person),
     and the mean and median keypoint error px (C,), (C,)."""
     with torch.no_grad():
@@ -213,45 +261,3 @@ def view_scores(avatar, cams, xy: np.ndarray, conf: np.ndarray, masks: np.ndarra
                      if masks[c, t].any() else np.nan for t in range(T)] for c in range(C)])
     err, med = reprojection_px(cams, kp, xy, conf)
     return iou, err, med
-
-
-def run(ctx: JobContext) -> None:
-    cams = ctx.data["cameras"]
-    fit_v = ctx.data["fit_views"]
-    names = ctx.data["view_names"]
-    fitted = ctx.data["fitted_frames"]
-    xy, conf = ctx.data["view_keypoints"], ctx.data["view_confidence"]
-    masks = ctx.data["view_masks"]
-    idx = np.flatnonzero(fit_v)
-    model, info = fit([cams[i] for i in idx], xy[idx], conf[idx], masks[idx],
-                      ctx.data["skeleton"], progress=lambda f: ctx.progress(0.9 * f))
-    first = int(idx[0])
-    frames = ctx.data["view_frames"][first]
-    avatar = to_avatar(model, frames, fitted, cams[first])
-    iou, err, med = view_scores(avatar, cams, xy, conf, masks, model)
-    ctx.data["avatar"] = avatar
-    ctx.data["fit_model"] = model
-    held = ~fit_v
-    ctx.metrics["body_fit"] = {
-        "frames_used": int(len(fitted)),
-        "views_fitted": [names[i] for i in idx],
-        "views_held_out": [names[i] for i in np.flatnonzero(held)],
-        "mask_iou_per_view": {n: round(float(np.nanmean(iou[c])), 4) for c, n in enumerate(names)},
-        "keypoint_error_px_per_view": {n: round(float(err[c]), 2)
-                                       for c, n in enumerate(names)},
-        "keypoint_error_px_median_per_view": {n: round(float(med[c]), 2)
-                                              for c, n in enumerate(names)},
-        "mask_iou_fit_views": round(float(np.nanmean(iou[fit_v])), 4),
-        "mask_iou_held_out": round(float(np.nanmean(iou[held])), 4) if held.any() else None,
-        "keypoint_error_px_fit_views": round(float(np.nanmean(err[fit_v])), 2),
-        "keypoint_error_px_mean": round(float(np.nanmean(err[fit_v])), 2),  # job headline
-        "keypoint_error_px_held_out": round(float(np.nanmean(err[held])), 2)
-        if held.any() else None,
-        "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
-                              avatar.phenotype.round(3).tolist(), strict=True)),
-        "joint_jitter_mm_per_frame": jitter_mm(avatar, frames.times_s[fitted],
-                                               frames.source_fps),
-        "energy": info["energy"],
-        "lbfgs_polish_kept": info["lbfgs_kept"],
-    }
-    ctx.progress(1.0)

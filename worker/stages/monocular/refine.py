@@ -1,4 +1,8 @@
-"""Frame refinement stage: per-frame offsets on top of D (`worker.clothing.refinement`)."""
+"""Frame refinement stage: each frame's own small offsets on top of D, so its mesh follows
+its silhouette (`worker.clothing.refinement`).
+
+Returns the state with the refined ``avatar``; adds ``metrics["frame_refinement"]``.
+"""
 
 from __future__ import annotations
 
@@ -6,21 +10,21 @@ from dataclasses import replace
 
 import numpy as np
 
-from worker.body.avatar import Avatar
 from worker.clothing.consensus import ious
 from worker.clothing.refinement import refine
 from worker.context import JobContext
+from worker.stages.monocular.state import MonocularState
+from worker.stages.state import need
 
 
-def run(ctx: JobContext) -> None:
-    av: Avatar = ctx.data["avatar"]
-    masks = ctx.data["perception"].masks
+def run(ctx: JobContext, state: MonocularState) -> MonocularState:
+    av = need(state.avatar, "fitted body")
+    masks = need(state.perception, "perception").masks
     frames = np.arange(av.num_frames)
-    before = ctx.data.get("iou_unrefined")  # the consensus shape's own, when it ran
+    before = state.frame_ious  # the consensus shape's own, when it ran
     if before is None or len(before) != av.num_frames:
         before = ious(av, masks, frames, refined=False)
     av = replace(av, frame_offsets=refine(av, masks, progress=lambda f: ctx.progress(0.95 * f)))
-    ctx.data["avatar"] = av
     after = ious(av, masks, frames, refined=True)
     mag = np.linalg.norm(av.frame_offsets, axis=2)
     ctx.metrics["frame_refinement"] = {
@@ -30,3 +34,4 @@ def run(ctx: JobContext) -> None:
         "offset_mm_mean": float(mag.mean() * 1000),
         "offset_mm_max": float(mag.max() * 1000),
     }
+    return replace(state, avatar=av)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from worker.stages.bodyfit import acceleration
+from worker.fitting.motion import acceleration
 
 
 def test_acceleration_over_uneven_samples_is_exact_for_a_parabola():

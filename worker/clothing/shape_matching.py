@@ -1,40 +1,33 @@
-"""Multi-view deformation stage (seed 002 Sec. 5): view-consistent part masks, then the
-semantic embedded-deformation fit, written back into the avatar so the rig wears it.
-
-Reads (set by the multi-view stages before it): ``ctx.data["avatar"]`` (T fitted frames),
-``ctx.data["cameras"]`` (C undistorted cameras), ``ctx.data["view_masks"]`` (C, T, H, W)
-bool person masks and ``ctx.data["fit_views"]`` (C,) bool (False: held out for scoring).
+"""Multi-view shape matching (seed 002 Sec. 5): view-consistent part masks, then the
+semantic embedded-deformation fit (`worker.clothing.deformation`), taken back into the
+avatar's rest pose so the rig wears it.
 
 1. The reference frame (`reference_frame`: seen by the most fit views, nearest the middle)
-   is deformed coarse to fine (80 -> 40 -> 20 mm) to
-   the part masks of the fit views; its deformed vertices are taken back to the rest pose
-   through the inverse of each vertex's blended skinning transform: ``avatar.offsets`` D
-   (V, 3), so ``avatar.posed(r, refined=False)`` is the deformed reference surface.
+   is deformed coarse to fine (80 -> 40 -> 20 mm) to the part masks of the fit views; its
+   deformed vertices are taken back to the rest pose through the inverse of each vertex's
+   blended skinning transform: the avatar's offsets D (V, 3), so
+   ``avatar.posed(r, refined=False)`` is the deformed reference surface.
 2. Every frame, starting from the posed body plus D, gets a short fine fit to its own part
    masks; its residual, unposed the same way, is smoothed over time (a Gaussian of
-   `SMOOTH_FRAMES` frames): ``avatar.frame_offsets`` (T, V, 3).
-3. ``ctx.metrics["deformation"]``: silhouette IoU and boundary error (px) of the fitted body
-   and of the deformed surface on the fit and on the held-out views, nodes and matches per
-   level, solve seconds, offset sizes. The reference frame's part masks are kept as work
-   files (``deformation_parts.png`` preview, ``deformation_parts.npz`` label maps), and
-   the unsmoothed per-frame surfaces stay in ``ctx.data["deformation"]`` (`Deformed`).
+   `SMOOTH_FRAMES` frames): the avatar's ``frame_offsets`` (T, V, 3).
+3. `measure`: silhouette IoU and boundary error (px) of the fitted body and of the
+   deformed surface on the fit and on the held-out views.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from worker import deformation as D
 from worker.body import model as body
 from worker.body import parts
 from worker.body.avatar import Avatar
+from worker.clothing import deformation as D
 from worker.clothing.partmasks import part_masks
-from worker.context import JobContext
 from worker.render.camera import Camera
 
 # The paper's levels and lambda_m; lambda_r ends at 5 instead of 0.8: measured on the
@@ -44,11 +37,6 @@ REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3, lambda_r=(10.0, 5.0))
 # per-frame residual: one level at 40 mm, the last weights of the schedule
 FRAME_LEVELS = [D.Level(0.04, 80.0, 5.0, 2, 12.0)]
 SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
-# mean |D| above which the fit is more likely misaligned than the person heavily clothed
-# (measured: the synthetic test clothes 4.9 mm; the real Pose2Sim capture, whose body fit
-# is off by 44 px in keypoints and 0.50 in mask IoU, 29 mm)
-WARN_OFFSET_MM = 25.0
-MAX_SCORED_FRAMES = 8  # frames the metrics render (evenly spread)
 
 
 def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
@@ -91,9 +79,10 @@ class Deformed:
 def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
                   fit_views: np.ndarray, levels: list[D.Level] | None = None,
                   frame_levels: list[D.Level] | None = None, smooth: float = SMOOTH_FRAMES,
-                  progress=None) -> Deformed:
-    """Deform the avatar to the fit views' part masks and write ``offsets`` and
-    ``frame_offsets`` into it (in place).
+                  progress: Callable[[float], None] | None = None,
+                  ) -> tuple[Avatar, Deformed]:
+    """The avatar deformed to the fit views' part masks (its ``offsets`` and
+    ``frame_offsets`` set; `avatar` itself is not changed), and what the fit found.
 
     cameras: C views; masks: (C, T, H, W) bool; fit_views: (C,) bool.
     """
@@ -109,7 +98,7 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
     r = reference_frame(fmasks)
     share = 0.6 if T > 1 else 1.0
 
-    def report(lo: float, span: float):
+    def report(lo: float, span: float) -> Callable[[float], None] | None:
         return None if progress is None else (lambda p: progress(lo + span * p))
 
     t0 = time.perf_counter()
@@ -117,7 +106,7 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
     targets = part_masks(start, avatar.faces, labels, cams, fmasks[:, r])
     res = D.fit(start, rest, avatar.faces, labels, adj, cams, targets, levels,
                 progress=report(0.0, share))
-    avatar.offsets = (unpose(avatar, r, res.vertices) - rest).astype(np.float32)
+    avatar = replace(avatar, offsets=(unpose(avatar, r, res.vertices) - rest).astype(np.float32))
     reference_s = time.perf_counter() - t0
     surfaces = np.empty((T, len(rest), 3))
     surfaces[r] = res.vertices
@@ -134,8 +123,9 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
             progress(share + (1 - share) * (t + 1) / T)
     if T > 1 and smooth > 0:
         residual = gaussian_filter1d(residual, smooth, axis=0, mode="nearest")
-    avatar.frame_offsets = residual.astype(np.float32)
-    return Deformed(r, surfaces, targets, res.levels, reference_s, time.perf_counter() - t0)
+    avatar = replace(avatar, frame_offsets=residual.astype(np.float32))
+    return avatar, Deformed(r, surfaces, targets, res.levels, reference_s,
+                            time.perf_counter() - t0)
 
 
 def scores(vertices: np.ndarray, faces: np.ndarray, cameras: list[Camera], masks: np.ndarray
@@ -182,43 +172,3 @@ def measure(fitted: np.ndarray, deformed: np.ndarray, faces: np.ndarray,
 def preview(targets: np.ndarray) -> np.ndarray:
     """(H, C * W, 3) uint8 RGB strip of part label maps (C, H, W)."""
     return np.concatenate([parts.colorize(t) for t in targets], axis=1)
-
-
-def run(ctx: JobContext) -> None:
-    if not getattr(ctx.options, "deformation", True):
-        return
-    av: Avatar = ctx.data["avatar"]
-    cameras: list[Camera] = ctx.data["cameras"]
-    masks = np.asarray(ctx.data["view_masks"], bool)
-    fit_views = np.asarray(ctx.data.get("fit_views", np.ones(len(cameras), bool)), bool)
-    if not fit_views.any() or not masks[fit_views].any():
-        ctx.warn("deformation skipped: no fit view sees the person")
-        return
-    T = av.num_frames
-    scored = np.unique(np.linspace(0, T - 1, min(T, MAX_SCORED_FRAMES)).round().astype(int))
-    fitted = np.stack([av.posed(int(t)) for t in scored])
-    result = deform_avatar(av, cameras, masks, fit_views, progress=ctx.progress)
-    deformed = np.stack([av.posed(int(t)) for t in scored])
-    metrics = measure(fitted, deformed, av.faces, cameras, masks[:, scored], fit_views)
-    size = np.linalg.norm(av.offsets, axis=1) * 1000
-    fo = np.linalg.norm(av.frame_offsets, axis=2) * 1000
-    metrics.update({
-        "reference_frame": result.reference, "frames": T, "scored_frames": scored.tolist(),
-        "levels": result.levels, "nodes_per_level": [lv["nodes"] for lv in result.levels],
-        "reference_solve_s": round(result.reference_s, 2),
-        "solve_s": round(result.sequence_s, 2),
-        "offset_mm": {"mean": round(float(size.mean()), 2), "max": round(float(size.max()), 2)},
-        "frame_offset_mm": {"mean": round(float(fo.mean()), 2), "max": round(float(fo.max()), 2)},
-    })
-    ctx.metrics["deformation"] = metrics
-    if size.mean() > WARN_OFFSET_MM:
-        ctx.warn(f"the deformation moved the body {size.mean():.0f} mm on average: the body "
-                 "fit is probably misaligned with the views")
-    ctx.data["deformation"] = result
-    png = ctx.workdir / "deformation_parts.png"
-    cv2.imwrite(str(png), preview(result.targets)[..., ::-1])
-    ctx.save_work("deformation_parts.png", png, "image/png")
-    npz = ctx.workdir / "deformation_parts.npz"
-    np.savez_compressed(npz, labels=result.targets, parts=np.array(parts.PARTS),
-                        views=np.nonzero(fit_views)[0], frame=result.reference)
-    ctx.save_work("deformation_parts.npz", npz, "application/octet-stream")

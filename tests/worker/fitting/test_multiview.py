@@ -7,7 +7,7 @@ import roma
 import torch
 
 from worker.body import model as body
-from worker.stages.multiview_fit import init_root, segment_lengths
+from worker.fitting.multiview import init_root, segment_lengths
 
 
 def test_root_from_a_turned_skeleton():

@@ -1,22 +1,25 @@
 """Ingest: probe the upload, decode and sample its frames, refuse what cannot work.
 
-Leaves ``ctx.data["frames"]`` (`doppel.media.Frames`).
+Returns the state with ``frames`` (`doppel.media.Frames`).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
 from doppel import media
 from worker.context import JobContext
+from worker.stages.monocular.state import MonocularState
 
 
-def run(ctx: JobContext) -> None:
+def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     if len(ctx.inputs) != 1:
         raise DoppelError(
             ErrorCode.invalid_request,
-            f"a {ctx.options.kind} job takes one video, got {len(ctx.inputs)} files",
+            f"a {state.options.kind} job takes one video, got {len(ctx.inputs)} files",
             "upload a single video (or one zip of frames)",
         )
     path = ctx.inputs[0]
@@ -25,8 +28,8 @@ def run(ctx: JobContext) -> None:
         raise DoppelError(ErrorCode.unsupported_media, f"{path.name} is {media_type}, not a video",
                           "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
     ctx.progress(0.1)
-    max_frames = getattr(ctx.options, "max_frames", ctx.settings.max_frames)
-    frames = media.read_frames(path, media_type, max_frames, ctx.settings.max_frame_side)
+    frames = media.read_frames(path, media_type, state.options.max_frames,
+                               ctx.settings.max_frame_side)
     if not frames.images:
         raise DoppelError(ErrorCode.undecodable_media, f"{path.name} has no decodable frame")
     duration = frames.total / frames.source_fps
@@ -49,8 +52,6 @@ def run(ctx: JobContext) -> None:
     blurred = int((sharp < ctx.settings.blur_threshold).sum())
     if blurred:
         ctx.warn(f"{blurred} of {len(sharp)} frames are blurred")
-    ctx.data["frames"] = frames
-    ctx.data["sharpness"] = sharp
     ctx.metrics["input"] = {
         "media_type": media_type,
         "frames_total": frames.total,
@@ -63,3 +64,4 @@ def run(ctx: JobContext) -> None:
         "median_sharpness": float(np.median(sharp)),
         "blurred_frames": blurred,
     }
+    return replace(state, frames=frames)

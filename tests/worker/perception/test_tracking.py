@@ -1,0 +1,41 @@
+"""Perception's identity check: one person's run of detections, not whoever the tracker
+hands over to."""
+
+import numpy as np
+
+from worker.perception.pose import Perception
+from worker.perception.tracking import identity_segments, keep_one_person
+
+
+def _person(cx: float, cy: float, height: float) -> np.ndarray:
+    """33 MediaPipe landmarks (33, 4) of a standing person centred at the hips."""
+    pts = np.zeros((33, 4), np.float32)
+    pts[:, 0] = cx + np.linspace(-0.15, 0.15, 33) * height
+    pts[:, 1] = cy + np.linspace(-0.5, 0.5, 33) * height
+    pts[23, :2] = pts[24, :2] = (cx, cy)
+    pts[:, 3] = 0.9
+    return pts
+
+
+def test_a_walker_then_somebody_else():
+    t = np.arange(12) / 5.0  # 5 samples a second
+    lm = np.full((12, 33, 4), np.nan, np.float32)
+    found = np.zeros(12, bool)
+    for i in range(8):  # walks left at 1 body height a second
+        lm[i], found[i] = _person(1000 - 300 * t[i], 500, 300), True
+    for i in (10, 11):  # after two lost frames the tracker sits on a person far away
+        lm[i], found[i] = _person(750, 380, 280), True
+    seg = identity_segments(lm, found, t)
+    assert list(seg[:8]) == [0] * 8 and list(seg[8:10]) == [-1, -1]
+    assert seg[10] == seg[11] == 1
+    # a fast but steady walker stays one person
+    fast = np.stack([_person(1000 - 900 * x, 500, 300) for x in t])
+    assert set(identity_segments(fast, np.ones(12, bool), t)) == {0}
+
+    masks = np.zeros((12, 8, 8), np.uint8)
+    masks[found] = 1
+    per = Perception(lm.copy(), np.zeros((12, 33, 3), np.float32), masks, found.copy())
+    kept, dropped = keep_one_person(per, t)
+    assert dropped == 2 and per.found.sum() == 10  # the input is left as it was
+    per = kept
+    assert per.found.sum() == 8 and not per.found[10:].any() and per.masks[10:].sum() == 0

@@ -1,0 +1,244 @@
+"""Monocular camera and body fit: one anny phenotype for the video, a pose and root translation per
+frame, and a perspective camera.
+
+Energy (seed 000 Sec. 3.2, with what we have instead of OpenPose/DensePose/POF):
+- confidence-weighted Geman-McClure reprojection of anny's 23 keypoints onto MediaPipe's;
+- 3D limb directions from MediaPipe's world landmarks (they settle what 2D cannot: depth
+  order of limbs, which way the body faces);
+- a silhouette term: every vertex projects inside the person mask (the distance transform
+  of the mask's outside, sampled at the projected vertices);
+- the pose prior of `worker.body.prior` and temporal smoothness of the 3D joints.
+Frames are batched; the fit runs in stages: root and translation first, then everything,
+then everything again with more weight on the silhouette and a smaller step.
+The camera sits at the origin looking along anny's +Y; its focal length comes from the
+options when given, else a 50-degree field of view is assumed (reported in metrics).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import roma
+import torch
+
+from doppel.media import Frames
+from worker.body import keypoints, prior
+from worker.body import model as body
+from worker.body.avatar import Avatar
+from worker.fitting import silhouette
+from worker.fitting.model import BodyModel
+from worker.fitting.motion import acceleration
+from worker.fitting.optimise import gmof, run_adam
+from worker.perception.pose import Perception
+from worker.render.camera import Camera
+
+DEFAULT_FOV_DEG = 50.0  # along the longer image side, when nothing better is known
+
+SIL_SIDE = 256  # silhouette maps are computed at most this large
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Weights of the monocular body-fit energy's terms (`fit`)."""
+
+    kp2d: float = 1.0
+    """Confidence-weighted Geman-McClure reprojection of the 23 keypoints, in squared
+    sigmas (5 % of the longer image side)."""
+    dir3d: float = 0.5
+    """1 - cosine between the fitted limb directions and MediaPipe's world landmarks'."""
+    sil: float = 0.3
+    """Squared distance outside the mask of the projected vertices, in 2 % of the
+    silhouette map's side."""
+    cover: float = 0.1
+    """Mask boundary points far from every projected vertex (Geman-McClure), same unit."""
+    prior: float = 0.01
+    """The pose prior (`worker.body.prior.pose_prior`)."""
+    pheno: float = 0.05
+    """Squared distance of the phenotype from the average (0.5 in every dimension)."""
+    accel: float = 1.6e-4
+    """Per (m/s^2)^2 of joint acceleration: 200 per squared metre of the second
+    difference at 33 frames a second (200 / 33.3^4, tuned on the real GIF); in physical
+    units so that a sparsely sampled walk is not frozen by the large steps between its
+    samples."""
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """The monocular fit's schedule and weights. Stage 0 fits the root alone on the
+    torso's keypoints (kp2d and dir3d only); stage 1 everything; stage 2 everything again
+    with `polish_weights` and a smaller step."""
+
+    weights: FitWeights = field(default_factory=FitWeights)
+    polish_weights: FitWeights = field(
+        default_factory=lambda: FitWeights(sil=1.0, cover=0.6))
+    """The last stage, from a pose the keypoints settled, leans on the silhouette
+    (held-out IoU of the consensus shape on the real GIF 0.888 -> 0.902, on the walk
+    0.816 -> 0.856): given that weight from the start, a walker seen from the side gets
+    his legs swapped."""
+    iters: tuple[int, int, int] = (60, 100, 60)
+    """Adam steps of the three stages."""
+    lr: tuple[float, float, float] = (0.03, 0.02, 0.01)
+    """Adam step of the three stages (radians, metres)."""
+    boundary_points: int = 160
+    """Mask boundary points per frame for the cover term."""
+
+
+CONFIG = FitConfig()
+
+
+def camera_for(frames: Frames, focal_px: float | None) -> Camera:
+    """The video's camera in anny's world: at the origin, looking along +Y, Z up."""
+    w, h = frames.size
+    if focal_px is None:
+        f = 0.5 * max(w, h) / np.tan(np.radians(DEFAULT_FOV_DEG) / 2)
+    else:
+        f = focal_px * frames.scale  # the option is in source pixels
+    K = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+    return Camera(K, body.ANNY_TO_CAMERA, np.zeros(3), w, h)
+
+
+def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
+              hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame root rotation vectors (T, 3) and translations (T, 3) in anny's world, from
+    MediaPipe's world landmarks (which way the torso faces) and the 2D torso length
+    (how far away it is). hip_rest: (3,) the hips' midpoint at rest, anny world."""
+    T = len(world)
+    rv = np.zeros((T, 3))
+    tr = np.zeros((T, 3))
+    f = cam.K[0, 0]
+    depth = np.zeros(T)
+    for i in range(T):
+        w = world[i]
+        left = (w[5] + w[11]) - (w[6] + w[12])  # person's left, camera axes
+        up = (w[5] + w[6]) - (w[11] + w[12])
+        up = -up if up[1] > 0 else up  # camera y points down: up has negative y
+        a = left / (np.linalg.norm(left) + 1e-9)
+        u = up - a * (up @ a)
+        u /= np.linalg.norm(u) + 1e-9
+        R_cam = np.stack([a, np.cross(u, a), u], 1)  # anny X, Y, Z -> camera
+        rv[i] = roma.rotmat_to_rotvec(torch.tensor(body.ANNY_TO_CAMERA.T @ R_cam)).numpy()
+        sho = (xy[i, 5] + xy[i, 6]) / 2
+        hip = (xy[i, 11] + xy[i, 12]) / 2
+        depth[i] = f * torso_m / max(np.linalg.norm(sho - hip), 1.0)
+    # a torso seen end-on or mislabelled gives an absurd depth: keep each frame's depth
+    # within a factor 1.5 of the video's median
+    med = np.median(depth)
+    depth = np.clip(depth, med / 1.5, med * 1.5)
+    for i in range(T):
+        R = roma.rotvec_to_rotmat(torch.tensor(rv[i])).numpy()
+        hip = (xy[i, 11] + xy[i, 12]) / 2
+        z = depth[i]
+        c = np.array([(hip[0] - cam.K[0, 2]) * z / f, (hip[1] - cam.K[1, 2]) * z / f, z])
+        tr[i] = body.ANNY_TO_CAMERA.T @ c - R @ hip_rest
+    return rv, tr
+
+
+def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
+        config: FitConfig = CONFIG, progress: Callable[[float], None] | None = None,
+        ) -> tuple[BodyModel, dict]:
+    """Fit the body to the used frames (left and right swapped where MediaPipe took the
+    back for the front, `keypoints.facing_flips`). Returns the fitted model and a dict:
+    energy terms per stage, torso_m, flips (T,) bool, targets (keypoints (T, 23, 2) px,
+    confidences (T, 23)). used: (T,) indices of the fitted frames among the sampled."""
+    torch.manual_seed(0)
+    iters, lrs = config.iters, config.lr
+    times = torch.tensor(frames.times_s[used], dtype=torch.float32)
+    flips = keypoints.facing_flips(per.world[used])
+    lm, wl = keypoints.unflip(per.landmarks[used], per.world[used], flips)
+    xy_np, conf_np = keypoints.targets(lm)
+    world_np = keypoints.world_targets(wl)
+    T = len(used)
+    w, h = frames.size
+    reg = body.keypoint_regressor()
+    m = body.model()
+    with torch.no_grad():
+        rest = m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1))
+        kp_rest = reg(rest)[0].numpy()
+    torso_m = float(np.linalg.norm((kp_rest[5] + kp_rest[6]) / 2 - (kp_rest[11] + kp_rest[12]) / 2))
+    root_rv, transl = init_root(world_np, xy_np, cam, torso_m,
+                                (kp_rest[11] + kp_rest[12]) / 2)
+    model = BodyModel(T, root_rv, transl)
+
+    xy = torch.tensor(xy_np)
+    conf = torch.tensor(conf_np)
+    world = torch.tensor(world_np)
+    sigma = 0.05 * max(w, h)
+    seg = torch.tensor(keypoints.SEGMENTS)
+    s = min(1.0, SIL_SIDE / max(w, h))
+    dist = torch.tensor(np.stack([
+        silhouette.outside_distance(silhouette.resize_mask(per.masks[i], s)) for i in used]))
+    bnd, bnd_ok = silhouette.boundary_samples(per.masks, used, s, config.boundary_points)
+    limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
+    R_cam = torch.tensor(cam.R, dtype=torch.float32)
+    subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
+    torso = torch.tensor([5, 6, 11, 12])
+    history = []
+
+    # the targets' constant parts: torso-only confidences for stage 0, MediaPipe's limb
+    # directions and their confidences
+    conf_torso = conf * torch.isin(torch.arange(23), torso)
+    d_mp = world[:, seg[:, 1]] - world[:, seg[:, 0]]
+    cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
+
+    def energy(stage: int) -> tuple[torch.Tensor, dict]:
+        out = model.forward_subset(subset)
+        kp = subset.keypoints(out["vertices"])
+        uv, _ = cam.project_torch(kp)
+        r2 = ((uv - xy) ** 2).sum(-1)
+        c = conf if stage else conf_torso
+        e2d = (c * gmof(r2, sigma)).sum() / (c.sum() + 1e-6) / sigma**2
+        # 3D limb directions, compared in camera axes (MediaPipe world ~ camera axes)
+        kc = kp @ R_cam.T
+        d_fit = kc[:, seg[:, 1]] - kc[:, seg[:, 0]]
+        cs = torch.nn.functional.cosine_similarity(d_fit, d_mp, dim=-1)
+        e3d = (cseg * (1 - cs)).sum() / (cseg.sum() + 1e-6)
+        terms = {"kp2d": e2d, "dir3d": e3d}
+        W = config.polish_weights if stage == 2 else config.weights
+        total = W.kp2d * e2d + W.dir3d * e3d
+        if stage:
+            v = out["vertices"][:, subset.surface]
+            pv, _ = cam.project_torch(v)
+            d = silhouette.sample(dist, pv * s)
+            esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
+            # the mask's boundary is covered: each boundary point near some vertex
+            cand = pv[:, ::2] * s
+            with torch.no_grad():  # the nearest vertex per boundary point; grads via gather
+                nn = torch.cdist(bnd, cand).argmin(-1)
+            near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
+            ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
+                SIL_SIDE * 0.02) ** 2
+            eprior = prior.pose_prior(model.rv, limits, pull)
+            j = out["bone_poses"][:, :, :3, 3]
+            eacc = (acceleration(j, times) ** 2).sum(-1).mean() if T > 2 else j.sum() * 0
+            epheno = ((model.phenotype() - 0.5) ** 2).sum()
+            terms |= {"sil": esil, "cover": ecov, "prior": eprior, "accel": eacc,
+                      "pheno": epheno}
+            total = total + W.sil * esil + W.cover * ecov + W.prior * eprior \
+                + W.accel * eacc + W.pheno * epheno
+        return total, terms
+
+    plan = [(0, iters[0], [model.root, model.transl], lrs[0]),
+            (1, iters[1], list(model.parameters()), lrs[1]),
+            (2, iters[2], list(model.parameters()), lrs[2])]
+    history += run_adam(plan, energy, progress)
+    return model, {"energy": history, "torso_m": torso_m, "flips": flips,
+                   "targets": (xy_np, conf_np)}
+
+
+def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
+                  xy: np.ndarray, conf: np.ndarray) -> dict:
+    """Per-frame keypoint error (px, visible points) and naked-body mask IoU.
+    xy, conf: (T, 23, 2) px and (T, 23) keypoint targets of the used frames (`fit`'s)."""
+    with torch.no_grad():
+        kp = body.keypoint_regressor()(model())
+        uv, _ = cam.project_torch(kp)
+    err = np.linalg.norm(uv.numpy() - xy, axis=-1)
+    vis = conf > 0.5 * keypoints.WEIGHTS[None]
+    per_frame = [float(err[t][vis[t]].mean()) if vis[t].any() else float("nan")
+                 for t in range(len(err))]
+    verts = avatar.posed(with_offsets=False)
+    ious = [silhouette.mesh_iou(verts[t], avatar.faces, cam, per.masks[avatar.sample_indices[t]])
+            for t in range(len(verts))]
+    return {"keypoint_error_px": per_frame, "mask_iou": ious}

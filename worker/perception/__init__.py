@@ -1,0 +1,1 @@
+"""Detecting the person in the frames: MediaPipe pose and mask, tracking, previews."""

@@ -1,0 +1,85 @@
+"""Triangulation stage: anny's 23 keypoints in 3D from the fit views' MediaPipe detections
+(`worker.multiview.skeleton`).
+
+RANSAC over views per joint, then, when its weights are installed, the learned view
+scorer (`worker.multiview.view_scorer`) sets each view's say. A calibration that does not
+belong to the views shows here: the views' detections do not meet in 3D, and the job
+fails with ``inconsistent_calibration``.
+
+Returns the state with ``skeleton`` (`Skeleton`) and adds ``metrics["triangulation"]``
+(reprojection error in px on the fit views and, for a held-out view, on it). A view's
+detection in a frame that does not meet the triangulated person (its tracker followed a
+bystander) is dropped, its mask cleared in ``detections.masks``, and counted in
+``frames_of_another_person``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from api_schemas.errors import DoppelError, ErrorCode
+from worker.context import JobContext
+from worker.multiview.skeleton import (
+    AGREEMENT_RADIUS,
+    BAD_REPROJECTION,
+    INLIER_SHARE,
+    other_person,
+    reprojection_px,
+    triangulate,
+    view_targets,
+)
+from worker.stages.multiview.state import MultiviewState, Skeleton
+from worker.stages.state import need
+
+
+def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
+    views = need(state.views, "views")
+    det = need(state.detections, "detections")
+    cams, fit, names, fitted = views.cameras, views.fit, views.names, det.fitted
+    xy, conf = view_targets(det.per_view, fitted)
+    side = max(cams[0].width, cams[0].height)
+    fit_idx = np.flatnonzero(fit)
+    tau = INLIER_SHARE * side
+    X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
+    ctx.progress(0.5)
+    # the calibration check first, on every detection: a wrong calibration would make
+    # every view's detections look like somebody else's
+    err, med = reprojection_px(cams, X, xy, conf)
+    valid = np.isfinite(X).all(-1)
+    fm = med[fit_idx]
+    worst = int(fit_idx[np.nanargmax(fm)]) if np.isfinite(fm).any() else int(fit_idx[0])
+    if valid.mean() < 0.3 or not med[worst] <= BAD_REPROJECTION * side:
+        raise DoppelError(
+            ErrorCode.inconsistent_calibration,
+            f"the views' detections do not meet in 3D: view {names[worst]}'s median "
+            f"reprojection error is {med[worst]:.1f} px, {100 * valid.mean():.0f}% of the "
+            "joints triangulated",
+            "check that the calibration belongs to these views (camera names, order, units)")
+    other = other_person(cams, X, xy, conf, AGREEMENT_RADIUS * tau)
+    conf = np.where(other[..., None], 0.0, conf)
+    if other[fit_idx].any():  # once more without them: they may have pulled some joints
+        X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
+        valid = np.isfinite(X).all(-1)
+    if other.any():
+        det = replace(det, masks=det.masks & ~other[..., None, None])
+        ctx.warn("a view's tracker followed somebody else in " + ", ".join(
+            f"{names[c]} ({int(k)} frames)" for c, k in enumerate(other.sum(1)) if k) +
+            ": those detections and masks are not used")
+        err, med = reprojection_px(cams, X, xy, conf)
+    ctx.progress(0.8)
+    ctx.metrics["triangulation"] = info | {
+        "frames": int(len(fitted)),
+        "joints_triangulated_share": round(float(valid.mean()), 4),
+        "reprojection_px": {n: round(float(e), 2) for n, e in zip(names, err, strict=True)},
+        "reprojection_px_median": {n: round(float(e), 2)
+                                   for n, e in zip(names, med, strict=True)},
+        "reprojection_px_fit_views": round(float(np.nanmean(err[fit_idx])), 2),
+        "reprojection_px_held_out": round(float(np.nanmean(err[~fit])), 2)
+        if (~fit).any() else None,
+        "inlier_radius_px": round(tau, 1),
+        "frames_of_another_person": {n: int(k) for n, k in zip(names, other.sum(1),
+                                                                strict=True)},
+    }
+    return replace(state, detections=det, skeleton=Skeleton(X, xy, conf))

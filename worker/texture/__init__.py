@@ -1,0 +1,1 @@
+"""The avatar's UV texture, baked from the frames that saw it."""
