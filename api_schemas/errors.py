@@ -89,6 +89,13 @@ class ErrorInfo(BaseModel):
     job_id: str | None = None
 
 
+def error_record(code: ErrorCode, message: str, hint: str = "") -> dict:
+    """An `ErrorInfo` as a job record stores it (JSON-ready, empty fields left out): the one
+    way a failed or cancelled job's ``error`` is written."""
+    return ErrorInfo(code=code, message=message, hint=hint).model_dump(mode="json",
+                                                                       exclude_none=True)
+
+
 class ErrorResponse(BaseModel):
     """The body of every error answer."""
 

@@ -13,6 +13,7 @@ from datetime import UTC, datetime
 
 import redis
 
+from api_schemas.errors import ErrorCode, error_record
 from api_schemas.jobs import JobState
 from doppel.records import Records, now_iso
 
@@ -35,10 +36,10 @@ def reap_once(recs: Records, grace_s: float) -> list[str]:
         done = recs.update(
             job_id, expect=(JobState.running,), state=JobState.failed, finished_at=now_iso(),
             eta_s=None,
-            error={"code": "worker_lost",
-                   "message": f"the worker running this job ({rec.get('worker')}) stopped "
-                              "answering in the middle of it",
-                   "hint": "the inputs are kept: submit the job again"},
+            error=error_record(
+                ErrorCode.worker_lost,
+                f"the worker running this job ({rec.get('worker')}) stopped answering in the "
+                "middle of it", "the inputs are kept: submit the job again"),
         )
         if done:
             log.warning("job %s: worker %s lost", job_id, rec.get("worker"))

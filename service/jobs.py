@@ -12,7 +12,7 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import JSONResponse, RedirectResponse, StreamingResponse
 from pydantic import ValidationError
 
-from api_schemas.errors import DoppelError, ErrorCode
+from api_schemas.errors import DoppelError, ErrorCode, error_record
 from api_schemas.jobs import (
     IN_FLIGHT_STATES,
     JOB_OPTIONS,
@@ -212,8 +212,8 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
         q.enqueue(st.conn, st.settings, job_id)
     except Exception as e:
         st.records.update(job_id, state=JobState.failed, finished_at=now_iso(),
-                          error={"code": "unavailable", "message": f"could not queue: {e}",
-                                 "hint": "the inputs are kept; submit again"})
+                          error=error_record(ErrorCode.unavailable, f"could not queue: {e}",
+                                             "the inputs are kept; submit again"))
         raise DoppelError(ErrorCode.unavailable, "the queue is unreachable",
                           "try again in a moment", job_id=job_id) from e
     return accepted(st, to_job(rec))
@@ -251,8 +251,8 @@ def cancel(st: AppState, job_id: str) -> None:
     st.records.request_cancel(job_id)
     st.records.update(job_id, expect=(JobState.queued, JobState.running),
                       state=JobState.cancelled, finished_at=now_iso(), eta_s=None,
-                      error={"code": "cancelled", "message": "cancelled on request",
-                             "hint": "the inputs are kept; submit again to rerun"})
+                      error=error_record(ErrorCode.cancelled, "cancelled on request",
+                                         "the inputs are kept; submit again to rerun"))
     q.dequeue_or_stop(st.conn, job_id)
 
 

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from api_schemas.errors import ErrorCode, ErrorInfo
 from api_schemas.jobs import JobOptions
 from doppel.settings import Settings
 
@@ -147,8 +146,3 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def error_dict(code: ErrorCode, message: str, hint: str = "") -> dict:
-    return ErrorInfo(code=code, message=message, hint=hint).model_dump(mode="json",
-                                                                       exclude_none=True)

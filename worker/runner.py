@@ -20,13 +20,13 @@ import redis
 from rq import get_current_job
 from rq.timeouts import JobTimeoutException
 
-from api_schemas.errors import DoppelError, ErrorCode, TransientError
+from api_schemas.errors import DoppelError, ErrorCode, TransientError, error_record
 from api_schemas.jobs import JOB_OPTIONS, JobState
 from doppel.queue import records as open_records
 from doppel.records import Records, now_iso
 from doppel.settings import Settings, get_settings
 from doppel.storage import Store, artifact_key, input_key, job_prefix, open_store
-from worker.context import JobCancelled, JobContext, Reporter, error_dict
+from worker.context import JobCancelled, JobContext, Reporter
 from worker.pipeline import run_pipeline
 
 log = logging.getLogger("doppel.worker")
@@ -161,7 +161,7 @@ def execute(job_id: str, recs: Records, store: Store, settings: Settings,
              workdir)
         return JobState.failed
     except JobTimeoutException:
-        fail(recs, store, job_id, error_dict(ErrorCode.timeout,
+        fail(recs, store, job_id, error_record(ErrorCode.timeout,
              f"the job ran longer than {settings.job_timeout_s} s",
              "try a shorter clip or fewer frames"), metrics, workdir)
         return JobState.failed
@@ -174,12 +174,12 @@ def execute(job_id: str, recs: Records, store: Store, settings: Settings,
             except redis.RedisError:
                 pass
             raise
-        fail(recs, store, job_id, error_dict(ErrorCode.transient_failure, str(e),
+        fail(recs, store, job_id, error_record(ErrorCode.transient_failure, str(e),
              "the storage or queue was unreachable; submit the job again"), metrics, workdir)
         return JobState.failed
     except Exception as e:  # a bug: fail the job, keep the traceback in the log
         log.error("job %s failed:\n%s", job_id, traceback.format_exc())
-        fail(recs, store, job_id, error_dict(ErrorCode.internal,
+        fail(recs, store, job_id, error_record(ErrorCode.internal,
              f"internal error: {type(e).__name__}: {e}",
              "this is a bug in Doppel; the inputs are kept, please report the job id"),
              metrics, workdir)
