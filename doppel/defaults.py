@@ -33,6 +33,14 @@ RETRY_INTERVALS_S = (5, 30, 120)
 HEARTBEAT_S = 2.0
 HEARTBEAT_TTL_S = 10
 REAPER_S = 3.0
+# A worker's Redis commands (its own and its job's) retry through an outage this long
+# before they fail: a Redis restart or network blip of a few seconds then only pauses the
+# job. Longer outages end RQ's loop, which the worker restarts once Redis is back.
+REDIS_RIDE_OUT_S = 60.0
+# Due retries are moved to the queue by one worker at a time, under a lock of this TTL:
+# when that worker dies, another takes over scheduling within this many seconds (RQ's
+# own lock lasts 61 s and is only re-tried every 10 minutes).
+SCHEDULER_LOCK_TTL_S = 10
 
 # --- Storage -----------------------------------------------------------------
 # "local" (a directory) or "s3".

@@ -3,12 +3,17 @@
 
 Bound: a job shows ``failed`` at most ``heartbeat_ttl_s + reaper_s`` seconds after its
 worker's last beat (13 s with the defaults).
+
+A Redis outage stops every beat at once, and the beats' keys may expire while Redis is
+down: no job is reaped until Redis has been up, and this reaper has reached it without
+error, for ``grace_s`` seconds after an outage (time for the workers' beats to resume).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+import time
 from datetime import UTC, datetime
 
 import redis
@@ -22,7 +27,9 @@ log = logging.getLogger("doppel.reaper")
 def reap_once(recs: Records, grace_s: float) -> list[str]:
     """Fail every running job without a heartbeat; returns their ids. A job that started
     less than `grace_s` ago is left alone (its first beat may be on the way)."""
-    lost = []
+    lost: list[str] = []
+    if recs.redis_uptime_s() < grace_s:  # Redis just restarted: beats are on their way
+        return lost
     for job_id in recs.running_ids():
         if recs.alive(job_id):
             continue
@@ -55,11 +62,20 @@ class Reaper(threading.Thread):
         self._stop_event = threading.Event()
 
     def run(self) -> None:
+        calm_since = time.monotonic()  # last time Redis was seen failing or stalling
         while not self._stop_event.wait(self.every_s):
+            t0 = time.monotonic()
             try:
-                reap_once(self.recs, self.grace_s)
+                if t0 - calm_since >= self.grace_s:
+                    reap_once(self.recs, self.grace_s)
+                else:
+                    self.recs.redis_uptime_s()  # just see that Redis answers
             except redis.RedisError as e:
                 log.warning("reaper: %s", e)
+                calm_since = time.monotonic()
+                continue
+            if time.monotonic() - t0 > max(1.0, self.every_s):  # a round rode out an outage
+                calm_since = time.monotonic()
 
     def stop(self) -> None:
         self._stop_event.set()

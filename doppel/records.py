@@ -161,6 +161,10 @@ class Records:
     def alive(self, job_id: str) -> bool:
         return bool(self.r.exists(P + "alive:" + job_id))
 
+    def redis_uptime_s(self) -> int:
+        """Seconds since the Redis server started."""
+        return int(self.r.info("server")["uptime_in_seconds"])
+
     def running_ids(self) -> list[str]:
         return [i.decode() for i in self.r.smembers(P + "running")]
 

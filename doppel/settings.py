@@ -38,6 +38,12 @@ class Settings(BaseSettings):
     heartbeat_s: float = Field(d.HEARTBEAT_S, description="A running job's liveness beat.")
     heartbeat_ttl_s: int = Field(d.HEARTBEAT_TTL_S, description="A beat's lifetime.")
     reaper_s: float = Field(d.REAPER_S, description="How often lost jobs are looked for.")
+    redis_ride_out_s: float = Field(
+        d.REDIS_RIDE_OUT_S, description="Redis outage a worker's commands retry through, s."
+    )
+    scheduler_lock_ttl_s: int = Field(
+        d.SCHEDULER_LOCK_TTL_S, description="Retry scheduler's lock; a takeover's bound, s."
+    )
 
     storage_backend: str = Field(d.STORAGE_BACKEND, description='"local" or "s3".')
     storage_dir: Path = Field(Path(d.STORAGE_DIR), description="Root of the local store.")
