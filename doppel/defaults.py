@@ -19,8 +19,8 @@ JOB_TIMEOUT_S = 4 * 3600
 # record is the source of truth, but keep RQ's for a week for debugging.
 RESULT_TTL_S = 7 * 24 * 3600
 FAILURE_TTL_S = 30 * 24 * 3600
-# Our job records live this long after the job ends (then the job's objects stay until
-# DELETE; the record is what the API lists).
+# Our job records live this long after the job ends (the storage sweeper deletes the
+# job's objects with it; the record is what the API lists).
 RECORD_TTL_S = 90 * 24 * 3600
 # Transient failures (storage or Redis hiccups) are retried this many times, after these
 # waits in seconds. Bad input is never retried.
@@ -60,6 +60,20 @@ PRESIGN_TTL_S = 900
 SPOOL_DIR = "var/spool"
 # Workers keep a job's local working copy here while it runs.
 WORK_DIR = "var/work"
+
+# --- Retention (doppel/sweeper.py) ---------------------------------------------
+# Every worker runs a sweeper; one of them sweeps the store this often (0: never).
+SWEEP_S = 3600
+# A finished job's inputs (footage of a person) are deleted this long after it ended:
+# long enough to download the results and look at a failure, no longer.
+INPUT_RETENTION_S = 30 * 24 * 3600
+# All of a finished job's objects and its record go this long after it ended: as long as
+# the record lives (RECORD_TTL_S), so no object outlives the job the API shows.
+ARTIFACT_RETENTION_S = 90 * 24 * 3600
+# Objects under a job prefix with no record are deleted once their newest is this old.
+# The API stores a job's files just before it writes the record, and a large multi-file
+# upload to S3 takes minutes: a day leaves room for that and for clock skew.
+ORPHAN_GRACE_S = 24 * 3600
 
 # --- Limits ------------------------------------------------------------------
 # One upload (all files of one job together).

@@ -107,6 +107,21 @@ class Records:
             pipe.delete(P + "idem:" + rec["owner"] + ":" + rec["idempotency"])
         pipe.execute()
 
+    def forget_inputs(self, job_id: str, warning: str) -> None:
+        """After the storage sweeper removed a finished job's inputs: they no longer count
+        against the owner's quota, and the job's warnings say so."""
+        rec = self.get(job_id)
+        if rec is None:
+            return
+        warnings = list(rec.get("warnings") or [])
+        pipe = self.r.pipeline()
+        pipe.decrby(P + "usage:" + rec["owner"], int(rec.get("inputs_bytes", 0)))
+        pipe.hset(P + "job:" + job_id, mapping={
+            "inputs_bytes": json.dumps(0),
+            "warnings": json.dumps(warnings + [warning] if warning not in warnings
+                                   else warnings)})
+        pipe.execute()
+
     def page(self, owner: str, offset: int, limit: int) -> tuple[list[dict[str, Any]], int]:
         """The owner's jobs, newest first."""
         key = P + "jobs:" + owner

@@ -60,6 +60,17 @@ class Settings(BaseSettings):
     spool_dir: Path = Field(Path(d.SPOOL_DIR), description="Where uploads wait to be probed.")
     work_dir: Path = Field(Path(d.WORK_DIR), description="Workers' local working copies.")
 
+    sweep_s: float = Field(d.SWEEP_S, description="How often the store is swept, s; 0: never.")
+    input_retention_s: float = Field(
+        d.INPUT_RETENTION_S, description="A finished job's inputs are kept this long, s."
+    )
+    artifact_retention_s: float = Field(
+        d.ARTIFACT_RETENTION_S, description="A finished job's objects and record, s."
+    )
+    orphan_grace_s: float = Field(
+        d.ORPHAN_GRACE_S, description="Objects with no job record are kept this long, s."
+    )
+
     api_key_hashes: list[str] = Field(
         default_factory=list,
         description='SHA-256 hex digests of accepted API keys (JSON list); `doppel keys hash`.',

@@ -1,5 +1,5 @@
 """`doppel worker`: an RQ worker on the Doppel queue, with the lost-job reaper, the
-retry scheduler (and, when storage retention is on, the storage sweeper) beside it.
+retry scheduler and the storage sweeper (`doppel.sweeper`) beside it as threads.
 
 Scale out by starting more of these, on any machine that reaches the same Redis and
 object store; RQ hands each job to exactly one of them.
@@ -26,6 +26,8 @@ from rq import Worker
 from doppel import queue as q
 from doppel.reaper import Reaper
 from doppel.settings import Settings
+from doppel.storage import open_store
+from doppel.sweeper import Retention, Sweeper
 from worker.scheduler import Scheduler
 
 log = logging.getLogger("doppel.worker")
@@ -86,11 +88,15 @@ def work(settings: Settings, name: str | None = None, burst: bool = False) -> No
     reaper = Reaper(recs, settings.reaper_s, grace_s=settings.heartbeat_ttl_s)
     scheduler = Scheduler(conn, settings.queue_name, settings.scheduler_lock_ttl_s)
     name = name or f"{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:6]}"
+    sweeper = Sweeper(recs, open_store(settings), Retention.from_settings(settings),
+                      settings.sweep_s)
     reaper.start()
     if burst:
         scheduler.tick()  # what is due now, then the queue until it is empty
     else:
         scheduler.start()
+        if settings.sweep_s > 0:
+            sweeper.start()
     preload()
     stop = threading.Event()
     try:
@@ -114,5 +120,6 @@ def work(settings: Settings, name: str | None = None, burst: bool = False) -> No
                 continue
             log.warning("Redis is back: restarting worker %s", name)
     finally:
+        sweeper.stop()
         scheduler.stop()
         reaper.stop()

@@ -1,8 +1,8 @@
 """Object storage: one interface, a local-directory backend and an S3 backend.
 
 Keys are POSIX-like paths; each job keeps everything under ``jobs/<job id>/``:
-``inputs/`` (the uploads, never removed before DELETE), ``work/`` (intermediate files)
-and ``artifacts/`` (results).
+``inputs/`` (the uploads, kept while the job can run; `doppel.sweeper` says how long
+after), ``work/`` (intermediate files) and ``artifacts/`` (results).
 """
 
 from __future__ import annotations

@@ -78,6 +78,11 @@ class Store(abc.ABC):
         """All objects whose key starts with `prefix`, sorted by key."""
 
     @abc.abstractmethod
+    def modified(self, prefix: str) -> dict[str, float]:
+        """Key -> last-modified time (Unix seconds) of every object under `prefix`; one
+        listing, no per-object request (what the storage sweeper walks)."""
+
+    @abc.abstractmethod
     def delete_prefix(self, prefix: str) -> int:
         """Remove every object under `prefix`; returns how many were removed."""
 

@@ -80,6 +80,22 @@ class LocalStore(Store):
                     out.append(info)
         return out
 
+    def modified(self, prefix: str) -> dict[str, float]:
+        base = self._path(prefix.rstrip("/")) if prefix.strip("/") else self.root
+        if not base.exists():
+            return {}
+        out = {}
+        for p in base.rglob("*"):
+            if p.name.endswith(self.META) or not p.is_file():
+                continue  # a ".part" still being written counts: it is young by its mtime
+            key = p.relative_to(self.root).as_posix()
+            if key.startswith(prefix):
+                try:
+                    out[key] = p.stat().st_mtime
+                except FileNotFoundError:  # renamed or removed meanwhile
+                    pass
+        return out
+
     def delete_prefix(self, prefix: str) -> int:
         n = len(self.list(prefix))
         base = self._path(prefix.rstrip("/"))

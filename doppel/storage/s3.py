@@ -131,6 +131,15 @@ class S3Store(Store):
         out = [self.stat(k) for k in sorted(keys)]
         return [o for o in out if o is not None]
 
+    def modified(self, prefix: str) -> dict[str, float]:
+        self._ensure_bucket()
+        out = {}
+        for page in self.client.get_paginator("list_objects_v2").paginate(
+            Bucket=self.bucket, Prefix=prefix
+        ):
+            out |= {o["Key"]: o["LastModified"].timestamp() for o in page.get("Contents", [])}
+        return out
+
     def delete_prefix(self, prefix: str) -> int:
         self._ensure_bucket()
         n = 0
