@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", help="bind address (default DOPPEL_HOST, 127.0.0.1)")
     s.add_argument("--port", type=int, help="port (default DOPPEL_PORT, 8000)")
     s.add_argument("--workers", type=int, default=1, help="embedded workers to start")
+    s.add_argument("--api-workers", type=int, default=1,
+                   help="API processes (uvicorn workers) sharing the port")
     s.add_argument("--no-embedded-worker", action="store_true",
                    help="start no worker (workers run elsewhere)")
     s.add_argument("--quiet", action="store_true",
@@ -83,6 +85,19 @@ def build_parser() -> argparse.ArgumentParser:
                          "10 s 720p clip looped from the self-rotation one)")
     bt.add_argument("--out", default="var/bench-speed", type=Path)
     bt.add_argument("--options", default="{}", help="monocular options as JSON")
+    bl = bs.add_parser("load", help="the status and list routes under a steady request rate; "
+                                    "prints a Markdown table")
+    bl.add_argument("--url", help="a running API on loopback (default: start a private one "
+                                  "with its own Redis, key and job)")
+    bl.add_argument("--key", help="API key for --url")
+    bl.add_argument("--job", help="job id for the status route with --url")
+    bl.add_argument("--rate", type=float, default=200, help="requests per second asked")
+    bl.add_argument("--clients", type=int, default=20, help="concurrent connections")
+    bl.add_argument("--duration", type=float, default=10, help="seconds per route")
+    bl.add_argument("--max-requests", type=int, default=5000, help="per route")
+    bl.add_argument("--api-workers", type=int, default=1,
+                    help="API processes of the private API")
+    bl.add_argument("--routes", default="status,list", help="comma separated: status, list")
     return p
 
 
@@ -150,8 +165,11 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     # uvicorn re-raises SIGTERM/SIGINT once it has shut down; with a Python handler in place
     # that becomes SystemExit here, so the embedded worker and Redis below are stopped too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    # several API processes need the app by name: each builds it from the environment
+    app = create_app(settings) if args.api_workers <= 1 else "service.app:create_app"
     try:
-        uvicorn.run(create_app(settings), host=host, port=port,
+        uvicorn.run(app, host=host, port=port, factory=args.api_workers > 1,
+                    workers=args.api_workers if args.api_workers > 1 else None,
                     log_level="warning" if args.quiet else "info", access_log=not args.quiet)
     finally:
         for w in workers:
@@ -351,7 +369,33 @@ def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
     return 0
 
 
+def cmd_bench_load(args: argparse.Namespace) -> int:
+    from contextlib import nullcontext
+
+    from cli.load import LocalStack, run_load, table
+
+    if args.url and args.routes != "list" and not args.job:
+        print("doppel: --url needs --job for the status route", file=sys.stderr)
+        return 2
+    with nullcontext() if args.url else LocalStack(args.api_workers) as stack:
+        url = args.url or stack.url
+        key = args.key if args.url else stack.token
+        job = args.job if args.url else stack.job_id
+        paths = {"status": "GET /v1/jobs/{id}", "list": "GET /v1/jobs"}
+        urls = {"status": f"/v1/jobs/{job}", "list": "/v1/jobs"}
+        wanted = [r.strip() for r in args.routes.split(",") if r.strip()]
+        rows = run_load(url, {paths[r]: urls[r] for r in wanted}, args.rate, args.clients,
+                        args.duration, args.max_requests,
+                        {"Authorization": f"Bearer {key}"} if key else {})
+    workers = "given --url" if args.url else f"{args.api_workers} uvicorn process(es)"
+    print(f"API: {workers}; {args.clients} clients; {os.cpu_count()} CPUs here\n")
+    print(table(rows))
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
+    if args.bench_command == "load":
+        return cmd_bench_load(args)
     if args.bench_command == "generate":
         from worker.bench.generate import generate
 
