@@ -19,8 +19,8 @@ JOB_TIMEOUT_S = 4 * 3600
 # record is the source of truth, but keep RQ's for a week for debugging.
 RESULT_TTL_S = 7 * 24 * 3600
 FAILURE_TTL_S = 30 * 24 * 3600
-# Our job records live this long after the job ends (then the job's objects stay until
-# DELETE; the record is what the API lists).
+# Our job records live this long after the job ends (the storage sweeper deletes the
+# job's objects with it; the record is what the API lists).
 RECORD_TTL_S = 90 * 24 * 3600
 # Transient failures (storage or Redis hiccups) are retried this many times, after these
 # waits in seconds. Bad input is never retried.
@@ -33,6 +33,14 @@ RETRY_INTERVALS_S = (5, 30, 120)
 HEARTBEAT_S = 2.0
 HEARTBEAT_TTL_S = 10
 REAPER_S = 3.0
+# A worker's Redis commands (its own and its job's) retry through an outage this long
+# before they fail: a Redis restart or network blip of a few seconds then only pauses the
+# job. Longer outages end RQ's loop, which the worker restarts once Redis is back.
+REDIS_RIDE_OUT_S = 60.0
+# Due retries are moved to the queue by one worker at a time, under a lock of this TTL:
+# when that worker dies, another takes over scheduling within this many seconds (RQ's
+# own lock lasts 61 s and is only re-tried every 10 minutes).
+SCHEDULER_LOCK_TTL_S = 10
 
 # --- Storage -----------------------------------------------------------------
 # "local" (a directory) or "s3".
@@ -52,6 +60,20 @@ PRESIGN_TTL_S = 900
 SPOOL_DIR = "var/spool"
 # Workers keep a job's local working copy here while it runs.
 WORK_DIR = "var/work"
+
+# --- Retention (doppel/sweeper.py) ---------------------------------------------
+# Every worker runs a sweeper; one of them sweeps the store this often (0: never).
+SWEEP_S = 3600
+# A finished job's inputs (footage of a person) are deleted this long after it ended:
+# long enough to download the results and look at a failure, no longer.
+INPUT_RETENTION_S = 30 * 24 * 3600
+# All of a finished job's objects and its record go this long after it ended: as long as
+# the record lives (RECORD_TTL_S), so no object outlives the job the API shows.
+ARTIFACT_RETENTION_S = 90 * 24 * 3600
+# Objects under a job prefix with no record are deleted once their newest is this old.
+# The API stores a job's files just before it writes the record, and a large multi-file
+# upload to S3 takes minutes: a day leaves room for that and for clock skew.
+ORPHAN_GRACE_S = 24 * 3600
 
 # --- Limits ------------------------------------------------------------------
 # One upload (all files of one job together).

@@ -38,6 +38,12 @@ class Settings(BaseSettings):
     heartbeat_s: float = Field(d.HEARTBEAT_S, description="A running job's liveness beat.")
     heartbeat_ttl_s: int = Field(d.HEARTBEAT_TTL_S, description="A beat's lifetime.")
     reaper_s: float = Field(d.REAPER_S, description="How often lost jobs are looked for.")
+    redis_ride_out_s: float = Field(
+        d.REDIS_RIDE_OUT_S, description="Redis outage a worker's commands retry through, s."
+    )
+    scheduler_lock_ttl_s: int = Field(
+        d.SCHEDULER_LOCK_TTL_S, description="Retry scheduler's lock; a takeover's bound, s."
+    )
 
     storage_backend: str = Field(d.STORAGE_BACKEND, description='"local" or "s3".')
     storage_dir: Path = Field(Path(d.STORAGE_DIR), description="Root of the local store.")
@@ -53,6 +59,17 @@ class Settings(BaseSettings):
     presign_ttl_s: int = Field(d.PRESIGN_TTL_S, description="Lifetime of presigned URLs.")
     spool_dir: Path = Field(Path(d.SPOOL_DIR), description="Where uploads wait to be probed.")
     work_dir: Path = Field(Path(d.WORK_DIR), description="Workers' local working copies.")
+
+    sweep_s: float = Field(d.SWEEP_S, description="How often the store is swept, s; 0: never.")
+    input_retention_s: float = Field(
+        d.INPUT_RETENTION_S, description="A finished job's inputs are kept this long, s."
+    )
+    artifact_retention_s: float = Field(
+        d.ARTIFACT_RETENTION_S, description="A finished job's objects and record, s."
+    )
+    orphan_grace_s: float = Field(
+        d.ORPHAN_GRACE_S, description="Objects with no job record are kept this long, s."
+    )
 
     api_key_hashes: list[str] = Field(
         default_factory=list,
