@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+import trimesh
 
 MM = 1000.0
 
@@ -64,7 +64,9 @@ def closest_point_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,
 class Surface:
     """A triangle mesh prepared for exact closest-point queries.
 
-    vertices: (V, 3) float64 metres; faces: (F, 3) int64.
+    vertices: (V, 3) float64 metres; faces: (F, 3) int64. Candidate triangles come from
+    trimesh's r-tree of triangle bounding boxes (`trimesh.proximity.nearby_faces`); the
+    distances from `closest_point_on_triangles`, and the nearest candidate wins.
     """
 
     vertices: np.ndarray
@@ -73,47 +75,33 @@ class Surface:
     def __post_init__(self) -> None:
         self.vertices = np.asarray(self.vertices, dtype=np.float64)
         self.faces = np.asarray(self.faces, dtype=np.int64)
-        tri = self.vertices[self.faces]
-        self._tri = tri
-        self._centroid = tri.mean(axis=1)
-        self._radius = np.linalg.norm(tri - self._centroid[:, None], axis=2).max(axis=1)
-        # Index anchors: a barycentric grid on each triangle, fine enough that every surface
-        # point lies within `self._rho` of an anchor of its own triangle.
-        edge = np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2).max(axis=1)
-        target = max(float(np.median(edge)) * 0.5, 1e-9)
-        levels = np.maximum(1, np.ceil(edge / target)).astype(np.int64)
-        anchors, owner = [], []
-        for n in np.unique(levels):
-            sel = np.nonzero(levels == n)[0]
-            i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-            ok = i + j <= n
-            w = np.stack([n - i[ok] - j[ok], i[ok], j[ok]], axis=1) / n  # (A, 3)
-            anchors.append(np.einsum("ak,fkc->fac", w, tri[sel]).reshape(-1, 3))
-            owner.append(np.repeat(sel, len(w)))
-        # Merge coincident anchors (shared corners and edges) into one index point each,
-        # with the list of triangles owning it (CSR: _owner_ptr, _owner_face).
-        pts, inv = np.unique(np.concatenate(anchors), axis=0, return_inverse=True)
-        owner = np.concatenate(owner)
-        order = np.argsort(inv.ravel(), kind="stable")
-        self._owner_face = owner[order]
-        self._owner_ptr = np.concatenate([[0], np.cumsum(np.bincount(inv.ravel(),
-                                                                      minlength=len(pts)))])
-        self._rho = float((edge / levels).max())
-        self._tree = cKDTree(pts)
+        self._tri = self.vertices[self.faces]
+        self._mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
 
-    def _candidates(self, anchors: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray,
-                                                                           np.ndarray]:
-        """Expand (row, anchor) pairs (sorted by row) to (row, face) pairs via the owners."""
-        start = self._owner_ptr[anchors]
-        cnt = self._owner_ptr[anchors + 1] - start
-        row = np.repeat(rows, cnt)
-        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-        face = self._owner_face[np.repeat(start, cnt) + np.arange(int(cnt.sum())) - first]
-        return row, face
+    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact closest surface points.
+
+        points: (N, 3) metres. Returns (closest (N, 3) metres, distance (N,) metres,
+        face index (N,) int64). The candidates of a point are the triangles whose bounding
+        boxes meet the cube around it as wide as its distance to the nearest vertex, so the
+        nearest triangle is among them. (trimesh's own `closest_point` is not used: it takes
+        squared distances within 1e-8 of each other as a tie, e.g. 0.2 and 0.22 mm in
+        metres, and breaks it by normals, so near the surface it can pick a farther face.)
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(p)
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
+        cand = trimesh.proximity.nearby_faces(self._mesh, p)
+        counts = np.fromiter(map(len, cand), dtype=np.int64, count=n)
+        face = np.concatenate(cand).astype(np.int64)
+        return self._best(p, np.repeat(np.arange(n), counts), face, n)
 
     def _best(self, p: np.ndarray, row: np.ndarray, face: np.ndarray,
               n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per-row minimum over (row, face) pairs (rows sorted, every row 0..n-1 present)."""
+        """Per-row minimum over (row, face) pairs (rows sorted, every row 0..n-1 present);
+        of faces at the same distance (a closest point on a shared edge or corner) the
+        first candidate wins."""
         pt = p[row]
         tri = self._tri[face]
         q = closest_point_on_triangles(pt, tri[:, 0], tri[:, 1], tri[:, 2])
@@ -123,34 +111,6 @@ class Surface:
         hit = np.nonzero(d == dmin[row])[0]
         hit = hit[np.r_[True, row[hit][1:] != row[hit][:-1]]]
         return q[hit], d[hit], face[hit]
-
-    def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact closest surface points.
-
-        points: (N, 3) metres. Returns (closest (N, 3) metres, distance (N,) metres,
-        face index (N,) int64). A first pass over the triangles owning the 4 nearest index
-        anchors bounds each distance by `ub`; every triangle nearer than `ub` owns an anchor
-        within `ub + rho`, so a second pass over those is exact.
-        """
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        n = len(p)
-        if n == 0:
-            return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
-        k = int(min(4, self._tree.n))
-        _, ci = self._tree.query(p, k=k)
-        ci = ci.reshape(n, k)
-        row, face = self._candidates(ci.ravel(), np.repeat(np.arange(n), k))
-        _, ub, _ = self._best(p, row, face, n)
-        balls = self._tree.query_ball_point(p, ub * (1 + 1e-9) + self._rho + 1e-12,
-                                            return_sorted=False)
-        lens = np.fromiter((len(x) for x in balls), dtype=np.int64, count=n)
-        anchors = np.fromiter((i for x in balls for i in x), dtype=np.int64,
-                              count=int(lens.sum()))
-        row, face = self._candidates(anchors, np.repeat(np.arange(n), lens))
-        # cheap lower bound (distance to the triangle's bounding sphere) culls most pairs
-        lb = np.linalg.norm(p[row] - self._centroid[face], axis=1) - self._radius[face]
-        keep = lb <= ub[row] * (1 + 1e-9) + 1e-12
-        return self._best(p, row[keep], face[keep], n)
 
     def sample(self, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Area-uniform surface samples: (points (count, 3) metres, face index (count,))."""

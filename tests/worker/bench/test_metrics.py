@@ -32,6 +32,8 @@ def test_closest_point_is_exact_against_brute_force(sphere):
     rng = np.random.default_rng(1)
     pts = rng.normal(size=(300, 3)) * 0.2
     pts[:100] *= 3.0  # some far away, some inside
+    pts[-100:] = pts[-100:] / np.linalg.norm(pts[-100:], axis=1, keepdims=True) * (
+        0.3 + rng.normal(size=(100, 1)) * 1e-4)  # some within a fraction of a mm
     _, d, face = M.Surface(v, f).closest(pts)
     tri = v[f]
     brute = np.empty(len(pts))
@@ -40,6 +42,20 @@ def test_closest_point_is_exact_against_brute_force(sphere):
                                          tri[:, 2])
         brute[i] = np.linalg.norm(q - p, axis=1).min()
     np.testing.assert_allclose(d, brute, atol=1e-12)
+
+
+def test_closest_point_takes_the_nearer_of_two_near_tied_triangles():
+    # p is 0.2 mm from an edge of A and 0.22 mm straight below B: squared distances
+    # 4e-8 and 4.84e-8 m^2. (trimesh.proximity.closest_point treats squared distances within
+    # 1e-8 as a tie and takes the face whose normal points at p: B, 0.02 mm too far.)
+    p = np.array([[-1e-4, 0.0, np.sqrt(0.75) * 2e-4]])
+    zb = p[0, 2] + 2.2e-4
+    v = np.array([[0, -1, 0], [0, 1, 0], [1, 0, 0],
+                  [p[0, 0] - 1, -1, zb], [p[0, 0], 1, zb], [p[0, 0] + 1, -1, zb]], float)
+    q, d, face = M.Surface(v, np.array([[0, 2, 1], [3, 4, 5]])).closest(p)
+    assert face[0] == 0
+    np.testing.assert_allclose(q[0], 0.0, atol=1e-15)
+    assert d[0] == pytest.approx(2e-4, rel=1e-12)
 
 
 def test_closest_point_on_triangle_regions():
