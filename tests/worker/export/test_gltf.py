@@ -1,5 +1,6 @@
-"""glTF export: validated by Khronos' validator, read back with pygltflib and skinned on the
-CPU with the standard glTF rules, compared with the avatar's own skinning."""
+"""glTF export: validated by Khronos' validator, read back (`read_glb` splits the chunks, the
+accessors are decoded here on their own) and skinned on the CPU with the standard glTF
+rules, compared with the avatar's own skinning."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pygltflib
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -43,13 +43,21 @@ def exported(tmp_path_factory) -> tuple:
     return av, write_avatar_glb(av, d / "avatar.glb"), write_frames_glb(av, d / "frames.glb")
 
 
-def load(path: Path) -> tuple[pygltflib.GLTF2, bytes]:
-    g = pygltflib.GLTF2().load(str(path))
-    return g, g.binary_blob()
+class Obj(dict):
+    """A glTF JSON object whose keys also read as attributes (None when absent)."""
+
+    def __getattr__(self, key: str):
+        return self.get(key)
 
 
-def accessor(g: pygltflib.GLTF2, blob: bytes, i: int) -> np.ndarray:
-    """pygltflib accessor -> (count, C) array (MAT4: (count, 4, 4) row-major)."""
+def load(path: Path) -> tuple[Obj, bytes]:
+    """A .glb's JSON document (every object an `Obj`) and its binary chunk."""
+    doc, blob = read_glb(path)
+    return json.loads(json.dumps(doc), object_hook=Obj), blob
+
+
+def accessor(g: Obj, blob: bytes, i: int) -> np.ndarray:
+    """Accessor i -> (count, C) array (MAT4: (count, 4, 4) row-major)."""
     a = g.accessors[i]
     bv = g.bufferViews[a.bufferView]
     nc = _NC[a.type]
@@ -65,14 +73,14 @@ def trs(t, r, s) -> np.ndarray:
     return m
 
 
-def node_local(node: pygltflib.Node) -> np.ndarray:
+def node_local(node: Obj) -> np.ndarray:
     if node.matrix:
         return np.asarray(node.matrix, np.float64).reshape(4, 4).T
     return trs(node.translation or [0, 0, 0], node.rotation or [0, 0, 0, 1],
                node.scale or [1, 1, 1])
 
 
-def world_matrices(g: pygltflib.GLTF2, local: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+def world_matrices(g: Obj, local: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
     """Every node's world matrix from the scene's roots down."""
     out: dict[int, np.ndarray] = {}
 
@@ -103,7 +111,7 @@ def skin_cpu(g, blob, prim, skin, world) -> np.ndarray:
     sk = g.skins[skin]
     ibm = accessor(g, blob, sk.inverseBindMatrices).astype(np.float64)
     jm = np.stack([world[j] for j in sk.joints]) @ ibm  # (B, 4, 4)
-    attrs = prim.attributes.__dict__
+    attrs = prim.attributes
     pos = accessor(g, blob, attrs["POSITION"]).astype(np.float64)
     hom = np.concatenate([pos, np.ones((len(pos), 1))], 1)
     out = np.zeros_like(pos)
@@ -120,11 +128,20 @@ def skin_cpu(g, blob, prim, skin, world) -> np.ndarray:
 @needs_validator
 def test_the_validator_finds_no_issue_and_rejects_a_broken_skin(exported, tmp_path):
     av, glb, fglb = exported
+    info = {}
     for path in (glb, fglb):
         rep = validate.validate(path)
-        assert rep["issues"]["numErrors"] == 0, rep["issues"]["messages"][:5]
-        assert rep["issues"]["numWarnings"] == 0, rep["issues"]["messages"][:5]
-    assert rep["info"]["animationCount"] == 1
+        counts = validate.summary(rep)
+        assert counts["errors"] == counts["warnings"] == 0, rep["issues"]["messages"][:5]
+        assert counts["infos"] == counts["hints"] == 0, rep["issues"]["messages"][:5]
+        info[path.name] = rep["info"]
+    # what the validator saw: a skin with 12 influence slots (3 sets), one animation each,
+    # textures, no morph targets; frames.glb one draw call per frame
+    a, f = info["avatar.glb"], info["frames.glb"]
+    assert a["hasSkins"] and a["maxInfluences"] == 12 and a["animationCount"] == 1
+    assert a["hasTextures"] and not a["hasMorphTargets"] and a["drawCallCount"] == 1
+    assert f["drawCallCount"] == av.num_frames and f["animationCount"] == 1
+    assert f["totalTriangleCount"] == av.num_frames * len(av.faces)
     # the same file with un-normalised weights must be refused: the check is real
     doc, blob = read_glb(glb)
     acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"]]
@@ -144,7 +161,7 @@ def test_rest_mesh_skin_and_uvs(exported):
     av, glb, _ = exported
     g, blob = load(glb)
     prim = g.meshes[0].primitives[0]
-    attrs = prim.attributes.__dict__
+    attrs = prim.attributes
     pos = accessor(g, blob, attrs["POSITION"])
     pairs = set(zip(av.faces.ravel().tolist(), av.face_uv.ravel().tolist(), strict=True))
     assert len(pos) == len(pairs) == 14898  # anny's 13718 vertices split along UV seams
@@ -185,6 +202,21 @@ def test_rest_mesh_skin_and_uvs(exported):
                for s in range(3))
     np.testing.assert_allclose(wsum, 1.0, atol=1e-6)
     assert attrs.get("JOINTS_3") is None
+    # every one of anny's influences is in the file (some vertices have more than 8, so
+    # the third set is needed): the file's (vertex, bone) weights are anny's, normalised
+    W, B = len(pos), len(av.bone_labels)
+    rows = np.repeat(np.arange(W), 4)
+    got = np.zeros((W, B))
+    for s in range(3):
+        np.add.at(got, (rows, accessor(g, blob, attrs[f"JOINTS_{s}"]).ravel().astype(int)),
+                  accessor(g, blob, attrs[f"WEIGHTS_{s}"]).ravel())
+    want = np.zeros((W, B))
+    k = av.skin_indices.shape[1]
+    np.add.at(want, (np.repeat(np.arange(W), k), av.skin_indices[split.source].ravel()),
+              av.skin_weights[split.source].ravel().astype(np.float64))
+    want /= want.sum(1, keepdims=True)
+    assert (want > 0).sum(1).max() > 8
+    np.testing.assert_allclose(got, want, atol=1e-6)
     np.testing.assert_allclose(skin_cpu(g, blob, prim, 0, world), pos, atol=1e-5)
 
 
@@ -201,6 +233,12 @@ def test_animation_replays_the_capture(exported):
     targets = {(c.target.node, c.target.path) for c in a.channels}
     for j in sk.joints:  # every joint, root included, has translation and rotation keys
         assert (j, "translation") in targets and (j, "rotation") in targets
+    # one channel per (joint, path), nothing else animated; every sampler keys all frames
+    assert len(targets) == len(a.channels) and {n for n, _ in targets} == set(sk.joints)
+    assert {p for _, p in targets} <= {"translation", "rotation", "scale"}
+    for smp in a.samplers:
+        assert smp.input == a.samplers[0].input and smp.interpolation == "LINEAR"
+        assert g.accessors[smp.output].count == av.num_frames
     split = split_seams(av.faces, av.face_uv, av.uv)
     prim = g.meshes[0].primitives[0]
     worst = 0.0
