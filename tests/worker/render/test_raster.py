@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import trimesh
@@ -161,17 +159,17 @@ def test_bilinear_texture_sampling_and_textured_quad():
     assert np.all(np.diff(row) >= 0) and row[-1] - row[0] > 6.0
 
 
-def test_anny_sized_mesh_renders_fast():
+def test_anny_sized_mesh_covers_its_projected_disc():
+    """A mesh the size of anny's (10k vertices, 20k faces) renders to the disc a sphere
+    projects to: the silhouette's edge is a circle of radius f tan(asin(r / d)). (Its
+    speed is `doppel bench speed`'s business, not a test's.)"""
     sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.5)  # 10k v, 20k faces
-    v = np.asarray(sphere.vertices) + [0, 0, 0]
+    v = np.asarray(sphere.vertices)
     f = np.asarray(sphere.faces)
     cam = look_at_camera([0, -1.6, 0], [0, 0, 0], 512, 512, fov_y_deg=45)
-    rasterize(v, f, cam)
-    t = time.perf_counter()
     fr = rasterize(v, f, cam)
-    elapsed = time.perf_counter() - t
-    assert fr.mask.sum() > 50000
-    assert elapsed < 1.0, f"{elapsed:.3f} s"
+    radius_px = cam.K[1, 1] * np.tan(np.arcsin(0.5 / 1.6))
+    assert fr.mask.sum() == pytest.approx(np.pi * radius_px**2, rel=0.02)
 
 
 def test_project_torch_matches_project_and_is_differentiable():
