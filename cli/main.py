@@ -127,7 +127,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     if not is_loopback(host):
         from service.keys import KeyRing
 
-        if not KeyRing(conn, settings).any_keys():
+        if not KeyRing(conn, settings, decide=True).required:
             print("doppel: refusing to listen on a non-loopback address without API keys; "
                   "create one with `doppel keys create --name NAME` or set "
                   "DOPPEL_API_KEY_HASHES", file=sys.stderr)

@@ -62,8 +62,25 @@ MAX_STORED_UPLOAD_BYTES = 20 * 1024**3
 MAX_FILES_PER_JOB = 64
 # Idempotency keys are remembered this long.
 IDEMPOTENCY_TTL_S = 24 * 3600
-# Clients are told to poll again after this many seconds.
+# Clients are told to poll again after this many seconds (202, and 503 while Redis or
+# the object store is unreachable).
 RETRY_AFTER_S = 2
+
+# --- Hardening: access and archives -------------------------------------------
+# Keys are required for the life of the API process once any key exists at start-up or
+# appears later; True requires them from start-up even when none exists yet (a keyring
+# that is restored after the start), so an empty keyring can never open the API.
+REQUIRE_KEYS = False
+# Zip uploads (frames, multi-view captures) are checked by their declared sizes before a
+# byte is inflated, and every read is bounded by them. A 2 GiB upload of video or
+# PNG/JPEG frames (which do not deflate) stays well under 4 GiB inflated; a 1 MB zip
+# declaring 1 GiB of zeros is refused at once.
+ZIP_MAX_TOTAL_BYTES = 4 * 1024**3
+# 8 cameras x 3000 frames is 24000 members; 50000 leaves room, and bounds the central
+# directory a probe walks.
+ZIP_MAX_MEMBERS = 50_000
+# A frame member is read whole into memory to decode it: an 8K PNG is under 64 MiB.
+ZIP_MAX_IMAGE_BYTES = 64 * 1024**2
 
 # --- Video ingest ------------------------------------------------------------
 # Videos shorter than this are refused: too little to fit a body over time.

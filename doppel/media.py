@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
+from doppel import archives
+from doppel.archives import ZipLimits
 
 VIDEO_TYPES = {"video/mp4", "video/quicktime", "video/webm", "video/x-msvideo", "image/gif"}
 IMAGE_TYPES = {"image/png", "image/jpeg"}
@@ -121,40 +123,49 @@ def probe_image(path: Path, name: str = "") -> tuple[int, int]:
     return img.shape[1], img.shape[0]
 
 
-def zip_images(path: Path) -> list[str]:
-    """Names of the image members of a zip, in natural order."""
+def zip_images(path: Path, limits: ZipLimits | None = None) -> list[str]:
+    """Names of the image members of a zip, in natural order. The zip is checked against
+    `limits` (`doppel.archives`) first."""
+    with archives.open_checked(path, limits=limits) as z:
+        return _image_names(z)
+
+
+def _image_names(z: zipfile.ZipFile) -> list[str]:
     import re
 
     def natural(s: str) -> list:
         return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
 
-    with zipfile.ZipFile(path) as z:
-        names = [
-            n for n in z.namelist()
-            if n.lower().endswith(IMAGE_EXTS) and not n.startswith("__MACOSX")
-        ]
+    names = [n for n in z.namelist()
+             if n.lower().endswith(IMAGE_EXTS) and not n.startswith("__MACOSX")]
     return sorted(names, key=natural)
 
 
-def probe_zip(path: Path, name: str = "") -> int:
-    """How many frames a zip of images holds; `DoppelError` when it holds none or is bad."""
-    label = name or Path(path).name
+def decode_image(data: bytes, label: str) -> np.ndarray:
+    """(H, W, 3) uint8 BGR from PNG/JPEG bytes; `DoppelError` undecodable_media otherwise."""
     try:
-        names = zip_images(path)
-        if not names:
-            with zipfile.ZipFile(path) as z:  # a multi-view capture: one video per camera
-                videos = [n for n in z.namelist() if n.lower().endswith(VIDEO_EXTS)]
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:
+        img = None
+    if img is None:
+        raise DoppelError(ErrorCode.undecodable_media, f"{label} is not an image",
+                          "every frame must be a PNG or JPEG")
+    return img
+
+
+def probe_zip(path: Path, name: str = "", limits: ZipLimits | None = None) -> int:
+    """How many frames a zip of images holds (or videos, for a multi-view capture);
+    `DoppelError` when it holds none, is bad, or passes `limits`."""
+    label = name or Path(path).name
+    with archives.open_checked(path, label, limits) as z:
+        names = _image_names(z)
+        if not names:  # a multi-view capture: one video per camera
+            videos = [n for n in z.namelist() if n.lower().endswith(VIDEO_EXTS)]
             if videos:
                 return len(videos)
             raise DoppelError(ErrorCode.unsupported_media, f"{label} holds no PNG or JPEG frames",
                               "zip the frames as frame_0001.png, frame_0002.png, ...")
-        with zipfile.ZipFile(path) as z:
-            data = np.frombuffer(z.read(names[0]), np.uint8)
-        if cv2.imdecode(data, cv2.IMREAD_COLOR) is None:
-            raise DoppelError(ErrorCode.undecodable_media, f"{label}: {names[0]} is not an image")
-    except zipfile.BadZipFile as e:
-        raise DoppelError(ErrorCode.undecodable_media, f"{label} is not a readable zip",
-                          "the archive may be truncated; zip the frames again") from e
+        decode_image(archives.read_image(z, names[0], label, limits), f"{label}: {names[0]}")
     return len(names)
 
 
@@ -244,11 +255,9 @@ def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
         keep = list(range(0, total, step))[:max_frames] if indices is None else \
             [int(i) for i in indices if 0 <= i < total]
         imgs, scale, size = [], 1.0, (0, 0)
-        with zipfile.ZipFile(path) as z:
+        with archives.open_checked(path) as z:
             for i in keep:
-                bgr = cv2.imdecode(np.frombuffer(z.read(names[i]), np.uint8), cv2.IMREAD_COLOR)
-                if bgr is None:
-                    raise DoppelError(ErrorCode.undecodable_media, f"{names[i]} is not an image")
+                bgr = decode_image(archives.read_image(z, names[i]), names[i])
                 size = (bgr.shape[1], bgr.shape[0])
                 img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
                 imgs.append(img)

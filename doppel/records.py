@@ -8,13 +8,15 @@ RQ moves the work; these records say where a job stands. Layout (prefix ``doppel
 - ``running``: set of job ids in state running (the reaper looks at these).
 - ``alive:<id>``: the running job's heartbeat, expiring after ``heartbeat_ttl_s``.
 - ``cancel:<id>``: set when a cancel was asked for.
-- ``idem:<owner>:<key>``: ``<body digest> <job id>`` of an Idempotency-Key.
+- ``idem:<sha256 of owner and key>``: ``<body digest> <job id>`` of an Idempotency-Key
+  (hashed, so no owner or key, whatever it holds, can reach another's).
 - ``usage:<owner>``: input bytes stored over the owner's live jobs.
 - ``stage_seconds`` / ``stage_count``: hashes of stage wall time, for /metrics.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from datetime import UTC, datetime
 from typing import Any
@@ -46,6 +48,21 @@ return new
 """
 
 
+# Delete KEYS[1] if its value ends with " ARGV[1]" (the claim is still that job's).
+_RELEASE = """
+local v = redis.call('GET', KEYS[1])
+if v and string.sub(v, -string.len(ARGV[1]) - 1) == ' ' .. ARGV[1] then
+  return redis.call('DEL', KEYS[1])
+end
+return 0
+"""
+
+
+def idem_key(owner: str, key: str) -> str:
+    """The Redis key of an owner's Idempotency-Key: a digest of both, unambiguously joined."""
+    return P + "idem:" + hashlib.sha256(json.dumps([owner, key]).encode()).hexdigest()
+
+
 def now_iso() -> str:
     return datetime.now(UTC).isoformat()
 
@@ -57,6 +74,7 @@ class Records:
         self.r = conn
         self.record_ttl_s = record_ttl_s
         self._update = conn.register_script(_UPDATE)
+        self._release = conn.register_script(_RELEASE)
 
     # --- records ---------------------------------------------------------------
     def create(self, rec: dict[str, Any]) -> None:
@@ -104,7 +122,7 @@ class Records:
         pipe.srem(P + "running", job_id)
         pipe.decrby(P + "usage:" + rec["owner"], int(rec.get("inputs_bytes", 0)))
         if rec.get("idempotency"):
-            pipe.delete(P + "idem:" + rec["owner"] + ":" + rec["idempotency"])
+            pipe.delete(idem_key(rec["owner"], rec["idempotency"]))
         pipe.execute()
 
     def page(self, owner: str, offset: int, limit: int) -> tuple[list[dict[str, Any]], int]:
@@ -143,7 +161,7 @@ class Records:
     # --- idempotency ------------------------------------------------------------
     def idempotent_lookup(self, owner: str, key: str) -> tuple[str, str] | None:
         """(body digest, job id) remembered for this Idempotency-Key, if any."""
-        raw = self.r.get(P + "idem:" + owner + ":" + key)
+        raw = self.r.get(idem_key(owner, key))
         if not raw:
             return None
         digest, job_id = raw.decode().split(" ", 1)
@@ -151,8 +169,12 @@ class Records:
 
     def idempotent_claim(self, owner: str, key: str, digest: str, job_id: str, ttl: int) -> bool:
         """Remember the key; False when another request claimed it first."""
-        return bool(self.r.set(P + "idem:" + owner + ":" + key, f"{digest} {job_id}", nx=True,
-                               ex=ttl))
+        return bool(self.r.set(idem_key(owner, key), f"{digest} {job_id}", nx=True, ex=ttl))
+
+    def idempotent_release(self, owner: str, key: str, job_id: str) -> None:
+        """Forget the key if it still names `job_id` (its request failed: a retry may
+        claim it afresh)."""
+        self._release(keys=[idem_key(owner, key)], args=[job_id])
 
     # --- liveness and cancel ------------------------------------------------------
     def beat(self, job_id: str, ttl_s: int) -> None:

@@ -65,7 +65,18 @@ class Settings(BaseSettings):
     )
     max_files_per_job: int = Field(d.MAX_FILES_PER_JOB, description="Files in one upload.")
     idempotency_ttl_s: int = Field(d.IDEMPOTENCY_TTL_S, description="Idempotency-Key lifetime.")
-    retry_after_s: int = Field(d.RETRY_AFTER_S, description="Retry-After sent with 202.")
+    retry_after_s: int = Field(d.RETRY_AFTER_S,
+                               description="Retry-After sent with 202 and 503, seconds.")
+
+    # hardening: access and archives
+    require_keys: bool = Field(
+        d.REQUIRE_KEYS, description="Require API keys from start-up even when none exists "
+        "yet (they are required anyway once one exists).")
+    zip_max_total_bytes: int = Field(d.ZIP_MAX_TOTAL_BYTES,
+                                     description="Largest inflated size of a zip, bytes.")
+    zip_max_members: int = Field(d.ZIP_MAX_MEMBERS, description="Most members in a zip.")
+    zip_max_image_bytes: int = Field(d.ZIP_MAX_IMAGE_BYTES,
+                                     description="Largest inflated image member, bytes.")
 
     min_video_s: float = Field(d.MIN_VIDEO_S, description="Shortest accepted video, seconds.")
     max_frames: int = Field(d.MAX_FRAMES, description="Frames sampled from a video.")

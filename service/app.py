@@ -26,7 +26,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         recs = q.records(conn, settings)
         settings.spool_dir.mkdir(parents=True, exist_ok=True)
         app.state.doppel = AppState(settings, conn, recs, open_store(settings),
-                                    KeyRing(conn, settings))
+                                    KeyRing(conn, settings, decide=True))
         reaper = Reaper(recs, settings.reaper_s, grace_s=settings.heartbeat_ttl_s)
         reaper.start()
         try:

@@ -7,10 +7,11 @@ from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from prometheus_client.core import CollectorRegistry, GaugeMetricFamily, SummaryMetricFamily
 
-from api_schemas.errors import ErrorCode, ErrorInfo
+from api_schemas.errors import ErrorCode, ErrorInfo, ErrorResponse
 from doppel import queue as q
 from service.errors import error_response
-from service.state import AppState, app_state
+from service.keys import Principal
+from service.state import AppState, app_state, principal
 
 router = APIRouter(tags=["health"])
 
@@ -20,7 +21,8 @@ def healthz() -> dict:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="Redis and the object store are reachable")
+@router.get("/readyz", summary="Redis and the object store are reachable",
+            responses={503: {"model": ErrorResponse, "description": "One is unreachable"}})
 def readyz(st: AppState = Depends(app_state)) -> JSONResponse:
     checks = {}
     try:
@@ -64,8 +66,15 @@ class _Collector:
         yield stages
 
 
-@router.get("/metrics", summary="Prometheus metrics", response_class=Response)
-def metrics(st: AppState = Depends(app_state)) -> Response:
+@router.get("/metrics", summary="Prometheus metrics (needs a key when keys are required)",
+            response_class=Response,
+            responses={200: {"content": {"text/plain": {"schema": {"type": "string"}}},
+                             "description": "Counts over all keys' jobs; no ids or names"},
+                       401: {"model": ErrorResponse, "description": "No valid API key"},
+                       503: {"model": ErrorResponse, "description": "Redis is unreachable"}})
+def metrics(st: AppState = Depends(app_state), who: Principal = Depends(principal)) -> Response:
+    """Cluster-wide numbers (every key's jobs counted together, no job ids or key names),
+    so they are for the operator: any valid key may read them when keys are required."""
     reg = CollectorRegistry()
     reg.register(_Collector(st))
     return Response(generate_latest(reg), media_type=CONTENT_TYPE_LATEST)

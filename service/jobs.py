@@ -5,14 +5,15 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import json
+import logging
 import uuid
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from fastapi.responses import JSONResponse, RedirectResponse, StreamingResponse
 from pydantic import ValidationError
 
-from api_schemas.errors import DoppelError, ErrorCode
+from api_schemas.errors import DoppelError, ErrorCode, ErrorResponse
 from api_schemas.jobs import (
     IN_FLIGHT_STATES,
     JOB_OPTIONS,
@@ -29,9 +30,52 @@ from doppel import media
 from doppel import queue as q
 from doppel.records import now_iso
 from doppel.storage import artifact_key, input_key, job_prefix
+from service.errors import OUTAGES
 from service.keys import Principal
 from service.state import AppState, app_state, principal
 from service.uploads import Upload, receive
+
+log = logging.getLogger("doppel.api")
+
+_DESCRIPTIONS = {
+    400: "Malformed request (not multipart, a bad Idempotency-Key)",
+    401: "No API key, or not a valid one (keys are required)",
+    404: "No such job or file for this key",
+    409: "Conflict (state, or an Idempotency-Key used for another request)",
+    413: "Upload, zip or per-key storage over its limit",
+    415: "A file this kind of job does not take",
+    422: "Invalid options, parameters or media",
+    429: "Too many jobs queued or running for this key",
+    503: "Redis or the object store is unreachable, or the keyring is empty; retry after "
+         "Retry-After seconds",
+}
+
+
+def error_docs(*statuses: int) -> dict:
+    """OpenAPI `responses` for the error answers a route gives (every /v1 route also gives
+    401 and 503)."""
+    out: dict = {}
+    for status in sorted({401, 503, *statuses}):
+        out[status] = {"model": ErrorResponse, "description": _DESCRIPTIONS[status]}
+    out[503]["headers"] = {"Retry-After": {"schema": {"type": "integer"},
+                                           "description": "seconds"}}
+    return out
+
+
+# What a download may be: inputs by their sniffed type, artifacts by what the worker wrote.
+DOWNLOAD_TYPES = sorted(media.VIDEO_TYPES | media.IMAGE_TYPES | media.ARCHIVE_TYPES
+                        | media.TEXT_TYPES | {"model/gltf-binary", "application/octet-stream"})
+DOWNLOAD_DOC = {
+    200: {"description": "The file",
+          "content": {t: {"schema": {"type": "string", "format": "binary"}}
+                      for t in DOWNLOAD_TYPES}},
+    307: {"description": "Redirect to a presigned URL (S3 store)"},
+} | error_docs(404, 422)
+
+# Bounds of the list query: Redis takes 64-bit indices, and nobody pages a million deep.
+MAX_OFFSET = 1_000_000
+# An artifact's name as the worker writes it: a plain file name.
+ARTIFACT_NAME = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$"
 
 router = APIRouter(prefix="/v1", tags=["jobs"])
 State = Annotated[AppState, Depends(app_state)]
@@ -48,6 +92,7 @@ UPLOAD_DOC = {
             "required": ["files"],
             "properties": {
                 "files": {"type": "array", "items": {"type": "string", "format": "binary"},
+                          "minItems": 1,
                           "description": "The video(s), images, zip of frames, calibration."},
                 "options": {"type": "string", "description":
                             'JSON, e.g. {"kind": "monocular", "max_frames": 120}; see the '
@@ -77,12 +122,20 @@ def parse_options(raw: str | None) -> dict:
     except json.JSONDecodeError as e:
         raise DoppelError(ErrorCode.invalid_options, f"options is not valid JSON: {e.msg}",
                           'send e.g. {"kind": "monocular"}', field="options") from e
+    except RecursionError as e:
+        raise DoppelError(ErrorCode.invalid_options, "options nest too deep to read",
+                          "options are a flat JSON object of a few fields",
+                          field="options") from e
     if not isinstance(data, dict):
         raise DoppelError(ErrorCode.invalid_options, "options must be a JSON object",
                           field="options")
     data.setdefault("kind", "monocular")
     try:
         opts = JOB_OPTIONS.validate_python(data)
+    except RecursionError as e:
+        raise DoppelError(ErrorCode.invalid_options, "options nest too deep",
+                          "options are a flat JSON object of a few fields",
+                          field="options") from e
     except ValidationError as e:
         err = e.errors()[0]
         loc = ".".join(str(p) for p in option_path(err["loc"], data["kind"]))
@@ -123,6 +176,7 @@ def accepted(st: AppState, job: Job, replayed: bool = False) -> JSONResponse:
 
 
 @router.post("/jobs", status_code=202, response_model=Job, openapi_extra=UPLOAD_DOC,
+             responses=error_docs(400, 409, 413, 415, 422, 429),
              summary="Upload files and queue a job")
 async def create_job(request: Request, st: State, who: Who) -> JSONResponse:
     s = st.settings
@@ -147,27 +201,57 @@ async def create_job(request: Request, st: State, who: Who) -> JSONResponse:
         digest = body_digest(options, up)
         job_id = uuid.uuid4().hex
         if idem is not None:
-            prior = st.records.idempotent_lookup(who.owner, idem)
-            if prior is None and not st.records.idempotent_claim(
-                who.owner, idem, digest, job_id, s.idempotency_ttl_s
-            ):
-                prior = st.records.idempotent_lookup(who.owner, idem)
+            prior = await claim_or_replay(st, who, idem, digest, job_id)
             if prior is not None:
-                prior_digest, prior_id = prior
-                if prior_digest != digest:
-                    raise DoppelError(ErrorCode.conflict,
-                                      "this Idempotency-Key was used with a different request",
-                                      "use a new key for a new job")
-                for _ in range(50):  # the first request may still be storing its files
-                    rec = st.records.get(prior_id)
-                    if rec is not None:
-                        return accepted(st, to_job(rec), replayed=True)
-                    await asyncio.sleep(0.1)
-                raise DoppelError(ErrorCode.conflict, "the first request with this "
-                                  "Idempotency-Key has not finished", "retry in a moment")
-        return await asyncio.to_thread(_store_and_queue, st, who, job_id, options, up, idem)
+                return prior
+        try:
+            return await asyncio.to_thread(_store_and_queue, st, who, job_id, options, up, idem)
+        except BaseException as e:
+            # a refusal with a job record is the key's answer for good; anything else
+            # (an outage, a bug) frees the key for a retry
+            kept = isinstance(e, DoppelError) and e.status < 500 and e.info.job_id
+            if idem is not None and not kept:
+                release(st, who, idem, job_id)
+            raise
     finally:
         up.discard()
+
+
+async def claim_or_replay(st: AppState, who: Principal, idem: str, digest: str,
+                          job_id: str) -> JSONResponse | None:
+    """Claim the Idempotency-Key for `job_id` (None: go on and make the job), or answer as
+    the first request with this key did: its job (202), or its refusal again."""
+    for _ in range(50):  # the first request may still be storing its files
+        prior = st.records.idempotent_lookup(who.owner, idem)
+        if prior is None:
+            if st.records.idempotent_claim(who.owner, idem, digest, job_id,
+                                           st.settings.idempotency_ttl_s):
+                return None
+            continue
+        prior_digest, prior_id = prior
+        if prior_digest != digest:
+            raise DoppelError(ErrorCode.conflict,
+                              "this Idempotency-Key was used with a different request",
+                              "use a new key for a new job")
+        rec = st.records.get(prior_id)
+        if rec is not None:
+            err = rec.get("error")
+            if rec["state"] == JobState.failed and rec.get("stage") == "upload" and err:
+                raise DoppelError(ErrorCode(err["code"]), err["message"], err.get("hint", ""),
+                                  field=err.get("field"), job_id=prior_id)
+            return accepted(st, to_job(rec), replayed=True)
+        await asyncio.sleep(0.1)
+    raise DoppelError(ErrorCode.conflict, "the first request with this "
+                      "Idempotency-Key has not finished", "retry in a moment")
+
+
+def release(st: AppState, who: Principal, idem: str, job_id: str) -> None:
+    """Free the key after a failed request; when Redis itself is what failed, the claim
+    cannot be freed and lapses with the key's TTL."""
+    try:
+        st.records.idempotent_release(who.owner, idem, job_id)
+    except OUTAGES:
+        log.warning("could not release Idempotency-Key of job %s", job_id)
 
 
 def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, up: Upload,
@@ -175,9 +259,9 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
     """Probe every file, store it under the job, create the record and queue the job. A
     file that fails the probe still gets a job record (failed, inputs kept) whose id the
     error names."""
-    inputs, problem = [], None
+    probed, problem = [], None
     accepted_types = media.ACCEPTED_MEDIA[options["kind"]]
-    for i, f in enumerate(up.files):
+    for f in up.files:
         try:
             mtype = media.probe(f.path, f.name)
             if mtype not in accepted_types:
@@ -190,9 +274,10 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
         except DoppelError as e:
             mtype = media.sniff(f.path) if f.size else "application/octet-stream"
             problem = problem or e
-        st.store.put_file(input_key(job_id, i, f.name), f.path, mtype)
-        inputs.append(InputFile(name=f.name, media_type=mtype, size=f.size, sha256=f.sha256))
+        probed.append(mtype)
     now = now_iso()
+    inputs = [InputFile(name=f.name, media_type=m, size=f.size, sha256=f.sha256)
+              for f, m in zip(up.files, probed, strict=True)]
     rec = {
         "id": job_id, "kind": options["kind"], "state": JobState.queued.value,
         "stage": None, "stage_progress": 0.0, "progress": 0.0, "eta_s": None,
@@ -204,10 +289,19 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
     if problem is not None:
         rec |= {"state": JobState.failed.value, "finished_at": now, "stage": "upload",
                 "error": problem.info.model_dump(mode="json", exclude_none=True)}
+    try:  # no stored file without a record: what was stored goes if either fails
+        for i, (f, mtype) in enumerate(zip(up.files, probed, strict=True)):
+            st.store.put_file(input_key(job_id, i, f.name), f.path, mtype)
         st.records.create(rec)
+    except BaseException:
+        try:
+            st.store.delete_prefix(job_prefix(job_id))
+        except Exception:
+            log.warning("could not remove the inputs of unrecorded job %s", job_id)
+        raise
+    if problem is not None:
         problem.info.job_id = job_id
         raise problem
-    st.records.create(rec)
     try:
         q.enqueue(st.conn, st.settings, job_id)
     except Exception as e:
@@ -219,8 +313,9 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
     return accepted(st, to_job(rec))
 
 
-@router.get("/jobs", response_model=JobPage, summary="List this key's jobs, newest first")
-def list_jobs(st: State, who: Who, offset: Annotated[int, Query(ge=0)] = 0,
+@router.get("/jobs", response_model=JobPage, responses=error_docs(422),
+            summary="List this key's jobs, newest first")
+def list_jobs(st: State, who: Who, offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
               limit: Annotated[int, Query(ge=1, le=100)] = 20) -> JobPage:
     recs, total = st.records.page(who.owner, offset, limit)
     nxt = offset + limit if offset + limit < total else None
@@ -228,7 +323,8 @@ def list_jobs(st: State, who: Who, offset: Annotated[int, Query(ge=0)] = 0,
                    next_offset=nxt)
 
 
-@router.get("/jobs/{job_id}", response_model=Job, summary="A job's state and progress")
+@router.get("/jobs/{job_id}", response_model=Job, responses=error_docs(404),
+            summary="A job's state and progress")
 def get_job(job_id: str, st: State, who: Who, response: Response) -> Job:
     rec = owned(st, who, job_id)
     if rec["state"] in IN_FLIGHT_STATES:
@@ -236,8 +332,8 @@ def get_job(job_id: str, st: State, who: Who, response: Response) -> Job:
     return to_job(rec)
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=Job, summary="Cancel a queued or "
-             "running job (its inputs are kept)")
+@router.post("/jobs/{job_id}/cancel", response_model=Job, responses=error_docs(404, 409),
+             summary="Cancel a queued or running job (its inputs are kept)")
 def cancel_job(job_id: str, st: State, who: Who) -> Job:
     rec = owned(st, who, job_id)
     if rec["state"] in TERMINAL_STATES:
@@ -256,7 +352,8 @@ def cancel(st: AppState, job_id: str) -> None:
     q.dequeue_or_stop(st.conn, job_id)
 
 
-@router.delete("/jobs/{job_id}", status_code=204, summary="Delete a job and all its files")
+@router.delete("/jobs/{job_id}", status_code=204, responses=error_docs(404),
+               summary="Delete a job and all its files")
 def delete_job(job_id: str, st: State, who: Who) -> Response:
     rec = owned(st, who, job_id)
     if rec["state"] in IN_FLIGHT_STATES:
@@ -268,7 +365,7 @@ def delete_job(job_id: str, st: State, who: Who) -> Response:
 
 
 @router.get("/jobs/{job_id}/artifacts", response_model=ArtifactList,
-            summary="The job's result files")
+            responses=error_docs(404), summary="The job's result files")
 def list_artifacts(job_id: str, st: State, who: Who) -> ArtifactList:
     owned(st, who, job_id)
     prefix = artifact_key(job_id, "")
@@ -295,16 +392,16 @@ def _download(st: AppState, key: str, name: str):
 
 
 @router.get("/jobs/{job_id}/artifacts/{name}", summary="Download one result file",
-            responses={200: {"content": {"application/octet-stream": {}}},
-                       307: {"description": "Redirect to a presigned URL (S3 store)"}})
-def get_artifact(job_id: str, name: str, st: State, who: Who):
+            responses=DOWNLOAD_DOC)
+def get_artifact(job_id: str, name: Annotated[str, Path(pattern=ARTIFACT_NAME)], st: State,
+                 who: Who):
     owned(st, who, job_id)
     return _download(st, artifact_key(job_id, name), name)
 
 
 @router.get("/jobs/{job_id}/inputs/{index}", summary="Download one uploaded file",
-            responses={200: {"content": {"application/octet-stream": {}}}})
-def get_input(job_id: str, index: int, st: State, who: Who):
+            responses=DOWNLOAD_DOC)
+def get_input(job_id: str, index: Annotated[int, Path(ge=0, le=10_000)], st: State, who: Who):
     rec = owned(st, who, job_id)
     if not 0 <= index < len(rec["inputs"]):
         raise DoppelError(ErrorCode.not_found, f"the job has no input {index}")

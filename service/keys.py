@@ -3,6 +3,11 @@
 Keys come from two places: ``DOPPEL_API_KEY_HASHES`` (settings) and the Redis hash
 ``doppel:keys`` that `doppel keys create` writes. A job belongs to the key that made it
 (its owner is the key's name); another key never sees it.
+
+Whether keys are required is held for the life of the process: from start-up when
+``DOPPEL_REQUIRE_KEYS`` is set or any key exists then, and from the first request that
+sees a key otherwise. Once required, they stay required: a keyring that empties (an
+embedded Redis restarted without persistence) answers 503, never opens the API.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from dataclasses import dataclass
 
 import redis
 
+from api_schemas.errors import DoppelError, ErrorCode
 from doppel.settings import Settings
 
 KEYS = "doppel:keys"
@@ -38,8 +44,13 @@ class Principal:
 
 
 class KeyRing:
-    def __init__(self, conn: redis.Redis, settings: Settings) -> None:
+    def __init__(self, conn: redis.Redis, settings: Settings, decide: bool = False) -> None:
+        """decide: settle now (the API at start-up) whether keys are required; False for
+        the CLI, which only manages keys."""
         self.r, self.settings = conn, settings
+        self.required = settings.require_keys or bool(settings.api_key_hashes)
+        if decide and not self.required:
+            self.required = self.any_keys()
 
     def any_keys(self) -> bool:
         return bool(self.settings.api_key_hashes) or bool(self.r.hlen(KEYS))
@@ -69,18 +80,25 @@ class KeyRing:
         return False
 
     def resolve(self, token: str | None) -> Principal | None:
-        """The principal for a bearer token; None when it is not a key. With no keys at all
-        (the loopback-only embedded default), everyone is the anonymous local owner."""
+        """The principal for a bearer token; None when it is not a key. While keys are not
+        required (none has existed in this process's life: the loopback-only embedded
+        default), everyone is the anonymous local owner. `DoppelError` unavailable (503)
+        when keys are required but the keyring holds none; Redis errors pass through."""
         s = self.settings
-        if not self.any_keys():
+        if not self.required:
+            self.required = self.any_keys()  # a key made since: required from now on
+        if not self.required:
             return Principal(ANONYMOUS, s.max_jobs_in_flight, s.max_stored_upload_bytes)
-        if not token:
-            return None
-        h = hash_token(token)
-        if h in s.api_key_hashes:
+        h = hash_token(token) if token else None
+        if h is not None and h in s.api_key_hashes:
             return Principal(f"key-{h[:8]}", s.max_jobs_in_flight, s.max_stored_upload_bytes)
-        raw = self.r.hget(KEYS, h)
+        raw = self.r.hget(KEYS, h) if h is not None else None
         if raw is None:
+            if not self.any_keys():
+                raise DoppelError(ErrorCode.unavailable,
+                                  "API keys are required but the keyring is empty",
+                                  "the keyring in Redis was lost (a restart without "
+                                  "persistence?): `doppel keys create` the keys again")
             return None
         meta = json.loads(raw)
         return Principal(

@@ -12,7 +12,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from python_multipart.multipart import MultipartParser, parse_options_header
+from python_multipart.multipart import MultipartParser, MultipartState, parse_options_header
 from starlette.requests import Request
 
 from api_schemas.errors import DoppelError, ErrorCode
@@ -137,6 +137,10 @@ async def receive(request: Request, spool_dir: Path, max_bytes: int, max_files: 
         parser.finalize()
         if error:
             raise error[0]
+        if parser.state != MultipartState.END:
+            raise DoppelError(ErrorCode.invalid_request,
+                              "the multipart body ends before its closing boundary",
+                              "the upload was cut short; send it again")
     except DoppelError:
         if state["out"] is not None:
             state["out"].close()

@@ -210,7 +210,7 @@ def fetch_inputs(store: Store, job_id: str, inputs: list[dict], dst: Path) -> li
     out = []
     for i, f in enumerate(inputs):
         key = input_key(job_id, i, f["name"])
-        path = dst / key.rsplit("/", 1)[1]
+        path = dst / f"{i:02d}" / f["name"]  # the user's name: stages name views by it
         store.get_file(key, path)
         out.append(path)
     return out

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
-from doppel import media
+from doppel import archives, media
 from worker.context import JobContext
 from worker.multiview import calibration
 from worker.render.camera import Camera
@@ -110,22 +110,9 @@ def _has_folders(p: Path) -> bool:
 
 
 def _extract(p: Path, dest: Path) -> list[Path]:
-    """Unpack a zip safely (no paths outside dest). Returns, sorted, every folder that holds
+    """Unpack a zip safely (`doppel.archives.extract`). Returns, sorted, every folder that holds
     frames itself (a view of frames) and every other file (videos, calibration)."""
-    dest.mkdir(parents=True, exist_ok=True)
-    root = dest.resolve()
-    try:
-        with zipfile.ZipFile(p) as z:
-            for info in z.infolist():
-                if info.filename.startswith("__MACOSX") or info.is_dir():
-                    continue
-                target = (dest / info.filename).resolve()
-                if not target.is_relative_to(root):
-                    continue
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(z.read(info))
-    except zipfile.BadZipFile as e:
-        raise DoppelError(ErrorCode.undecodable_media, f"{p.name} is not a readable zip") from e
+    archives.extract(p, dest)  # within the zip limits, nothing outside dest
     files = sorted(q for q in dest.rglob("*") if q.is_file())
     folders = sorted({q.parent for q in files if q.suffix.lower() in media.IMAGE_EXTS})
     rest = [q for q in files if q.parent not in folders and not q.name.startswith(".")]
