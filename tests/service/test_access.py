@@ -117,3 +117,26 @@ def test_serve_refuses_a_public_address_without_keys(root, redis_server):
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "without API keys" in out.stderr
+
+
+def test_idempotency_keys_of_two_api_keys_never_meet(keyed, clips):
+    """Key "t" sending Idempotency-Key "x:k" must not reach key "t:x"'s "k"."""
+    env, api, _ = keyed
+    t, tx = (cli(env, "keys", "create", "--name", n) for n in ("t", "t:x"))
+    with client(api, tx) as b, client(api, t) as a:
+        first = b.post("/v1/jobs", files={"files": ("a.mp4", clips["small"].read_bytes())},
+                       headers={"Idempotency-Key": "k"})
+        other = a.post("/v1/jobs", files={"files": ("a.mp4", clips["small"].read_bytes())},
+                       headers={"Idempotency-Key": "x:k"})
+        assert first.status_code == other.status_code == 202, (first.text, other.text)
+        assert other.json()["id"] != first.json()["id"]
+        assert "idempotent-replayed" not in other.headers
+
+
+def test_metrics_need_a_key_when_keys_are_required(keyed):
+    _, api, tokens = keyed
+    with client(api, None) as c:
+        r = c.get("/metrics")
+        assert r.status_code == 401 and r.json()["error"]["code"] == "unauthorized"
+    with client(api, tokens["alice"]) as c:
+        assert "doppel_jobs" in c.get("/metrics").text

@@ -208,3 +208,83 @@ def test_health_ready_metrics_and_openapi(client):
     spec = client.get("/openapi.json").json()
     assert "/v1/jobs" in spec["paths"] and "/v1/jobs/{job_id}/artifacts/{name}" in spec["paths"]
     assert "multipart/form-data" in spec["paths"]["/v1/jobs"]["post"]["requestBody"]["content"]
+
+
+def zip_of(path, members: dict[str, bytes], level: int = 1):
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=level) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def test_zip_bomb_is_refused_by_its_declared_size(client, tmp_path):
+    """A 200 KB zip declaring a 200 MiB frame is refused before the frame is inflated."""
+    bomb = zip_of(tmp_path / "bomb.zip", {"frame_0001.png": b"\0" * (200 * 2**20)})
+    assert bomb.stat().st_size < 2**20
+    r = client.post("/v1/jobs", files={"files": ("bomb.zip", bomb.read_bytes())})
+    assert r.status_code == 413, r.text
+    assert r.json()["error"]["code"] == "payload_too_large"
+
+
+def test_an_empty_frame_in_a_multi_file_upload_is_422_with_every_file_kept(client, clips,
+                                                                         tmp_path):
+    bad = zip_of(tmp_path / "frames.zip", {"frame_0001.png": b""})
+    r = client.post("/v1/jobs", files=[("files", ("clip.mp4", clips["small"].read_bytes())),
+                                       ("files", ("frames.zip", bad.read_bytes()))])
+    assert r.status_code == 422, r.text
+    err = r.json()["error"]
+    assert err["code"] == "empty_file" and "frame_0001.png" in err["message"]
+    job = client.get(f"/v1/jobs/{err['job_id']}").json()
+    assert [i["name"] for i in job["inputs"]] == ["clip.mp4", "frames.zip"]
+    for i in (0, 1):
+        assert client.get(f"/v1/jobs/{err['job_id']}/inputs/{i}").status_code == 200
+
+
+def test_hostile_parameters_get_4xx_not_500(client, clips):
+    deep = "[" * 1000 + "]" * 1000
+    r = client.post("/v1/jobs", files={"files": ("a.mp4", b"x")}, data={"options": deep})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "options", r.text
+    r = client.get("/v1/jobs", params={"offset": 9223372036854775807})
+    assert r.status_code == 422 and r.json()["error"]["field"] == "offset", r.text
+    job = submit(client, clips["png_as_mp4"], name="a.mp4").json()["error"]["job_id"]
+    for name in ("%00", "a" * 5000, "%2e%2e%2fsecret"):
+        r = client.get(f"/v1/jobs/{job}/artifacts/{name}")
+        assert r.status_code in (404, 422), (name, r.status_code, r.text)
+        assert r.json()["error"]["code"] in ("invalid_request", "not_found")
+    r = client.get(f"/v1/jobs/{job}/inputs/99999999999999999999999")
+    assert r.status_code == 422, r.text
+
+
+def test_a_405_says_what_is_allowed(client):
+    r = client.delete("/v1/jobs")
+    assert r.status_code == 405 and r.headers["allow"] == "GET, POST"
+    assert r.json()["error"]["code"] == "invalid_request"
+    r = client.put("/v1/jobs/abc")
+    assert r.status_code == 405 and r.headers["allow"] == "GET, DELETE"
+
+
+def test_multipart_must_be_whole_and_hold_a_file(client, clips):
+    data = clips["small"].read_bytes()
+    cut = (b"--xyz\r\nContent-Disposition: form-data; name=\"files\"; filename=\"a.mp4\"\r\n"
+           b"Content-Type: video/mp4\r\n\r\n" + data + b"\r\n")  # no closing --xyz--
+    r = client.post("/v1/jobs", content=cut,
+                    headers={"Content-Type": "multipart/form-data; boundary=xyz"})
+    assert r.status_code == 400, r.text
+    assert "closing boundary" in r.json()["error"]["message"]
+    # the schema asks for at least one file, and a body without one is refused
+    files = client.get("/openapi.json").json()["paths"]["/v1/jobs"]["post"]["requestBody"][
+        "content"]["multipart/form-data"]["schema"]["properties"]["files"]
+    assert files["minItems"] == 1
+    r = client.post("/v1/jobs", files={"x": (None, "")}, data={"options": "{}"})
+    assert r.status_code == 422 and r.json()["error"]["code"] == "no_files"
+
+
+def test_a_refused_upload_replays_its_refusal(client, clips):
+    h = {"Idempotency-Key": "refused-once"}
+    a = submit(client, clips["png_as_mp4"], name="clip.mp4", headers=h)
+    b = submit(client, clips["png_as_mp4"], name="clip.mp4", headers=h)
+    assert a.status_code == b.status_code == 415, (a.text, b.text)
+    assert a.json()["error"]["job_id"] == b.json()["error"]["job_id"]
+    assert b.json()["error"]["code"] == "unsupported_media"

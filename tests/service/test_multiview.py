@@ -157,3 +157,11 @@ def test_a_calibration_of_other_cameras_fails_in_triangulation(client, tmp_path)
     job = wait_state(client, r.json()["id"], {"failed"}, 300)
     assert job["error"]["code"] == "inconsistent_calibration", job["error"]
     assert job["stage"] == "triangulation"
+
+
+def test_messages_name_the_views_as_uploaded(client, tmp_path):
+    """A view is named by the user's file (`front`), never by how it is stored."""
+    vids = _videos(tmp_path, ["front", "cam01"], [40, 40])
+    job = _fails_with(client, [*vids, _calibration(tmp_path, 2)], "calibration_mismatch")
+    assert "view 'front'" in job["error"]["message"], job["error"]
+    assert "00_" not in job["error"]["message"]
