@@ -37,7 +37,7 @@ class ZipLimits:
 
 
 def _too_large(label: str, what: str) -> DoppelError:
-    return DoppelError(ErrorCode.payload_too_large, f"{label}: {what}",
+    return DoppelError(ErrorCode.payload_too_large, f"{label} {what}",
                        "split the capture into smaller zips, or upload the videos themselves")
 
 
