@@ -142,7 +142,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     if not is_loopback(host):
         from service.keys import KeyRing
 
-        if not KeyRing(conn, settings).any_keys():
+        if not KeyRing(conn, settings, decide=True).required:
             print("doppel: refusing to listen on a non-loopback address without API keys; "
                   "create one with `doppel keys create --name NAME` or set "
                   "DOPPEL_API_KEY_HASHES", file=sys.stderr)
@@ -326,7 +326,7 @@ def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
     try:
         inputs = []
         for i, f in enumerate(args.files):
-            dst = workdir / "inputs" / f"{i:02d}_{Path(f).name}"
+            dst = workdir / "inputs" / f"{i:02d}" / Path(f).name  # as the worker keeps it
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(f, dst)
             inputs.append(dst)
