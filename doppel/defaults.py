@@ -37,6 +37,10 @@ REAPER_S = 3.0
 # before they fail: a Redis restart or network blip of a few seconds then only pauses the
 # job. Longer outages end RQ's loop, which the worker restarts once Redis is back.
 REDIS_RIDE_OUT_S = 60.0
+# The API's Redis commands give up after this long (then 503): its hot routes call Redis
+# from the event loop, so a stalled Redis must not hold every request for ever. Workers
+# have no such limit (RQ blocks on the queue for longer on purpose).
+API_SOCKET_TIMEOUT_S = 5.0
 # Due retries are moved to the queue by one worker at a time, under a lock of this TTL:
 # when that worker dies, another takes over scheduling within this many seconds (RQ's
 # own lock lasts 61 s and is only re-tried every 10 minutes).

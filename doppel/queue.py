@@ -14,6 +14,7 @@ from rq.command import send_stop_job_command
 from rq.exceptions import InvalidJobOperation, NoSuchJobError
 from rq.job import Job as RQJob
 
+from doppel import defaults
 from doppel.records import Records
 from doppel.settings import Settings
 
@@ -56,10 +57,12 @@ class RideOut(RedisRetry):
 def connect(settings: Settings, ride_out_s: float = 0.0) -> redis.Redis:
     """The Redis client for `settings.redis_url`. With `ride_out_s` > 0 every command
     retries through an outage of up to that many seconds (workers); with 0 a command fails
-    after redis-py's few quick retries (the API, which answers 503 instead of waiting)."""
+    after redis-py's few quick retries and within `API_SOCKET_TIMEOUT_S` (the API, which
+    answers 503 instead of waiting, and whose hot routes call Redis from the event loop)."""
     if not settings.redis_url:
         raise RuntimeError("DOPPEL_REDIS_URL is not set (doppel serve starts one if empty)")
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {"socket_connect_timeout": 2.0,
+                             "socket_timeout": defaults.API_SOCKET_TIMEOUT_S}
     if ride_out_s > 0:
         extra = {"retry": RideOut(ride_out_s), "socket_connect_timeout": 2.0}
     return redis.Redis.from_url(settings.redis_url, health_check_interval=30, **extra)

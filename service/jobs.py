@@ -325,7 +325,8 @@ def list_jobs(st: State, who: Who, offset: Annotated[int, Query(ge=0, le=MAX_OFF
 
 @router.get("/jobs/{job_id}", response_model=Job, responses=error_docs(404),
             summary="A job's state and progress")
-def get_job(job_id: str, st: State, who: Who, response: Response) -> Job:
+async def get_job(job_id: str, st: State, who: Who, response: Response) -> Job:
+    """Async, so the most polled route takes no thread-pool hop (`service.state`)."""
     rec = owned(st, who, job_id)
     if rec["state"] in IN_FLIGHT_STATES:
         response.headers["Retry-After"] = str(st.settings.retry_after_s)

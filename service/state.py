@@ -23,14 +23,18 @@ class AppState:
     keys: KeyRing
 
 
-def app_state(request: Request) -> AppState:
+# Both dependencies are async: a sync one costs every request a hop through the thread
+# pool (measured with `doppel bench load`). Their Redis calls are sub-millisecond on a
+# healthy Redis and bounded by the API's socket timeout (`doppel.queue.connect`) on a
+# stalled one.
+async def app_state(request: Request) -> AppState:
     return request.app.state.doppel
 
 
-def principal(request: Request) -> Principal:
+async def principal(request: Request) -> Principal:
     """The caller, from ``Authorization: Bearer <key>``; 401 when keys are required and
     none or a wrong one is given."""
-    st = app_state(request)
+    st = await app_state(request)
     auth = request.headers.get("authorization", "")
     token = auth[7:].strip() if auth.lower().startswith("bearer ") else None
     who = st.keys.resolve(token)
