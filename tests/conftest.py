@@ -13,10 +13,9 @@ import numpy as np
 import pytest
 
 from doppel.redis_server import EmbeddedRedis
+from tests.helpers.clips import SELF_ROTATION, WALK, gif_frames, write_video
+from tests.helpers.stacks import stack_env
 from tests.servers import REAL, Api, SeaweedS3, Worker
-
-SELF_ROTATION = REAL / "self_rotation_iper" / "input.gif"
-WALK = REAL / "walk_sports2d" / "demo.mp4"
 
 
 def pytest_collection_modifyitems(config, items):
@@ -43,23 +42,6 @@ def seaweed(root):
     s = SeaweedS3(root / "seaweed").start()
     yield s
     s.stop()
-
-
-def stack_env(root: Path, name: str, redis_url: str) -> dict[str, str]:
-    """Settings for one test stack: short heartbeats so a lost worker shows quickly."""
-    d = root / name
-    return {
-        "DOPPEL_REDIS_URL": redis_url,
-        "DOPPEL_STORAGE_DIR": str(d / "store"),
-        "DOPPEL_SPOOL_DIR": str(d / "spool"),
-        "DOPPEL_WORK_DIR": str(d / "work"),
-        "DOPPEL_MAX_UPLOAD_BYTES": str(40 * 2**20),
-        "DOPPEL_HEARTBEAT_S": "1",
-        "DOPPEL_HEARTBEAT_TTL_S": "4",
-        "DOPPEL_REAPER_S": "1",
-        "DOPPEL_RETRY_INTERVALS_S": "[1, 1, 1]",
-        "DOPPEL_TORCH_THREADS": "1",
-    }
 
 
 @pytest.fixture(scope="session")
@@ -103,26 +85,6 @@ def s3_api(root, s3_env):
 
 
 # --- clips -------------------------------------------------------------------------------
-
-
-def write_video(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:
-    """frames: (H, W, 3) uint8 RGB; written as MP4 (mp4v)."""
-    h, w = frames[0].shape[:2]
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-    for f in frames:
-        vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-    vw.release()
-    return path
-
-
-def gif_frames() -> list[np.ndarray]:
-    cap = cv2.VideoCapture(str(SELF_ROTATION))
-    out = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            return out
-        out.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
 
 
 @pytest.fixture(scope="session")

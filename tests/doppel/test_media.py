@@ -9,7 +9,7 @@ import pytest
 
 from api_schemas.errors import DoppelError
 from doppel import media
-from tests.conftest import SELF_ROTATION, WALK
+from tests.helpers.clips import SELF_ROTATION, WALK
 
 pytestmark = pytest.mark.real
 

@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from service.keys import hash_token
-from tests.conftest import stack_env
+from tests.helpers.stacks import stack_env
 from tests.servers import ROOT, Api
 
 pytestmark = pytest.mark.real

@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
+from tests.helpers.glb import accessor, animated_locals, load, skin_cpu, world_matrices
+from tests.helpers.jobs import submit
 from tests.servers import wait_state
-from tests.service.test_jobs import submit
-from tests.worker.export.test_gltf import accessor, animated_locals, load, skin_cpu, world_matrices
 from worker.export import validate
 
 pytestmark = pytest.mark.real

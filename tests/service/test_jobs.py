@@ -3,29 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import json
 
-import httpx
 import pytest
 
+from tests.helpers.jobs import QUICK, submit
 from tests.servers import wait_state
 
 pytestmark = pytest.mark.real
-
-# The service tests need real but quick jobs: ingest and perception only.
-QUICK = {"kind": "monocular", "until": "perception"}
-
-
-def submit(client: httpx.Client, path, options: dict | None = None, name: str | None = None,
-           headers: dict | None = None) -> httpx.Response:
-    with open(path, "rb") as f:
-        return client.post(
-            "/v1/jobs",
-            files={"files": (name or path.name, f)},
-            data={"options": json.dumps(options or QUICK)},
-            headers=headers or {},
-        )
-
 
 def test_round_trip_on_real_clip(client, clips):
     r = submit(client, clips["real"])

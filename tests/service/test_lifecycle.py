@@ -9,9 +9,9 @@ import time
 import httpx
 import pytest
 
-from tests.conftest import stack_env
+from tests.helpers.jobs import QUICK
+from tests.helpers.stacks import stack_env
 from tests.servers import Api, Worker, wait_state
-from tests.service.test_jobs import QUICK
 
 pytestmark = pytest.mark.real
 

@@ -9,9 +9,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from tests.conftest import write_video
+from tests.helpers.clips import write_video
+from tests.helpers.rigs import ring
 from tests.servers import REAL, wait_state
-from tests.worker.test_calibration import ring
 from worker.bench.generate import cameras_json
 from worker.export import validate
 

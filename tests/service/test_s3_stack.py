@@ -9,8 +9,8 @@ import json
 import httpx
 import pytest
 
+from tests.helpers.jobs import QUICK
 from tests.servers import wait_state
-from tests.service.test_jobs import QUICK
 
 pytestmark = pytest.mark.real
 

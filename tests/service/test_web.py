@@ -22,8 +22,8 @@ import pytest
 
 from api_schemas.jobs import JOB_OPTIONS, JobKind
 from service.keys import hash_token
+from tests.helpers.jobs import QUICK, submit
 from tests.servers import Api, wait_state
-from tests.service.test_jobs import QUICK, submit
 from worker.pipeline import AVAILABLE_KINDS
 
 pytestmark = pytest.mark.real

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker import deformation as D
 from worker.bench.metrics import Surface
 from worker.bench.motion import Rig, _rot, walking

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker import deformation as D
 from worker.bench.metrics import Surface
 from worker.body import parts

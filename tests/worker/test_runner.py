@@ -12,7 +12,7 @@ from doppel import queue as q
 from doppel.records import now_iso
 from doppel.redis_server import free_port
 from doppel.settings import Settings
-from tests.conftest import stack_env
+from tests.helpers.stacks import stack_env
 from tests.servers import ROOT
 
 

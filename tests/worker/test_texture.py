@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
-import torch
 
-from worker.body.avatar import Avatar
-from worker.render.camera import look_at_camera
-from worker.render.raster import rasterize, sample_bilinear, shade_texture
+from tests.helpers.avatars import synthetic_avatar
+from tests.helpers.textures import SIZE, baked, known_texture, render_frames
+from worker.render.raster import sample_bilinear
 from worker.texture import (
     bake_texture,
     diffuse_vertex_colors,
@@ -19,81 +16,6 @@ from worker.texture import (
     texels_seen_share,
     texture_coverage,
 )
-
-SIZE = 256  # texture side used by the tests (texels)
-
-
-def known_texture(size: int) -> np.ndarray:
-    """(size, size, 3) uint8 RGB: smooth colour ramps under an 8 x 8 checker, v up (row 0 is
-    v = 1), with the top half (v > 0.5) tinted so a v flip shows."""
-    c = (np.arange(size) + 0.5) / size
-    u, v = np.meshgrid(c, 1.0 - c)  # u across columns, v up the rows
-    chk = ((np.floor(u * 8) + np.floor(v * 8)) % 2)[..., None]
-    base = np.stack([60 + 150 * u, 60 + 150 * v, 200 - 120 * u * v], -1)
-    tex = base * (0.65 + 0.35 * chk)
-    tex[..., 2] += 40 * (v > 0.5)
-    return np.clip(np.rint(tex), 0, 255).astype(np.uint8)
-
-
-@functools.lru_cache(maxsize=2)
-def synthetic_avatar(frames: int = 8, width: int = 256, height: int = 384) -> Avatar:
-    """An anny body (phenotype 0.5) turning once in front of a fixed camera, with a 6 mm
-    clothed offset D along the rest normals and a small per-frame refinement. All answers
-    are known: poses, vertices (anny's own forward pass), camera."""
-    from worker.bench.motion import Rig, self_rotation
-    from worker.body.model import model
-    from worker.render.raster import vertex_normals
-
-    m = model()
-    rig = Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
-    poses = torch.as_tensor(self_rotation(rig, frames, 1.0), dtype=torch.float32)
-    poses[:, 0, :3, 3] = torch.tensor([0.02, -0.01, 0.03])
-    ph = torch.full((frames, 6), 0.5)
-    with torch.no_grad():
-        out = m(pose_parameters=poses, phenotype_kwargs=dict(zip(m.phenotype_labels, ph.T,
-                                                                 strict=True)))
-    rest = out["rest_vertices"][0].numpy().astype(np.float32)
-    faces = m.faces.numpy().astype(np.int64)
-    normals = vertex_normals(rest, faces)
-    offsets = (0.006 * normals).astype(np.float32)
-    wave = np.sin(np.arange(frames) / frames * 2 * np.pi)[:, None, None]
-    frame_offsets = (0.002 * wave * normals[None]).astype(np.float32)
-    cam = look_at_camera([0.0, -3.0, 0.2], [0.0, 0.0, 0.0], width, height, fov_y_deg=45.0)
-    return Avatar(
-        rest_vertices=rest, offsets=offsets, faces=faces,
-        uv=m.texture_coordinates.numpy().astype(np.float32),
-        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
-        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
-        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
-        bone_labels=list(m.bone_labels), bone_parents=np.asarray(m.bone_parents, np.int64),
-        rest_bone_poses=out["rest_bone_poses"][0].numpy().astype(np.float64),
-        bone_poses=out["bone_poses"].numpy().astype(np.float64), camera=cam,
-        frame_indices=np.arange(frames, dtype=np.int64) * 2,
-        sample_indices=np.arange(frames, dtype=np.int64), fps=12.0,
-        phenotype=np.full(6, 0.5, np.float32), frame_offsets=frame_offsets)
-
-
-def render_frames(avatar: Avatar, texture: np.ndarray,
-                  background=(30, 160, 60)) -> tuple[list[np.ndarray], np.ndarray]:
-    """Unlit textured renders of every frame over a flat background: (images (H, W, 3)
-    uint8 list, masks (T, H, W) uint8)."""
-    corner_uv = avatar.uv[avatar.face_uv]
-    images, masks = [], []
-    for t in range(avatar.num_frames):
-        fr = rasterize(avatar.posed(t), avatar.faces, avatar.camera)
-        col = shade_texture(fr, corner_uv, texture)
-        img = np.where(fr.mask[..., None], col, np.asarray(background, np.float32))
-        images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
-        masks.append(fr.mask.astype(np.uint8))
-    return images, np.stack(masks)
-
-
-@functools.lru_cache(maxsize=1)
-def baked():
-    av = synthetic_avatar()
-    tex = known_texture(SIZE)
-    images, masks = render_frames(av, tex)
-    return av, tex, images, masks, bake_texture(av, images, masks, size=SIZE)
 
 
 def _mae(a: np.ndarray, b: np.ndarray) -> np.ndarray:

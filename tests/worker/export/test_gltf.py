@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
-import pygltflib
 import pytest
-from scipy.spatial.transform import Rotation
 
-from tests.worker.test_texture import baked
+from tests.helpers.glb import accessor, animated_locals, load, node_local, skin_cpu, world_matrices
+from tests.helpers.textures import baked
 from worker.body.model import ANNY_TO_GLTF
 from worker.export import validate
 from worker.export.gltf import (
@@ -27,9 +25,6 @@ from worker.export.gltf import (
 )
 from worker.render.raster import sample_bilinear
 
-_DT = {5126: np.float32, 5121: np.uint8, 5123: np.uint16, 5125: np.uint32}
-_NC = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
-
 needs_validator = pytest.mark.skipif(not validate.available(),
                                      reason="run `npm install --prefix tools/gltf`")
 
@@ -41,80 +36,6 @@ def exported(tmp_path_factory) -> tuple:
     av = dataclasses.replace(av, texture=bake.texture)  # the cached avatar stays as it was
     d = tmp_path_factory.mktemp("gltf")
     return av, write_avatar_glb(av, d / "avatar.glb"), write_frames_glb(av, d / "frames.glb")
-
-
-def load(path: Path) -> tuple[pygltflib.GLTF2, bytes]:
-    g = pygltflib.GLTF2().load(str(path))
-    return g, g.binary_blob()
-
-
-def accessor(g: pygltflib.GLTF2, blob: bytes, i: int) -> np.ndarray:
-    """pygltflib accessor -> (count, C) array (MAT4: (count, 4, 4) row-major)."""
-    a = g.accessors[i]
-    bv = g.bufferViews[a.bufferView]
-    nc = _NC[a.type]
-    out = np.frombuffer(blob, _DT[a.componentType], a.count * nc,
-                        (bv.byteOffset or 0) + (a.byteOffset or 0)).reshape(a.count, nc)
-    return out.reshape(-1, 4, 4).transpose(0, 2, 1) if a.type == "MAT4" else out
-
-
-def trs(t, r, s) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_quat(r).as_matrix() * np.asarray(s)[None, :]
-    m[:3, 3] = t
-    return m
-
-
-def node_local(node: pygltflib.Node) -> np.ndarray:
-    if node.matrix:
-        return np.asarray(node.matrix, np.float64).reshape(4, 4).T
-    return trs(node.translation or [0, 0, 0], node.rotation or [0, 0, 0, 1],
-               node.scale or [1, 1, 1])
-
-
-def world_matrices(g: pygltflib.GLTF2, local: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
-    """Every node's world matrix from the scene's roots down."""
-    out: dict[int, np.ndarray] = {}
-
-    def walk(i: int, parent: np.ndarray) -> None:
-        out[i] = parent @ local[i]
-        for c in g.nodes[i].children or []:
-            walk(c, out[i])
-
-    for r in g.scenes[g.scene].nodes:
-        walk(r, np.eye(4))
-    return out
-
-
-def animated_locals(g, blob, anim: int, key: int) -> dict[int, np.ndarray]:
-    """Node local matrices with the animation's key `key` applied (keys, not time)."""
-    trsd = {i: [n.translation or [0, 0, 0], n.rotation or [0, 0, 0, 1], n.scale or [1, 1, 1]]
-            for i, n in enumerate(g.nodes)}
-    a = g.animations[anim]
-    for ch in a.channels:
-        val = accessor(g, blob, a.samplers[ch.sampler].output)[key]
-        slot = {"translation": 0, "rotation": 1, "scale": 2}[ch.target.path]
-        trsd[ch.target.node][slot] = val
-    return {i: trs(*v) for i, v in trsd.items()}
-
-
-def skin_cpu(g, blob, prim, skin, world) -> np.ndarray:
-    """Standard glTF skinning of a primitive: sum_k w_k (world[joint_k] @ ibm_k) p."""
-    sk = g.skins[skin]
-    ibm = accessor(g, blob, sk.inverseBindMatrices).astype(np.float64)
-    jm = np.stack([world[j] for j in sk.joints]) @ ibm  # (B, 4, 4)
-    attrs = prim.attributes.__dict__
-    pos = accessor(g, blob, attrs["POSITION"]).astype(np.float64)
-    hom = np.concatenate([pos, np.ones((len(pos), 1))], 1)
-    out = np.zeros_like(pos)
-    n = 0
-    while attrs.get(f"JOINTS_{n}") is not None:
-        j = accessor(g, blob, attrs[f"JOINTS_{n}"]).astype(np.int64)
-        w = accessor(g, blob, attrs[f"WEIGHTS_{n}"]).astype(np.float64)
-        for k in range(4):
-            out += w[:, k:k + 1] * np.einsum("vij,vj->vi", jm[j[:, k], :3], hom)
-        n += 1
-    return out
 
 
 @needs_validator

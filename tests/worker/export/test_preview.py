@@ -7,7 +7,8 @@ import dataclasses
 import cv2
 import numpy as np
 
-from tests.worker.test_texture import render_frames, synthetic_avatar
+from tests.helpers.avatars import synthetic_avatar
+from tests.helpers.textures import render_frames
 from worker.export.preview import (
     overlay_frames,
     overlay_video,

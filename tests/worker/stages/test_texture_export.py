@@ -12,7 +12,8 @@ import numpy as np
 from api_schemas.jobs import MonocularOptions
 from doppel.media import Frames, sniff
 from doppel.settings import Settings
-from tests.worker.test_texture import known_texture, render_frames, synthetic_avatar
+from tests.helpers.avatars import synthetic_avatar
+from tests.helpers.textures import known_texture, render_frames
 from worker.context import JobContext, Reporter
 from worker.export import validate
 from worker.stages import export, texture

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.worker.test_calibration import ring
+from tests.helpers.rigs import ring
 from worker.multiview import triangulation as tri
 
 

@@ -8,7 +8,7 @@ import functools
 
 import numpy as np
 
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker.body import parts
 from worker.clothing import partmasks as PM
 

@@ -14,13 +14,11 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
+from tests.helpers.avatars import anny_avatar, normal_offsets, part_thickness
 from worker.body.avatar import Avatar
-from worker.body.parts import PART_INDEX, bone_parts
 from worker.clothing.partmasks import render_parts
 from worker.render.camera import Camera, look_at_camera
-from worker.render.raster import vertex_normals
 
 THICKNESS = {"torso": 0.020, "upperleg": 0.018, "upperarm": 0.012, "lowerleg": 0.012,
              "lowerarm": 0.006, "foot": 0.004}
@@ -41,15 +39,6 @@ class Scene:
     truth_parts: np.ndarray
 
 
-def _thickness(skin_indices: np.ndarray, skin_weights: np.ndarray, bone_labels: list[str]
-               ) -> np.ndarray:
-    per_part = np.zeros(len(PART_INDEX))
-    for name, i in PART_INDEX.items():
-        per_part[i] = THICKNESS.get(name.split(".")[0], 0.0)
-    bp = bone_parts(bone_labels)
-    return (skin_weights * per_part[bp[skin_indices]]).sum(1)
-
-
 @functools.lru_cache(maxsize=4)
 def scene(frames: int = 1, views: int = 5, width: int = 240, height: int = 320) -> Scene:
     from worker.bench.motion import Rig, walking
@@ -59,27 +48,10 @@ def scene(frames: int = 1, views: int = 5, width: int = 240, height: int = 320) 
     m = model()
     rig = Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
     poses = walking(rig, max(frames, 2) * 4, cycles=0.5, stride_m=0.25)[1:1 + frames * 2:2]
-    P = torch.as_tensor(poses, dtype=torch.float32)
-    with torch.no_grad():
-        out = m(pose_parameters=P, phenotype_kwargs=torch.full((frames, 6), 0.5))
-    rest = out["rest_vertices"][0].numpy().astype(np.float32)
-    faces = m.faces.numpy().astype(np.int64)
-    si = m.vertex_bone_indices.numpy().astype(np.int64)
-    sw = m.vertex_bone_weights.numpy().astype(np.float32)
-    labels = list(m.bone_labels)
-    av = Avatar(
-        rest_vertices=rest, offsets=np.zeros_like(rest), faces=faces,
-        uv=m.texture_coordinates.numpy().astype(np.float32),
-        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
-        skin_indices=si, skin_weights=sw, bone_labels=labels,
-        bone_parents=np.asarray(m.bone_parents, np.int64),
-        rest_bone_poses=out["rest_bone_poses"][0].numpy().astype(np.float64),
-        bone_poses=out["bone_poses"].numpy().astype(np.float64),
-        camera=None, frame_indices=np.arange(frames, dtype=np.int64),
-        sample_indices=np.arange(frames, dtype=np.int64), fps=10.0,
-        phenotype=np.full(6, 0.5, np.float32))
-    thick = _thickness(si, sw, labels)
-    true_off = (thick[:, None] * vertex_normals(rest, faces)).astype(np.float32)
+    av = anny_avatar(poses, None, fps=10.0)
+    faces = av.faces
+    si, sw, labels = av.skin_indices, av.skin_weights, av.bone_labels
+    true_off = normal_offsets(av, part_thickness(av, THICKNESS))
     clothed_av = Avatar(**{**av.__dict__, "offsets": true_off})
     clothed = clothed_av.posed()
     naked = av.posed()

@@ -10,21 +10,12 @@ import numpy as np
 import pytest
 
 from api_schemas.errors import DoppelError, ErrorCode
+from tests.helpers.rigs import ring
 from tests.servers import REAL
 from worker.bench.generate import cameras_json
 from worker.multiview import calibration as C
-from worker.render.camera import look_at_camera
 
 QCA = REAL / "multiview_pose2sim" / "Demo_SinglePerson" / "calibration" / "Calib.qca.txt"
-
-
-def ring(n: int = 4, radius: float = 3.0):
-    cams = {}
-    for i in range(n):
-        a = 2 * np.pi * i / n
-        eye = np.array([radius * np.cos(a), radius * np.sin(a), 1.2 + 0.3 * (i % 2)])
-        cams[f"cam{i:02d}"] = look_at_camera(eye, np.array([0, 0, 1.0]), 640, 480, 45.0)
-    return cams
 
 
 def test_our_json_round_trip(tmp_path):

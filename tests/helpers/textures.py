@@ -1,0 +1,52 @@
+"""A known UV texture, textured renders of an avatar's frames, and the synthetic avatar's
+texture baked back from them."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from tests.helpers.avatars import synthetic_avatar
+from worker.body.avatar import Avatar
+from worker.render.raster import rasterize, shade_texture
+
+SIZE = 256  # texture side used by the tests (texels)
+
+
+def known_texture(size: int) -> np.ndarray:
+    """(size, size, 3) uint8 RGB: smooth colour ramps under an 8 x 8 checker, v up (row 0 is
+    v = 1), with the top half (v > 0.5) tinted so a v flip shows."""
+    c = (np.arange(size) + 0.5) / size
+    u, v = np.meshgrid(c, 1.0 - c)  # u across columns, v up the rows
+    chk = ((np.floor(u * 8) + np.floor(v * 8)) % 2)[..., None]
+    base = np.stack([60 + 150 * u, 60 + 150 * v, 200 - 120 * u * v], -1)
+    tex = base * (0.65 + 0.35 * chk)
+    tex[..., 2] += 40 * (v > 0.5)
+    return np.clip(np.rint(tex), 0, 255).astype(np.uint8)
+
+
+def render_frames(avatar: Avatar, texture: np.ndarray,
+                  background=(30, 160, 60)) -> tuple[list[np.ndarray], np.ndarray]:
+    """Unlit textured renders of every frame over a flat background: (images (H, W, 3)
+    uint8 list, masks (T, H, W) uint8)."""
+    corner_uv = avatar.uv[avatar.face_uv]
+    images, masks = [], []
+    for t in range(avatar.num_frames):
+        fr = rasterize(avatar.posed(t), avatar.faces, avatar.camera)
+        col = shade_texture(fr, corner_uv, texture)
+        img = np.where(fr.mask[..., None], col, np.asarray(background, np.float32))
+        images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        masks.append(fr.mask.astype(np.uint8))
+    return images, np.stack(masks)
+
+
+@functools.lru_cache(maxsize=1)
+def baked():
+    """(synthetic avatar, known texture, its renders, their masks, the bake of them)."""
+    from worker.texture import bake_texture
+
+    av = synthetic_avatar()
+    tex = known_texture(SIZE)
+    images, masks = render_frames(av, tex)
+    return av, tex, images, masks, bake_texture(av, images, masks, size=SIZE)
