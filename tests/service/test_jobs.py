@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 
 import pytest
 
@@ -21,10 +22,12 @@ def test_round_trip_on_real_clip(client, clips):
     assert job["inputs"][0]["sha256"] == hashlib.sha256(clips["real"].read_bytes()).hexdigest()
 
     seen_stages = set()
+    last = 0.0
     while True:
         j = client.get(f"/v1/jobs/{job['id']}").json()
         seen_stages.add(j["stage"])
-        assert 0.0 <= j["progress"] <= 1.0
+        assert j["progress"] >= last, (j["progress"], last)  # progress never goes back
+        last = j["progress"]
         if j["state"] in ("succeeded", "failed", "cancelled"):
             break
     assert j["state"] == "succeeded", j
@@ -122,7 +125,7 @@ def test_no_person_fails_in_the_worker_with_inputs_kept(client, clips):
     assert j["state"] == "failed"
     assert j["error"]["code"] == "no_person"
     assert j["attempt"] == 1  # bad input is never retried
-    assert "0 of" not in j["error"]["message"] or "frames" in j["error"]["message"]
+    assert re.fullmatch(r"no person found in (\d+) of \1 frames", j["error"]["message"])
     assert "lighting" in j["error"]["hint"]
     kept = client.get(f"/v1/jobs/{j['id']}/inputs/0")
     assert kept.content == clips["no_person"].read_bytes()

@@ -376,7 +376,8 @@ BUILDERS: dict[str, Callable[..., dict]] = {
 
 def generate(out_dir: str | Path, preset: str = "small", seed: int = 0,
              cases: tuple[str, ...] = CASES) -> dict[str, float]:
-    """Write the benchmark cases under out_dir; returns seconds spent per case."""
+    """Write the benchmark cases under out_dir; returns seconds spent per case, and prints
+    each case's seconds as it is done (`doppel bench generate` shows them)."""
     p = PRESETS[preset]
     out_dir = Path(out_dir)
     subjects = S.default_subjects(seed)
@@ -394,6 +395,7 @@ def generate(out_dir: str | Path, preset: str = "small", seed: int = 0,
                                     "index + 1 (several people)"})
         (case_dir / "case.json").write_text(json.dumps(info, indent=1))
         timings[name] = time.perf_counter() - t0
+        print(f"{name}: {timings[name]:.2f} s", flush=True)
     return timings
 
 
@@ -407,8 +409,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", nargs="*", default=list(CASES))
     a = ap.parse_args(argv)
-    for k, v in generate(a.out, a.preset, a.seed, tuple(a.cases)).items():
-        print(f"{k}: {v:.2f} s")
+    generate(a.out, a.preset, a.seed, tuple(a.cases))
 
 
 if __name__ == "__main__":

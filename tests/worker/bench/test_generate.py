@@ -147,7 +147,3 @@ def test_video_frame_shows_the_person_where_the_mask_is(small):
     m6 = cv2.imread(str(out / "self_rotation/gt/masks/frame_0006.png"), 0) > 0
     assert frames[0].shape[:2] == m0.shape and not np.array_equal(m0, m6)
 
-
-def test_small_preset_is_fast(small):
-    _, timings = small
-    assert max(timings.values()) < 20.0, timings

@@ -54,8 +54,11 @@ def test_visual_hull_contains_the_true_surface():
     d, _ = cKDTree(hull.points).query(s.clothed[0])
     # every true surface point lies within a few voxels of the hull's surface layer
     assert np.percentile(d, 95) < 4 * hull.voxel
-    assert hull.labels.shape == (len(hull.points),)
-    assert (hull.agreement > 0).all() and (hull.agreement <= 1).all()
+    # the hull's labels are the true parts of the clothed surface nearest to them, and
+    # the views mostly agree on them (measured: 0.971 right, 0.878 with agreement >= 0.8)
+    _, near = cKDTree(s.clothed[0]).query(hull.points)
+    assert (hull.labels == parts.anny_vertex_parts()[near]).mean() > 0.95
+    assert (hull.agreement >= 0.8).mean() > 0.8
 
 
 def test_fill_nearest_and_vote():

@@ -30,14 +30,17 @@ def test_features_are_finite_and_flag_a_swapped_view(cases):
 def test_shipped_weights_are_small_and_beat_ransac_on_unseen_cases(cases):
     assert M.WEIGHTS_PATH.stat().st_size < 1_000_000
     scorer = M.load_default()
-    assert scorer is not None
     err_r, err_s = [], []
+    dropped = 0
     for k in cases:
         Xr, _, _ = M.triangulate(k.cams, k.xy, k.conf, k.tau, None)
-        Xs, _, w = M.triangulate(k.cams, k.xy, k.conf, k.tau, scorer)
-        assert (w >= 0).all()
+        Xs, inl, w = M.triangulate(k.cams, k.xy, k.conf, k.tau, scorer)
+        # a weight is the detection's confidence times a probability, or zero
+        assert (w <= np.maximum(k.conf, 1e-3) + 1e-9).all()
+        dropped += int(((w == 0) & inl).sum())
         err_r.append(np.linalg.norm(Xr - k.truth, axis=-1)[0, SCORED])
         err_s.append(np.linalg.norm(Xs - k.truth, axis=-1)[0, SCORED])
     er, es = np.concatenate(err_r), np.concatenate(err_s)
+    assert dropped > 0  # the scorer overrules RANSAC somewhere: it is really used
     assert np.nanpercentile(es, 90) < np.nanpercentile(er, 90)
     assert np.nanmedian(es) <= np.nanmedian(er)
