@@ -1,4 +1,4 @@
-"""Measure the deformation on the synthetic clothed body (`deform_scene`), views 0-3 fit and
+"""Measure the deformation on the synthetic clothed body (`tests.helpers.scenes`), views 0-3 fit and
 view 4 held out: the fitted body, the semantic fit (part masks), the plain-silhouette fit
 (the paper's Fig. 5 baseline) and the paper's final lambda_r, both from the exact pose and
 from a perturbed fit (arms and a leg 6-12 degrees off, a thinner phenotype). Not a test (a

@@ -1,5 +1,5 @@
 """The embedded deformation graph and the semantic silhouette fit, on the synthetic clothed
-body of `deform_scene` (naked fitted body, known clothing offset, five views)."""
+body of `tests.helpers.scenes` (naked fitted body, known clothing offset, five views)."""
 
 from __future__ import annotations
 
