@@ -19,8 +19,13 @@ pytestmark = pytest.mark.real
 # Floors measured on this machine kind (issue notes): held-out IoU 0.90 on the
 # self-rotation clip with the default options, 0.856 on the walk (40 frames sampled, 20 of
 # them the walker, in profile); the walk shows one side only, so less texture is seen.
+# Ceilings on the body fit, about 1.5 x what it measured on the shared 2-core box (one
+# torch thread): keypoint error p90 9.2 px and joint jitter 10.6 mm/frame on the
+# self-rotation clip, 6.3 px and 5.7 mm/frame on the walk.
 FLOORS = {"real": {"iou_held_out": 0.87, "texels_seen": 0.5},
           "walk": {"iou_held_out": 0.80, "texels_seen": 0.2}}
+CEILINGS = {"real": {"keypoint_p90_px": 14.0, "jitter_mm": 16.0},
+            "walk": {"keypoint_p90_px": 10.0, "jitter_mm": 9.0}}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}
 
@@ -68,9 +73,10 @@ def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
     floor = FLOORS[clip]
     assert cs["held_out_frames"] and cs["iou_held_out"] >= floor["iou_held_out"], cs
     assert metrics["texture"]["texels_seen_share"] > floor["texels_seen"]
-    bf = metrics["body_fit"]
-    assert bf["keypoint_error_px_mean"] < 20 and bf["keypoint_error_px_p90"] >= 0
-    assert bf["joint_jitter_mm_per_frame"] >= 0
+    bf, ceil = metrics["body_fit"], CEILINGS[clip]
+    # the p90 is a tail: above the mean (measured 1.4 x), under its measured ceiling
+    assert bf["keypoint_error_px_mean"] < bf["keypoint_error_px_p90"] < ceil["keypoint_p90_px"]
+    assert 0 < bf["joint_jitter_mm_per_frame"] < ceil["jitter_mm"], bf
     for stage in ("body fit", "consensus shape", "frame refinement", "texture", "export"):
         assert metrics["stages"][stage]["wall_s"] > 0
     assert job["metrics"]["iou_held_out"] == pytest.approx(cs["iou_held_out"], abs=1e-4)
