@@ -3,29 +3,14 @@
 from __future__ import annotations
 
 import hashlib
-import json
+import re
 
-import httpx
 import pytest
 
+from tests.helpers.jobs import QUICK, submit
 from tests.servers import wait_state
 
 pytestmark = pytest.mark.real
-
-# The service tests need real but quick jobs: ingest and perception only.
-QUICK = {"kind": "monocular", "until": "perception"}
-
-
-def submit(client: httpx.Client, path, options: dict | None = None, name: str | None = None,
-           headers: dict | None = None) -> httpx.Response:
-    with open(path, "rb") as f:
-        return client.post(
-            "/v1/jobs",
-            files={"files": (name or path.name, f)},
-            data={"options": json.dumps(options or QUICK)},
-            headers=headers or {},
-        )
-
 
 def test_round_trip_on_real_clip(client, clips):
     r = submit(client, clips["real"])
@@ -37,10 +22,12 @@ def test_round_trip_on_real_clip(client, clips):
     assert job["inputs"][0]["sha256"] == hashlib.sha256(clips["real"].read_bytes()).hexdigest()
 
     seen_stages = set()
+    last = 0.0
     while True:
         j = client.get(f"/v1/jobs/{job['id']}").json()
         seen_stages.add(j["stage"])
-        assert 0.0 <= j["progress"] <= 1.0
+        assert j["progress"] >= last, (j["progress"], last)  # progress never goes back
+        last = j["progress"]
         if j["state"] in ("succeeded", "failed", "cancelled"):
             break
     assert j["state"] == "succeeded", j
@@ -138,7 +125,7 @@ def test_no_person_fails_in_the_worker_with_inputs_kept(client, clips):
     assert j["state"] == "failed"
     assert j["error"]["code"] == "no_person"
     assert j["attempt"] == 1  # bad input is never retried
-    assert "0 of" not in j["error"]["message"] or "frames" in j["error"]["message"]
+    assert re.fullmatch(r"no person found in (\d+) of \1 frames", j["error"]["message"])
     assert "lighting" in j["error"]["hint"]
     kept = client.get(f"/v1/jobs/{j['id']}/inputs/0")
     assert kept.content == clips["no_person"].read_bytes()

@@ -1,4 +1,4 @@
-"""Measure the deformation on the synthetic clothed body (`deform_scene`), views 0-3 fit and
+"""Measure the deformation on the synthetic clothed body (`tests.helpers.scenes`), views 0-3 fit and
 view 4 held out: the fitted body, the semantic fit (part masks), the plain-silhouette fit
 (the paper's Fig. 5 baseline) and the paper's final lambda_r, both from the exact pose and
 from a perturbed fit (arms and a leg 6-12 degrees off, a thinner phenotype). Not a test (a
@@ -14,7 +14,7 @@ import time
 import numpy as np
 import torch
 
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker.bench.metrics import Surface
 from worker.bench.motion import Rig, _rot, walking
 from worker.body import parts

@@ -1,5 +1,5 @@
 """The embedded deformation graph and the semantic silhouette fit, on the synthetic clothed
-body of `deform_scene` (naked fitted body, known clothing offset, five views)."""
+body of `tests.helpers.scenes` (naked fitted body, known clothing offset, five views)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker.bench.metrics import Surface
 from worker.body import parts
 from worker.clothing import deformation as D

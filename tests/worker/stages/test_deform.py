@@ -13,7 +13,7 @@ import pytest
 
 from api_schemas.jobs import MultiviewOptions
 from doppel.settings import Settings
-from tests.worker.deform_scene import scene
+from tests.helpers.scenes import scene
 from worker.bench.metrics import Surface
 from worker.clothing import deformation as D
 from worker.clothing import shape_matching

@@ -12,7 +12,8 @@ from api_schemas.errors import DoppelError
 from api_schemas.jobs import MonocularOptions
 from cli.console import ConsoleReporter
 from doppel.settings import Settings
-from tests.conftest import REAL, gif_frames, write_video
+from tests.helpers.clips import gif_frames, write_video
+from tests.servers import REAL
 from worker.context import JobContext
 from worker.pipeline import run_pipeline
 from worker.stages.monocular import MonocularState

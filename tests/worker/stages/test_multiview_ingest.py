@@ -13,20 +13,13 @@ import pytest
 from api_schemas.errors import DoppelError, ErrorCode
 from api_schemas.jobs import MultiviewOptions
 from doppel.settings import Settings
-from tests.conftest import write_video
-from tests.worker.test_calibration import ring
+from tests.helpers.clips import write_video
+from tests.helpers.reporters import Quiet
+from tests.helpers.rigs import ring
 from worker.bench.generate import cameras_json
-from worker.context import JobContext, Reporter
+from worker.context import JobContext
 from worker.stages.multiview import ingest
 from worker.stages.multiview.state import MultiviewState, Views
-
-
-class Quiet(Reporter):
-    def progress(self, *a) -> None:
-        pass
-
-    def artifact(self, *a) -> None:
-        pass
 
 
 def _ctx(tmp_path, inputs, **opts) -> JobContext:

@@ -6,8 +6,8 @@ import pytest
 
 from api_schemas.jobs import MultiviewOptions
 from doppel.settings import Settings
+from tests.helpers.reporters import Quiet
 from tests.servers import REAL
-from tests.worker.stages.test_multiview_ingest import Quiet
 from worker.context import JobContext
 from worker.stages.multiview import ingest, synchronize
 from worker.stages.multiview.state import MultiviewState
