@@ -140,7 +140,7 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
     (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
     the energy terms after each phase."""
     torch.manual_seed(0)
-    iters, W = config.iters, config.weights
+    iters, wt = config.iters, config.weights
     C, T = conf.shape[:2]
     m = body.model()
     reg = body.keypoint_regressor()
@@ -184,7 +184,7 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
             cc = conf_t[c] if stage else conf_t[c] * torch.isin(torch.arange(23), torso)
             e2d = e2d + (cc * gmof(r2, sigma)).sum() / (cc.sum() + 1e-6) / sigma**2 / C
         terms = {"joints3d": e3d, "kp2d": e2d}
-        total = e3d + W.kp2d * e2d
+        total = e3d + wt.kp2d * e2d
         if stage:
             L = segment_lengths(kp)
             ebone = ((L - Lt) ** 2 * Lok).sum(-1).mean() / 0.02**2
@@ -211,8 +211,8 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
             epen = (torch.relu(TORSO_RADIUS_M - dcap) ** 2).mean() / 0.02**2
             terms |= {"bones": ebone, "sil": esil, "prior": eprior, "accel": eacc,
                       "pheno": epheno, "penetration": epen}
-            total = total + W.bones * ebone + W.sil * esil + W.prior * eprior \
-                + W.accel * eacc + W.pheno * epheno + W.penetration * epen
+            total = total + wt.bones * ebone + wt.sil * esil + wt.prior * eprior \
+                + wt.accel * eacc + wt.pheno * epheno + wt.penetration * epen
         return total, terms
 
     n_total = iters[0] + iters[1] + config.lbfgs_iters
