@@ -21,6 +21,8 @@ from urllib.parse import urlparse
 
 import httpx
 
+from cli.ready import wait_ready
+
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 
@@ -145,17 +147,10 @@ class LocalStack:
              "--api-workers", str(self.api_workers)],
             env=env, stdout=open(self.dir / "api.log", "ab"), stderr=subprocess.STDOUT,
             start_new_session=True)
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.__exit__()
-                raise RuntimeError(f"the API did not start; see {self.dir / 'api.log'}")
-            time.sleep(0.2)
+        if not wait_ready(self.url, self.proc, 60):
+            self.__exit__()
+            raise RuntimeError(f"the API did not start; see {self.dir / 'api.log'}")
+        return self
 
     @property
     def url(self) -> str:

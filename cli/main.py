@@ -244,6 +244,7 @@ def resolve_input(file: str | None) -> Path:
 def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     import httpx
 
+    from cli.ready import wait_ready
     from doppel.redis_server import free_port
 
     clip = resolve_input(args.file)
@@ -258,17 +259,9 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     t0 = time.monotonic()
     try:
         with httpx.Client(base_url=base, timeout=60) as c:
-            deadline = time.monotonic() + 120
-            while True:
-                try:
-                    if c.get("/readyz").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if server.poll() is not None or time.monotonic() > deadline:
-                    print("doppel: the server did not come up", file=sys.stderr)
-                    return 1
-                time.sleep(0.3)
+            if not wait_ready(base, server, 120, every_s=0.3):
+                print("doppel: the server did not come up", file=sys.stderr)
+                return 1
             print(f"doppel: uploading {clip} to {base}", file=sys.stderr)
             with open(clip, "rb") as f:
                 r = c.post("/v1/jobs", files={"files": (clip.name, f)},

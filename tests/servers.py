@@ -14,6 +14,7 @@ from pathlib import Path
 
 import httpx
 
+from cli.ready import wait_ready
 from doppel.redis_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,17 +133,10 @@ class Api:
     def start(self) -> Api:
         self.proc = spawn(["serve", "--port", str(self.port), "--no-embedded-worker"],
                           self.env, self.log)
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"API did not start; see {self.log}:\n"
-                                   + self.log.read_text()[-3000:])
-            time.sleep(0.2)
+        if not wait_ready(self.url, self.proc, 60):
+            raise RuntimeError(f"API did not start; see {self.log}:\n"
+                               + self.log.read_text()[-3000:])
+        return self
 
     def stop(self) -> None:
         stop(self.proc)

@@ -1,18 +1,8 @@
-"""Multi-view ingest stage: find the views and the calibration in the upload, decode every view,
-undistort its frames and bring all views to one image size.
+"""Multi-view ingest stage: the views and the calibration of the upload, decoded,
+undistorted and brought to one image size (`worker.multiview.views`); refuses views that
+do not match their cameras and a held-out view that leaves fewer than two to fit.
 
-The upload is either several files (one video or zip of frames per camera plus one
-calibration file) or one zip holding, per camera, a video or a folder of frames, and the
-calibration file. A view is named by its file or folder stem and matched to a calibrated
-camera by name (`worker.multiview.calibration.match_views`). Views are decoded with `doppel.media`
-(the same sampling for all: they are taken as synchronised unless the synchronization
-stage, opt-in, shifts them), undistorted with OpenCV into their
-calibrated K and padded (right and bottom, so K does not change) to the largest view size.
-The sampled frames per view are fewer than ``max_frames`` when all views' frames would
-not fit in ``Settings.multiview_frames_mib`` (a warning says so).
-
-Returns the state with ``views`` (`Views`); the finding and decoding is
-`worker.multiview.views`. Adds ``metrics["input"]``.
+Returns the state with ``views`` (`Views`). Adds ``metrics["input"]``.
 """
 
 from __future__ import annotations
