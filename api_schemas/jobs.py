@@ -105,8 +105,18 @@ class MultiPersonOptions(_Options):
     """One video with several people."""
 
     kind: Literal["multi_person"] = "multi_person"
-    max_people: int = Field(4, ge=1, le=16)
-    max_frames: int = Field(120, ge=4, le=1000)
+    max_people: int = Field(4, ge=1, le=16, description="People reconstructed at most; the "
+                            "most prominent are kept and the others named in a warning.")
+    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the video.")
+    focal_length_px: float | None = Field(
+        None, gt=0, description="Camera focal length in pixels, if known."
+    )
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side "
+                                                   "per person, px.")
+    consensus_shape: bool = Field(True, description="Grow each person's clothed shape D "
+                                  "(else the naked fitted bodies are the result).")
+    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
+                              "everyone's landmarks and masks only); all stages when empty.")
 
 
 class ImageOptions(_Options):

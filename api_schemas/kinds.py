@@ -49,6 +49,15 @@ STAGES: dict[JobKind, tuple[StageSpec, ...]] = {
         StageSpec("texture"),
         StageSpec("export"),
     ),
+    JobKind.multi_person: (
+        StageSpec("ingest"),
+        StageSpec("perception"),
+        StageSpec("body fit"),
+        StageSpec("instance masks"),
+        StageSpec("consensus shape", switch="consensus_shape"),
+        StageSpec("texture"),
+        StageSpec("export"),
+    ),
 }
 
 AVAILABLE_KINDS = frozenset(STAGES)

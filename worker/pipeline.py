@@ -18,7 +18,7 @@ from api_schemas.jobs import JobOptions
 from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
 from worker.profiling import measure
-from worker.stages import monocular, multiview
+from worker.stages import monocular, multi_person, multiview
 
 S = TypeVar("S")
 
@@ -88,6 +88,15 @@ PIPELINES: dict[JobKind, Pipeline[Any]] = {
         "deformation": (multiview.deform.run, 0.2),
         "texture": (multiview.texture.run, 0.1),
         "export": (multiview.export.run, 0.1),
+    }),
+    JobKind.multi_person: _pipeline(JobKind.multi_person, multi_person.MultiPersonState, {
+        "ingest": (multi_person.ingest.run, 0.02),
+        "perception": (multi_person.perception.run, 0.12),
+        "body fit": (multi_person.bodyfit.run, 0.4),
+        "instance masks": (multi_person.instances.run, 0.06),
+        "consensus shape": (multi_person.shape.run, 0.25),
+        "texture": (multi_person.texture.run, 0.08),
+        "export": (multi_person.export.run, 0.07),
     }),
 }
 

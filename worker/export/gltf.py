@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -297,6 +298,45 @@ def _trs(node: dict, m: np.ndarray) -> dict:
 def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
     """The rigged, textured, animated avatar as .glb bytes (see the module docstring)."""
     b = GlbBuilder()
+    T = avatar.num_frames
+    roots, samplers, channels = _add_avatar(b, avatar, name, np.arange(T) / float(avatar.fps))
+    b.doc["scenes"] = [{"name": name, "nodes": roots}]
+    b.doc["scene"] = 0
+    b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
+    b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
+                       "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
+                                                  "(x, z, -y)"}
+    return b.to_bytes()
+
+
+def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
+    """Several avatars of one video in its one world as .glb bytes: each rigged, textured
+    mesh (node ``person_<k>``) with its own skeleton, one animation ``capture`` moving
+    everybody, each person's keys at their own sampled frames (sample index / fps, so
+    people seen in different frames stay in step), and the video's camera."""
+    b = GlbBuilder()
+    nodes, samplers, channels = [], [], []
+    for k, av in enumerate(avatars):
+        times = np.asarray(av.sample_indices, np.float64) / float(av.fps)
+        roots, s, c = _add_avatar(b, av, f"person_{k}", times, len(samplers))
+        nodes += roots
+        samplers += s
+        channels += c
+    cam_node = _gltf_camera(b, avatars[0])
+    b.doc["scenes"] = [{"name": name, "nodes": [*nodes, cam_node]}]
+    b.doc["scene"] = 0
+    b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
+    b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatars[0].fps),
+                       "people": len(avatars),
+                       "source_axes": "anny Z up, converted (x, y, z) -> (x, z, -y)"}
+    return b.to_bytes()
+
+
+def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
+                first_sampler: int = 0) -> tuple[list[int], list[dict], list[dict]]:
+    """Add one avatar's mesh, material, skin and joints to `b`; returns (its scene root
+    nodes, the samplers and channels of its animation, keyed at `times` (T,) seconds;
+    sampler indices start at `first_sampler`)."""
     split = split_seams(avatar.faces, avatar.face_uv, avatar.uv)
     rest = avatar.clothed_rest.astype(np.float64)
     normals = vertex_normals(rest, avatar.faces)[split.source]  # smooth across seams
@@ -322,7 +362,7 @@ def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
     parents = np.asarray(avatar.bone_parents, np.int64)
     rest_world = matrices_to_gltf(avatar.rest_bone_poses)
     rest_local = local_transforms(rest_world, parents)
-    base = len(b.doc.get("nodes", [])) + 1  # node 0 is the mesh node
+    base = len(b.doc.get("nodes", [])) + 1  # the mesh node comes first, then the joints
     joints = []
     for j in range(B):
         node = _trs({"name": avatar.bone_labels[j]}, rest_local[j])
@@ -334,17 +374,14 @@ def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
     skin = b.add("skins", {"name": "anny", "joints": list(range(base, base + B)),
                            "inverseBindMatrices": b.accessor(ibm, "MAT4", FLOAT),
                            "skeleton": base + int(np.flatnonzero(parents < 0)[0])})
-    b.add("nodes", {"name": name, "mesh": mesh, "skin": skin})
+    mesh_node = b.add("nodes", {"name": name, "mesh": mesh, "skin": skin})
     for node in joints:
         b.add("nodes", node)
-    roots = [base + int(r) for r in np.flatnonzero(parents < 0)]
-    b.doc["scenes"] = [{"name": name, "nodes": [0, *roots]}]
-    b.doc["scene"] = 0
+    roots = [mesh_node, *(base + int(r) for r in np.flatnonzero(parents < 0))]
 
-    # the capture: per-joint local TRS keys at 1 / fps
-    T = avatar.num_frames
-    times = (np.arange(T) / float(avatar.fps)).astype(np.float32)
-    tin = b.accessor(times.reshape(-1, 1), "SCALAR", FLOAT, minmax=True)
+    # the capture: per-joint local TRS keys at `times`
+    tin = b.accessor(np.asarray(times, np.float32).reshape(-1, 1), "SCALAR", FLOAT,
+                     minmax=True)
     local = local_transforms(matrices_to_gltf(avatar.bone_poses), parents)  # (T, B, 4, 4)
     samplers, channels = [], []
     for j in range(B):
@@ -355,13 +392,9 @@ def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
         for path, val, kind in keys:
             out = b.accessor(val.astype(np.float32), kind, FLOAT)
             samplers.append({"input": tin, "output": out, "interpolation": "LINEAR"})
-            channels.append({"sampler": len(samplers) - 1,
+            channels.append({"sampler": first_sampler + len(samplers) - 1,
                              "target": {"node": base + j, "path": path}})
-    b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
-    b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
-                       "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
-                                                  "(x, z, -y)"}
-    return b.to_bytes()
+    return roots, samplers, channels
 
 
 def _gltf_camera(b: GlbBuilder, avatar: Avatar) -> int:
@@ -437,4 +470,11 @@ def write_frames_glb(avatar: Avatar, path: str | Path) -> Path:
     """Write `frames_glb` to path; returns the path."""
     path = Path(path)
     path.write_bytes(frames_glb(avatar))
+    return path
+
+
+def write_scene_glb(avatars: Sequence[Avatar], path: str | Path) -> Path:
+    """Write `scene_glb` to path; returns the path."""
+    path = Path(path)
+    path.write_bytes(scene_glb(avatars))
     return path

@@ -30,6 +30,9 @@ from worker.render.raster import (
 
 FIT_COLOR = (110.0, 190.0, 255.0)  # RGB of the drawn fit
 CODECS = ("vp09", "mp4v")  # tried in this order
+# RGB of each person's fit in a multi-person overlay (the first is `FIT_COLOR`)
+PERSON_COLORS = ((110.0, 190.0, 255.0), (255.0, 140.0, 60.0), (120.0, 220.0, 110.0),
+                 (230.0, 100.0, 200.0), (250.0, 230.0, 90.0), (90.0, 230.0, 230.0))
 
 
 def shaded_fit(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
@@ -109,6 +112,47 @@ def overlay_video(avatar: Avatar, images: Sequence[np.ndarray], path: str | Path
     """Write `overlay_frames` to path at avatar.fps; returns the codec used."""
     frames = overlay_frames(avatar, images, alpha, max_side, progress)
     return write_video(path, frames, avatar.fps)
+
+
+def people_overlay_frames(avatars: Sequence[Avatar], images: Sequence[np.ndarray],
+                          alpha: float = 0.55, max_side: int = 720,
+                          progress: Callable[[float], None] | None = None
+                          ) -> list[np.ndarray]:
+    """Everyone's fit drawn over every sampled frame, each person in their colour
+    (`PERSON_COLORS`), the nearer body in front where they overlap.
+
+    avatars: the people of one video (one camera); images: the sampled frames (H, W, 3)
+    uint8 RGB. Returns N images (h, w, 3) uint8 RGB."""
+    cam = avatars[0].camera
+    scale = min(1.0, max_side / max(cam.width, cam.height))
+    rcam = cam.scaled(scale) if scale < 1.0 else cam
+    frame_of = [{int(i): t for t, i in enumerate(av.sample_indices)} for av in avatars]
+    out = []
+    for i, img in enumerate(images):
+        img = np.asarray(img)
+        if scale < 1.0:
+            img = cv2.resize(img, (rcam.width, rcam.height), interpolation=cv2.INTER_AREA)
+        blend = img.astype(np.float32)
+        depth = np.full(blend.shape[:2], np.inf, np.float32)
+        for k, av in enumerate(avatars):
+            t = frame_of[k].get(i)
+            if t is None:
+                continue
+            v = av.posed(t)
+            frags = rasterize(v, av.faces, rcam, cull_backfaces=True)
+            n = interpolate_vertex(frags, av.faces, vertex_normals(v, av.faces))
+            to_cam = rcam.center - v.mean(0)
+            light = to_cam / np.linalg.norm(to_cam) + np.array([0.0, 0.0, 0.6])
+            shade = lambert(frags, n, rcam, light, ambient=0.35, two_sided=False)
+            near = frags.mask & (frags.depth < depth)
+            depth[near] = frags.depth[near]
+            fit = shade[..., None] * np.asarray(PERSON_COLORS[k % len(PERSON_COLORS)],
+                                                np.float32)
+            blend[near] = (1.0 - alpha) * img[near] + alpha * fit[near]
+        out.append(np.clip(np.rint(blend), 0, 255).astype(np.uint8))
+        if progress is not None:
+            progress((i + 1) / len(images))
+    return out
 
 
 def turntable_cameras(vertices: np.ndarray, height: int = 768,

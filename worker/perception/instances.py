@@ -1,0 +1,142 @@
+"""Instance masks that respect occlusion (seed 003's progressive instance segmentation,
+with the fitted bodies as the prompt): every fitted body is rendered into each frame with
+its depth, and each pixel of the people seen in the frame goes to the nearest body there.
+
+A pixel of the observed foreground (the union of the people's MediaPipe masks) that a
+rendered body covers belongs to the body in front; one that no body covers (loose
+clothes, hair) goes to the nearest rendered person within `REACH` of the image side, else
+keeps its MediaPipe owner. ``hidden`` marks where a person's body is behind somebody else:
+the silhouette terms treat those pixels as unknown rather than as background.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from worker.body.avatar import Avatar
+from worker.render.raster import rasterize
+
+REACH = 0.03  # share of the longer image side a foreground pixel may be from a body
+
+
+@dataclass
+class Instances:
+    """visible: (P, N, H, W) uint8, 1 where person k is the one seen in sampled frame i.
+    hidden: (P, N, H, W) uint8, 1 where person k's fitted body is behind another's.
+    order: per pair of people, how often the first is in front where they overlap
+        (``{"pair": [a, b], "frames": n, "a_in_front": share or None}``)."""
+
+    visible: np.ndarray
+    hidden: np.ndarray
+    order: list[dict]
+
+    def fit_masks(self) -> np.ndarray:
+        """(P, N, H, W) uint8: what each person's silhouette terms aim at, their visible
+        pixels and those hidden behind someone."""
+        return self.visible | self.hidden
+
+
+def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | None],
+                reach_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """One frame's instance labels. depths: per person (H, W) rendered depth (inf off the
+    body) or None when not fitted in this frame; observed: per person (H, W) MediaPipe
+    mask or None. Returns (labels (H, W) int, -1 background; rendered front labels (H, W)
+    int, -1 where no body is rendered)."""
+    shape = next(d.shape for d in depths + observed if d is not None)
+    P = len(depths)
+    stack = np.stack([d if d is not None else np.full(shape, np.inf, np.float32)
+                      for d in depths])
+    front = np.where(np.isfinite(stack).any(0), stack.argmin(0), -1)
+    fg = np.zeros(shape, bool)
+    owner = np.full(shape, -1)
+    for k, m in enumerate(observed):
+        if m is not None:
+            fg |= m > 0
+            owner[(m > 0) & (owner < 0)] = k
+    labels = np.where(fg, front, -1)
+    loose = fg & (front < 0)
+    if loose.any():
+        dist = np.full((P, *shape), np.inf, np.float32)
+        for k in range(P):
+            if (front == k).any():
+                dist[k] = cv2.distanceTransform((front != k).astype(np.uint8), cv2.DIST_L2, 3)
+        near = dist.argmin(0)
+        ok = dist.min(0) <= reach_px
+        labels[loose & ok] = near[loose & ok]
+        labels[loose & ~ok] = owner[loose & ~ok]
+    return labels, front
+
+
+def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
+                   with_offsets: bool = False) -> Instances:
+    """The occlusion-aware masks of every person in every sampled frame.
+    avatars: the fitted people (one camera); observed: per person (N, H, W) uint8
+    MediaPipe masks (0 where not found). with_offsets: render the clothed shape D."""
+    P = len(avatars)
+    N, H, W = observed[0].shape
+    reach = REACH * max(H, W)
+    frame_of = [{int(i): t for t, i in enumerate(av.sample_indices)} for av in avatars]
+    visible = np.zeros((P, N, H, W), np.uint8)
+    hidden = np.zeros((P, N, H, W), np.uint8)
+    overlaps: dict[tuple[int, int], list[float]] = {}
+    for i in range(N):
+        depths: list[np.ndarray | None] = []
+        for k, av in enumerate(avatars):
+            t = frame_of[k].get(i)
+            depths.append(None if t is None else rasterize(
+                av.posed(t, refined=False, with_offsets=with_offsets), av.faces,
+                av.camera).depth)
+        obs = [o[i] if o[i].any() else None for o in observed]
+        labels, front = label_frame(depths, obs, reach)
+        for k in range(P):
+            visible[k, i] = labels == k
+            if depths[k] is not None:
+                hidden[k, i] = np.isfinite(depths[k]) & (front != k)
+        for a in range(P):
+            for b in range(a + 1, P):
+                if depths[a] is None or depths[b] is None:
+                    continue
+                both = np.isfinite(depths[a]) & np.isfinite(depths[b])
+                if both.any():
+                    overlaps.setdefault((a, b), []).append(
+                        float((depths[a][both] < depths[b][both]).mean()))
+    order = []
+    for a in range(P):
+        for b in range(a + 1, P):
+            s = overlaps.get((a, b), [])
+            order.append({"pair": [a, b], "frames": len(s),
+                          "a_in_front": round(float(np.mean(s)), 3) if s else None})
+    return Instances(visible, hidden, order)
+
+
+def visible_iou(av: Avatar, t: int, mask: np.ndarray, hidden: np.ndarray,
+                refined: bool = False) -> float:
+    """IoU of the avatar's silhouette in its frame t with a person mask (H, W), counting
+    neither where the person is hidden (H, W) behind somebody else."""
+    r = rasterize(av.posed(t, refined=refined), av.faces, av.camera).mask
+    keep = hidden == 0
+    a, b = r & keep, (mask > 0) & keep
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 1.0
+
+
+def match_iou(pred: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian matching of predicted to true instances by IoU over frames.
+    pred: (P, N, H, W); truth: (Q, N, H, W). Returns (IoU (P, Q), assignment (P,) of each
+    prediction's true instance, -1 if none)."""
+    from scipy.optimize import linear_sum_assignment
+
+    P, Q = len(pred), len(truth)
+    iou = np.zeros((P, Q))
+    for p in range(P):
+        for q in range(Q):
+            a, b = pred[p] > 0, truth[q] > 0
+            u = (a | b).sum()
+            iou[p, q] = (a & b).sum() / u if u else 0.0
+    rows, cols = linear_sum_assignment(-iou)
+    assign = np.full(P, -1)
+    assign[rows] = cols
+    return iou, assign
