@@ -49,6 +49,7 @@ from api_schemas.kinds import AVAILABLE_KINDS, JobKind
 from doppel.footage import SELF_ROTATION, WALK, find_real
 from doppel.settings import Settings
 from worker.bench import report
+from worker.bench.people import run_two_people
 from worker.bench.scores import (
     SURFACE_SAMPLES,
     GroundTruth,
@@ -461,6 +462,13 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             if "mpjpe_triangulated_mm" in s:  # seed 002 Table 1 compares the skeleton
                 scores.append({"case": name, "method": "triangulated keypoints",
                                "kind": kind, "mpjpe_mm": s["mpjpe_triangulated_pelvis_mm"]})
+            if "stages_s" in s:
+                timings.append((f"{name}/full", s))
+            continue
+        if kind == "multi_person":
+            s = run_two_people(case_dir, clip, out / name / "full", settings, name)
+            failures += s["method"].endswith("failed")
+            scores.append(s)
             if "stages_s" in s:
                 timings.append((f"{name}/full", s))
             continue

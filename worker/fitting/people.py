@@ -4,21 +4,22 @@ depth order it implies
 
 One camera cannot tell a small near person from a large far one; each person's own fit
 settles its size from anny's phenotype and its distance from that. People standing on one
-floor tie those distances together: `ground_people` fits a plane to everyone's soles and
-slides each person along the camera ray through their root (which keeps their image
-where it is) until their soles lie on it.
+floor tie those distances together: `ground_people` takes the floor's normal from the
+people's upright bodies and its height from their soles, and slides each person along
+the camera ray through their root (which keeps their image where it is) until their soles
+lie on it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from worker.body.avatar import Avatar
 
 MAX_SLIDE = 0.25  # a person's distance changes by at most this share
-MAX_TILT_DEG = 30.0  # a fitted floor tilted further from anny's up is not trusted
+MAX_TILT_DEG = 30.0  # people leaning further from anny's up do not give the floor
 
 
 @dataclass(frozen=True)
@@ -40,42 +41,73 @@ def soles(av: Avatar) -> np.ndarray:
     return v[np.arange(len(v)), v[..., 2].argmin(1)]
 
 
-def _plane(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane through points (N, 3): (unit normal with +Z, offset); anny's
-    up when the points are too few or too flat to say, or tilted beyond MAX_TILT_DEG."""
-    up = np.array([0.0, 0.0, 1.0])
-    c = points.mean(0)
-    if len(points) >= 3:
-        _, sv, vt = np.linalg.svd(points - c)
-        n = vt[2] * np.sign(vt[2][2] or 1.0)
-        if sv[1] > 0.1 * np.sqrt(len(points)) and np.degrees(np.arccos(min(1.0, n[2]))) \
-                <= MAX_TILT_DEG:
-            return n, float(n @ c)
-    return up, float(up @ c)
+def body_up(avatars: list[Avatar]) -> np.ndarray:
+    """(3,) unit: the people's median up (anny's up at rest, turned by the root) over all
+    frames: people stand upright on the floor, so this is its normal; a camera tilted
+    down shows everyone leaning the same way in the camera's world."""
+    ups = np.concatenate([a.bone_poses[:, 0, :3, :3] @ np.linalg.inv(
+        a.rest_bone_poses[0, :3, :3]) @ np.array([0.0, 0.0, 1.0]) for a in avatars])
+    n = np.median(ups, axis=0)
+    n = n / (np.linalg.norm(n) + 1e-12)
+    if np.degrees(np.arccos(np.clip(n[2], -1.0, 1.0))) > MAX_TILT_DEG:
+        return np.array([0.0, 0.0, 1.0])
+    return n
 
 
-def ground_people(avatars: list[Avatar], iters: int = 3) -> tuple[list[Avatar], Ground]:
-    """The avatars moved along their camera rays (the camera is at the world origin) so
-    that everyone's soles lie on one floor; each person's factor is one for the whole clip,
-    within 1 -/+ `MAX_SLIDE`. One person: the floor is fitted, nobody moves."""
-    sole = [soles(a) for a in avatars]
-    root = [a.bone_poses[:, 0, :3, 3] for a in avatars]
+def ground_people(avatars: list[Avatar]) -> tuple[list[Avatar], Ground]:
+    """The avatars moved along their camera rays (through each frame's root) so that
+    everyone's soles lie on one floor: its normal the people's up (`body_up`), its height
+    the median of everyone's soles; each person's factor is one for the whole clip, within
+    1 -/+ `MAX_SLIDE`. One person: the floor is measured, nobody moves."""
+    n = body_up(avatars)
+    sole = [soles(a) @ n for a in avatars]  # (T,) sole heights along the normal
+    rays = [(a.bone_poses[:, 0, :3, 3] - a.camera.center) @ n for a in avatars]
+    h = float(np.median(np.concatenate(sole)))
     slide = np.ones(len(avatars))
-    for _ in range(iters):
-        pts = np.concatenate([f + (s - 1) * r for f, r, s in zip(sole, root, slide,
-                                                                  strict=True)])
-        n, h = _plane(pts)
-        if len(avatars) < 2:
-            break
-        for k, (f, r) in enumerate(zip(sole, root, strict=True)):
-            nr = r @ n
-            ds = -((f @ n - h) * nr).sum() / max(float((nr**2).sum()), 1e-9)
+    if len(avatars) > 1:
+        for k, (f, r) in enumerate(zip(sole, rays, strict=True)):
+            ds = -((f - h) * r).sum() / max(float((r**2).sum()), 1e-9)
             slide[k] = np.clip(1 + ds, 1 - MAX_SLIDE, 1 + MAX_SLIDE)
-    n, h = _plane(np.concatenate([f + (s - 1) * r for f, r, s in zip(sole, root, slide,
-                                                                     strict=True)]))
-    before = np.array([np.median(f @ n - h) * 1000 for f in sole])
-    after = np.array([np.median((f + (s - 1) * r) @ n - h) * 1000
-                      for f, r, s in zip(sole, root, slide, strict=True)])
-    moved = [a.with_root_shifts((s - 1) * r) if s != 1 else a
-             for a, r, s in zip(avatars, root, slide, strict=True)]
+        h = float(np.median(np.concatenate([f + (s - 1) * r for f, r, s in
+                                            zip(sole, rays, slide, strict=True)])))
+    before = np.array([np.median(f - h) * 1000 for f in sole])
+    after = np.array([np.median(f + (s - 1) * r - h) * 1000
+                      for f, r, s in zip(sole, rays, slide, strict=True)])
+    moved = [a.with_root_shifts((s - 1) * (a.bone_poses[:, 0, :3, 3] - a.camera.center))
+             if s != 1 else a for a, s in zip(avatars, slide, strict=True)]
     return moved, Ground(n, h, slide, before, after)
+
+
+def fill_gaps(av: Avatar, frame_indices: np.ndarray, max_gap: int) -> Avatar:
+    """The avatar with the sampled frames missing between two of its fitted frames, at
+    most `max_gap` in a row (a person hidden behind somebody, or missed), filled in: each
+    bone's world transform interpolated between the fitted frames on either side (slerp
+    of the rotation, linear translation). frame_indices: (N,) source index of every
+    sampled frame. Frame offsets are dropped (the naked fit has none)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    have = np.asarray(av.sample_indices, np.int64)
+    want = [int(i) for i in have]
+    for a, b in zip(have[:-1], have[1:], strict=True):
+        if 1 < b - a <= max_gap + 1:
+            want += range(int(a) + 1, int(b))
+    want = np.array(sorted(set(want)), np.int64)
+    if len(want) == len(have):
+        return av
+    T, B = av.bone_poses.shape[:2]
+    poses = np.zeros((len(want), B, 4, 4))
+    poses[:, :, 3, 3] = 1.0
+    for j in range(B):
+        M = av.bone_poses[:, j, :3, :3]
+        rot = Rotation.from_matrix(M)
+        stretch = np.einsum("tji,tjk->tik", rot.as_matrix(), M)  # R^T M: scale, if any
+        R = Slerp(have.astype(float), rot)(want.astype(float)).as_matrix()
+        S = np.stack([[np.interp(want, have, stretch[:, a, b]) for b in range(3)]
+                      for a in range(3)]).transpose(2, 0, 1)
+        poses[:, j, :3, :3] = R @ S
+        for c in range(3):
+            poses[:, j, c, 3] = np.interp(want, have, av.bone_poses[:, j, c, 3])
+    poses[np.searchsorted(want, have)] = av.bone_poses  # the fitted frames as they were
+    return replace(av, bone_poses=poses, sample_indices=want,
+                   frame_indices=np.asarray(frame_indices, np.int64)[want],
+                   frame_offsets=None)

@@ -1,7 +1,9 @@
 """Body fit stage: the monocular fit (`worker.fitting.monocular`) for every person, all in
 the one camera, then one floor for everybody (`worker.fitting.people.ground_people`).
 
-Returns the state with ``avatars`` (the naked fitted bodies); adds ``metrics["body_fit"]``
+Frames where a person was hidden (or missed) between two fitted frames are interpolated
+(`worker.fitting.people.fill_gaps`). Returns the state with ``avatars`` (the naked fitted
+bodies); adds ``metrics["body_fit"]``
 (per person, and the floor).
 """
 
@@ -15,7 +17,8 @@ from worker.context import JobContext
 from worker.fitting.model import to_avatar
 from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
 from worker.fitting.motion import jitter_mm
-from worker.fitting.people import ground_people
+from worker.fitting.people import fill_gaps, ground_people
+from worker.perception.people import MAX_GAP_S
 from worker.stages.multi_person.state import MultiPersonState
 from worker.stages.state import need
 
@@ -48,7 +51,12 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
                                                     frames.source_fps),
         })
     avatars, ground = ground_people(avatars)
+    # frames where a person was hidden or missed between two fits: interpolated, so the
+    # instance masks know where they are (their own silhouette terms skip these frames)
+    gap = int(MAX_GAP_S * frames.fps)
+    avatars = [fill_gaps(av, frames.indices, gap) for av in avatars]
     for k, av in enumerate(avatars):
+        per_person[k]["frames_interpolated"] = int(av.num_frames - per_person[k]["frames_used"])
         per_person[k]["distance_factor"] = round(float(ground.slide[k]), 4)
         per_person[k]["sole_to_floor_mm_before"] = round(float(ground.sole_gap_mm_before[k]), 1)
         per_person[k]["sole_to_floor_mm_after"] = round(float(ground.sole_gap_mm_after[k]), 1)

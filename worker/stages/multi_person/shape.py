@@ -1,6 +1,7 @@
 """Consensus shape stage: each person's clothed offsets D from their own key frames
 (`worker.clothing.consensus`), aimed at their visible pixels plus those hidden behind
-somebody else (so an occluded arm is not shaved off); the other frames are held out and
+somebody else (so an occluded arm is not shaved off); the other frames where they were
+seen are held out and
 scored on the pixels nobody else covers in front (`worker.perception.instances.visible_iou`).
 
 Returns the state with the clothed ``avatars``; adds ``metrics["consensus_shape"]``.
@@ -29,11 +30,13 @@ def held_out_iou(av, inst, k: int, frames: np.ndarray) -> list[float]:
 def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     avatars = need(state.avatars, "fitted bodies")
     inst = need(state.instances, "instance masks")
+    people = need(state.people, "people")
     targets = inst.fit_masks()
     P = len(avatars)
     out, per_person = [], []
     for k, naked in enumerate(avatars):
-        keys, held = split_frames(naked.num_frames)
+        seen = np.flatnonzero(people.persons[k].found[naked.sample_indices])
+        keys, held = (seen[f] for f in split_frames(len(seen)))  # no interpolated frames
         before = held_out_iou(naked, inst, k, held)
         av = consensus(naked, targets[k], keys,
                        progress=lambda f, k=k: ctx.progress(0.95 * (k + f) / P))

@@ -1,0 +1,56 @@
+"""Occlusion-aware instance masks on two rendered anny bodies, one partly behind the other:
+each pixel goes to the nearer body, whatever MediaPipe's masks claimed."""
+
+import numpy as np
+import pytest
+
+from tests.worker.test_texture import synthetic_avatar
+from worker.perception.instances import instance_masks, match_iou, visible_iou
+from worker.render.raster import rasterize
+
+
+@pytest.fixture(scope="module")
+def pair():
+    """Two bodies (4 frames, 256 x 384 camera): A near, B 0.8 m farther and 0.25 m to the
+    side, so A hides part of B; the truth from one rasterization of both meshes together."""
+    base = synthetic_avatar(frames=4)
+    a = base.with_root_shifts(np.tile([-0.1, 0.0, 0.0], (4, 1)))
+    b = base.with_root_shifts(np.tile([0.15, 0.8, 0.0], (4, 1)))
+    V = len(base.rest_vertices)
+    truth = np.zeros((2, 4, base.camera.height, base.camera.width), np.uint8)
+    for t in range(4):
+        verts = np.concatenate([a.posed(t, refined=False, with_offsets=False),
+                                b.posed(t, refined=False, with_offsets=False)])
+        faces = np.concatenate([base.faces, base.faces + V])
+        fid = rasterize(verts, faces, base.camera).face_id
+        truth[0, t] = (fid >= 0) & (fid < len(base.faces))
+        truth[1, t] = fid >= len(base.faces)
+    return a, b, truth
+
+
+def test_each_pixel_goes_to_the_nearer_body(pair):
+    a, b, truth = pair
+    assert truth[1].sum() > 0 and (truth[0] & truth[1]).sum() == 0
+    # MediaPipe-like masks: A's spills over all of B, B's is only B's visible part eroded
+    union = (truth[0] | truth[1]).astype(np.uint8)
+    observed = [union, truth[1] * 0]
+    observed[1][:, 2:-2, 2:-2] = truth[1][:, 2:-2, 2:-2] & truth[1][:, :-4, 2:-2] \
+        & truth[1][:, 4:, 2:-2]
+    # the fits are 1 cm off the truth
+    fa = a.with_root_shifts(np.tile([0.01, 0.0, 0.0], (4, 1)))
+    fb = b.with_root_shifts(np.tile([0.0, 0.0, 0.01], (4, 1)))
+    inst = instance_masks([fa, fb], observed)
+    iou, assign = match_iou(inst.visible, truth)
+    assert list(assign) == [0, 1]
+    assert iou[0, 0] > 0.95 and iou[1, 1] > 0.9, iou  # measured 0.99 and 0.96
+    # B is behind A where they overlap, A behind nobody
+    assert inst.hidden[1].sum() > 0 and inst.hidden[0].sum() == 0
+    assert inst.order == [{"pair": [0, 1], "frames": 4, "a_in_front": 1.0}]
+    # the hidden pixels are not scored: B's own fit scores well on what is visible
+    none = np.zeros_like(inst.hidden[1, 0])
+    scored = visible_iou(fb, 0, inst.visible[1, 0], inst.hidden[1, 0])
+    assert scored > visible_iou(fb, 0, inst.visible[1, 0], none) + 0.1, scored
+    # with the depth order reversed (B in front) the masks are wrong
+    far = fa.with_root_shifts(np.tile([0.0, 1.6, 0.0], (4, 1)))
+    wrong, _ = match_iou(instance_masks([far, fb], observed).visible, truth)
+    assert wrong[1, 1] < iou[1, 1] - 0.1
