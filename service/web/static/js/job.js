@@ -126,7 +126,10 @@ async function showResult(job) {
   $("downloads").replaceChildren(...arts.map(downloadButton));
   const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
   if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
-  if (byName["avatar.glb"]) await showViewer(byName["avatar.glb"]);
+  // one person's avatar, or a multi_person job's scene with everyone (each person's own
+  // person_<k>.glb is among the downloads)
+  const model = byName["avatar.glb"] || byName["scene.glb"];
+  if (model) await showViewer(model);
   else $("viewer").replaceChildren(el("p", { class: "small" }, "this job made no avatar"));
 }
 
