@@ -18,9 +18,10 @@ pytestmark = pytest.mark.real
 
 CLIP = REAL / "clips_3dpw" / "multi_person_demo.mp4"
 OPTIONS = {"kind": "multi_person", "max_frames": 8, "texture_size": 512}
-# Measured on this 2-core machine with OPTIONS (see README, multi_person job): held-out
-# IoU per person 0.XX and 0.XX.
-FLOORS = {"iou_held_out": 0.0}
+# Measured on this 2-core machine with OPTIONS (`doppel run`, README's multi_person job):
+# held-out IoU per person 0.896 and 0.891; soles 7.7 and -8.3 mm from the shared floor
+# (62 and -46 mm before the slide); 8 of 8 frames found for both.
+FLOORS = {"iou_held_out": 0.85, "sole_to_floor_mm": 40.0}
 ARTIFACTS = {"person_0.glb", "person_1.glb", "scene.glb", "people.json", "overlay.mp4",
              "texture_0.png", "texture_1.png", "metrics.json", "keypoints.json",
              "preview.png"}
@@ -41,7 +42,7 @@ def test_two_people_through_the_service(client, tmp_path):
     per = metrics["perception"]
     assert per["people"] == 2 and per["people_left_out"] == 0
     assert per["identity_switches_by_colour"] == 0
-    assert all(p["frames_found"] >= 6 for p in per["per_person"]), per["per_person"]
+    assert all(p["frames_found"] == 8 for p in per["per_person"]), per["per_person"]
 
     if validate.available():
         for name in ("person_0.glb", "person_1.glb", "scene.glb"):
@@ -54,7 +55,7 @@ def test_two_people_through_the_service(client, tmp_path):
 
     # one floor: nobody's soles far off it after the slide
     for p in metrics["body_fit"]["per_person"]:
-        assert abs(p["sole_to_floor_mm_after"]) < 100, p
+        assert abs(p["sole_to_floor_mm_after"]) < FLOORS["sole_to_floor_mm"], p
     cs = metrics["consensus_shape"]["per_person"]
     for p in cs:
         assert p["held_out_frames"] and p["iou_held_out"] >= FLOORS["iou_held_out"], cs
