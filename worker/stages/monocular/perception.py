@@ -63,7 +63,7 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     ctx.metrics["perception"]["probes_with_another_person"] = crowd
     if crowd >= 2:
         ctx.warn("several people are in view; the most prominent tracked person is "
-                 "reconstructed")
+                 "reconstructed (a multi_person job reconstructs each of them)")
     ctx.publish_json("keypoints.json", keypoints_doc(frames, per))
     preview = ctx.workdir / "preview.png"
     cv2.imwrite(str(preview), cv2.cvtColor(contact_sheet(frames, per), cv2.COLOR_RGB2BGR))
