@@ -24,6 +24,7 @@ from worker.export.gltf import (
     split_seams,
     write_avatar_glb,
     write_frames_glb,
+    write_scene_glb,
 )
 from worker.render.raster import sample_bilinear
 
@@ -282,3 +283,33 @@ def test_export_is_deterministic_and_compact(exported):
     prim = doc["meshes"][0]["primitives"][0]
     assert doc["accessors"][prim["indices"]]["componentType"] == 5123
     assert doc["accessors"][prim["attributes"]["JOINTS_0"]]["componentType"] == 5121
+
+
+def test_scene_glb_holds_everyone_in_one_world(exported, tmp_path):
+    av, _, _ = exported
+    other = dataclasses.replace(av.with_root_shifts(np.tile([0.8, 0.5, 0.0], (av.num_frames, 1))),
+                                sample_indices=np.asarray(av.sample_indices) + 3)
+    path = write_scene_glb([av, other], tmp_path / "scene.glb")
+    g, blob = load(path)
+    assert [m.name for m in g.meshes] == ["person_0", "person_1"]
+    assert len(g.skins) == 2 and len(g.animations) == 1 and len(g.cameras) == 1
+    assert not set(g.skins[0].joints) & set(g.skins[1].joints)
+    a = g.animations[0]
+    # each person's keys at their own sampled frames: person 1 starts 3 samples later
+    first = {g.skins[k].joints[0]: k for k in range(2)}
+    starts = {first[c.target.node]: accessor(g, blob, a.samplers[c.sampler].input)[0, 0]
+              for c in a.channels if c.target.node in first}
+    assert starts[0] == pytest.approx(av.sample_indices[0] / av.fps)
+    assert starts[1] - starts[0] == pytest.approx(3 / av.fps)
+    split = split_seams(av.faces, av.face_uv, av.uv)
+    mesh_node = {n.mesh: i for i, n in enumerate(g.nodes) if n.mesh is not None}
+    for k, person in enumerate((av, other)):
+        prim = g.meshes[k].primitives[0]
+        assert g.nodes[mesh_node[k]].skin == k
+        for key in (0, av.num_frames - 1):
+            world = world_matrices(g, animated_locals(g, blob, 0, key))
+            got = skin_cpu(g, blob, prim, k, world)
+            want = person.posed(key, refined=False)[split.source] @ ANNY_TO_GLTF.T
+            assert np.abs(got - want).max() < 1e-4, (k, key)
+    if validate.available():
+        assert validate.summary(validate.validate(path))["errors"] == 0
