@@ -60,6 +60,8 @@ def test_two_people_through_the_service(client, tmp_path):
     for p in cs:
         assert p["held_out_frames"] and p["iou_held_out"] >= FLOORS["iou_held_out"], cs
     assert len(metrics["texture"]["per_person"]) == 2
+    assert job["metrics"]["iou_held_out"] == pytest.approx(min(p["iou_held_out"] for p in cs),
+                                                           abs=1e-4)
 
 
 def test_nobody_in_view_is_no_person(client, clips):

@@ -65,6 +65,8 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     ctx.progress(1.0)
     ctx.metrics["body_fit"] = {
         "people": P,
+        "keypoint_error_px_mean": float(np.mean([p["keypoint_error_px_mean"]
+                                                 for p in per_person])),
         "focal_px": float(cam.K[0, 0]),
         "focal_source": "options" if focal
         else f"assumed {DEFAULT_FOV_DEG:.0f} deg field of view",

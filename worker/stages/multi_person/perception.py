@@ -36,6 +36,8 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     ctx.metrics["perception"] = {
         "frames": n,
         "people": len(people.persons),
+        # the headline's (`worker.runner.headline`): the people's mean share of frames found
+        "detection_rate": float(np.mean([p.found.mean() for p in people.persons])),
         "people_per_frame": people.detections.tolist(),
         "tracks": people.tracks,
         "glimpses_dropped": people.glimpses,

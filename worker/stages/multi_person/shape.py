@@ -56,7 +56,8 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     scored = [p["iou_held_out"] for p in per_person if p["iou_held_out"] is not None]
     ctx.metrics["consensus_shape"] = {
         "per_person": per_person,
-        "iou_held_out_min": float(min(scored)) if scored else None,
+        # the headline's (`worker.runner.headline`): the worst-reconstructed person's
+        "iou_held_out": float(min(scored)) if scored else None,
         "scored_on": "pixels where nobody else is in front (instance masks)",
     }
     return replace(state, avatars=tuple(out))
