@@ -2,10 +2,11 @@
 with the fitted bodies as the prompt): every fitted body is rendered into each frame with
 its depth, and each pixel of the people seen in the frame goes to the nearest body there.
 
-A pixel of the observed foreground (the union of the people's MediaPipe masks) that a
-rendered body covers belongs to the body in front; one that no body covers (loose
-clothes, hair) goes to the nearest rendered person within `REACH` of the image side, else
-keeps its MediaPipe owner. ``hidden`` marks where a person's body is behind somebody else:
+A pixel of the observed foreground (the union of the people's MediaPipe masks, and the
+selfie segmentation's person pixels that a rendered body covers) that a rendered body
+covers belongs to the body in front; one that no body covers (loose clothes, hair) goes to
+the nearest rendered person within `REACH` of the image side, else keeps its MediaPipe
+owner. ``hidden`` marks where a person's body is behind somebody else:
 the silhouette terms treat those pixels as unknown rather than as background.
 """
 
@@ -40,11 +41,13 @@ class Instances:
 
 
 def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | None],
-                reach_px: float) -> tuple[np.ndarray, np.ndarray]:
+                reach_px: float, foreground: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """One frame's instance labels. depths: per person (H, W) rendered depth (inf off the
     body) or None when not fitted in this frame; observed: per person (H, W) MediaPipe
-    mask or None. Returns (labels (H, W) int, -1 background; rendered front labels (H, W)
-    int, -1 where no body is rendered)."""
+    mask or None; foreground: (H, W) pixels of anybody (no owner), or None. Returns
+    (labels (H, W) int, -1 background; rendered front labels (H, W) int, -1 where no
+    body is rendered)."""
     shape = next(d.shape for d in depths + observed if d is not None)
     P = len(depths)
     stack = np.stack([d if d is not None else np.full(shape, np.inf, np.float32)
@@ -56,6 +59,8 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
         if m is not None:
             fg |= m > 0
             owner[(m > 0) & (owner < 0)] = k
+    if foreground is not None:  # somebody, but whom only a rendered body may say
+        fg |= (foreground > 0) & (front >= 0)
     labels = np.where(fg, front, -1)
     loose = fg & (front < 0)
     if loose.any():
@@ -71,10 +76,13 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
 
 
 def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
-                   with_offsets: bool = False) -> Instances:
+                   with_offsets: bool = False, foreground: np.ndarray | None = None
+                   ) -> Instances:
     """The occlusion-aware masks of every person in every sampled frame.
     avatars: the fitted people (one camera); observed: per person (N, H, W) uint8
-    MediaPipe masks (0 where not found). with_offsets: render the clothed shape D."""
+    MediaPipe masks (0 where not found); foreground: (N, H, W) uint8 person pixels of
+    nobody in particular (selfie segmentation), counted where a fitted body covers them.
+    with_offsets: render the clothed shape D."""
     P = len(avatars)
     N, H, W = observed[0].shape
     reach = REACH * max(H, W)
@@ -90,7 +98,8 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
                 av.posed(t, refined=False, with_offsets=with_offsets), av.faces,
                 av.camera).depth)
         obs = [o[i] if o[i].any() else None for o in observed]
-        labels, front = label_frame(depths, obs, reach)
+        labels, front = label_frame(depths, obs, reach,
+                                    None if foreground is None else foreground[i])
         for k in range(P):
             visible[k, i] = labels == k
             if depths[k] is not None:

@@ -39,6 +39,7 @@ MAX_GAP_S = 1.5  # a track unmatched for longer than this ends
 SIZE_RATIO = (0.6, 1.6)  # a detection's size over its track's, to be the same person
 MIN_TRACK_SHARE = 0.25  # tracks found in fewer of the frames are glimpses, not people
 BONE_WIDTH = 0.03  # bones drawn this thick (share of the body size) to split masks
+FOREGROUND = 0.5  # selfie-segmentation confidence of a person pixel
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,8 @@ class People:
     tracks: tracks the linking made (people, glimpses and those left out).
     left_out: tracks of people (long enough) beyond ``max_people``, not kept.
     glimpses: tracks shorter than `MIN_TRACK_SHARE` of the frames, dropped.
+    foreground: (N, H, W) uint8, 1 where any person is (MediaPipe's selfie segmentation,
+        which sees a person Pose missed, e.g. one half hidden), or None.
     """
 
     persons: list[Perception]
@@ -82,6 +85,7 @@ class People:
     tracks: int
     left_out: int
     glimpses: int
+    foreground: np.ndarray | None = None
 
 
 def frame_people(pose, img: np.ndarray, max_people: int, min_visible: float
@@ -233,14 +237,19 @@ def detect_people(frames: Frames, max_people: int, min_visible: float,
 
     search = search or max_people + 1
     dets = []
+    h, w = frames.images[0].shape[:2]
+    fg = np.zeros((len(frames.images), h, w), np.uint8)
     with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
-                                enable_segmentation=True) as pose:
+                                enable_segmentation=True) as pose, \
+            mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=1) as seg:
         for i, img in enumerate(frames.images):
             dets.append(frame_people(pose, img, search, min_visible))
+            fg[i] = np.asarray(seg.process(img).segmentation_mask) > FOREGROUND
             if progress:
                 progress((i + 1) / len(frames.images))
-    h, w = frames.images[0].shape[:2]
-    return track_people(dets, frames.times_s, max_people, (h, w))
+    people = track_people(dets, frames.times_s, max_people, (h, w))
+    people.foreground = fg
+    return people
 
 
 def appearance_switches(frames: Frames, people: People, bins: int = 8) -> int:

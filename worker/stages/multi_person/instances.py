@@ -23,7 +23,7 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     people = need(state.people, "people")
     avatars = list(need(state.avatars, "fitted bodies"))
     observed = [p.masks for p in people.persons]
-    inst = instance_masks(avatars, observed)
+    inst = instance_masks(avatars, observed, foreground=people.foreground)
     ctx.progress(0.9)
     agree = []
     for k, p in enumerate(people.persons):
