@@ -3,7 +3,8 @@ with the fitted bodies as the prompt): every fitted body is rendered into each f
 its depth, and each pixel of the people seen in the frame goes to the nearest body there.
 
 A pixel of the observed foreground (the union of the people's MediaPipe masks, and the
-selfie segmentation's person pixels that a rendered body covers) that a rendered body
+selfie segmentation's person pixels where the body in front is somebody Pose missed in
+that frame, e.g. half hidden, whose fit is interpolated there) that a rendered body
 covers belongs to the body in front; one that no body covers (loose clothes, hair) goes to
 the nearest rendered person within `REACH` of the image side, else keeps its MediaPipe
 owner. ``hidden`` marks where a person's body is behind somebody else:
@@ -45,7 +46,8 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
                 ) -> tuple[np.ndarray, np.ndarray]:
     """One frame's instance labels. depths: per person (H, W) rendered depth (inf off the
     body) or None when not fitted in this frame; observed: per person (H, W) MediaPipe
-    mask or None; foreground: (H, W) pixels of anybody (no owner), or None. Returns
+    mask or None; foreground: (H, W) pixels of anybody (no owner), counted where the body
+    in front is somebody fitted here but not detected, or None. Returns
     (labels (H, W) int, -1 background; rendered front labels (H, W) int, -1 where no
     body is rendered)."""
     shape = next(d.shape for d in depths + observed if d is not None)
@@ -59,8 +61,9 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
         if m is not None:
             fg |= m > 0
             owner[(m > 0) & (owner < 0)] = k
-    if foreground is not None:  # somebody, but whom only a rendered body may say
-        fg |= (foreground > 0) & (front >= 0)
+    if foreground is not None:  # a person Pose missed here: whom only their body may say
+        missed = [k for k in range(P) if observed[k] is None and depths[k] is not None]
+        fg |= (foreground > 0) & np.isin(front, missed)
     labels = np.where(fg, front, -1)
     loose = fg & (front < 0)
     if loose.any():
@@ -81,7 +84,7 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
     """The occlusion-aware masks of every person in every sampled frame.
     avatars: the fitted people (one camera); observed: per person (N, H, W) uint8
     MediaPipe masks (0 where not found); foreground: (N, H, W) uint8 person pixels of
-    nobody in particular (selfie segmentation), counted where a fitted body covers them.
+    nobody in particular (selfie segmentation), for the people Pose missed in a frame.
     with_offsets: render the clothed shape D."""
     P = len(avatars)
     N, H, W = observed[0].shape

@@ -54,3 +54,16 @@ def test_each_pixel_goes_to_the_nearer_body(pair):
     far = fa.with_root_shifts(np.tile([0.0, 1.6, 0.0], (4, 1)))
     wrong, _ = match_iou(instance_masks([far, fb], observed).visible, truth)
     assert wrong[1, 1] < iou[1, 1] - 0.1
+
+
+def test_a_person_pose_missed_gets_their_pixels_from_the_foreground(pair):
+    a, b, truth = pair
+    union = (truth[0] | truth[1]).astype(np.uint8)
+    # Pose found only A (its mask exactly A's pixels); the selfie segmentation sees both
+    observed = [truth[0].copy(), np.zeros_like(truth[1])]
+    without = instance_masks([a, b], observed)
+    with_fg = instance_masks([a, b], observed, foreground=union)
+    iou0, _ = match_iou(without.visible, truth)
+    iou1, _ = match_iou(with_fg.visible, truth)
+    assert iou0[1, 1] < 0.1 and iou1[1, 1] > 0.95, (iou0, iou1)  # measured 0.0 and 1.0
+    assert iou1[0, 0] == pytest.approx(iou0[0, 0])  # A's own mask is left as it was

@@ -4,7 +4,8 @@ somebody else (so an occluded arm is not shaved off); the other frames where the
 seen are held out and
 scored on the pixels nobody else covers in front (`worker.perception.instances.visible_iou`).
 
-Returns the state with the clothed ``avatars``; adds ``metrics["consensus_shape"]``.
+Returns the state with the clothed ``avatars`` and the ``instances`` rendered again from
+them; adds ``metrics["consensus_shape"]``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 
 from worker.clothing.consensus import consensus, split_frames
 from worker.context import JobContext
-from worker.perception.instances import visible_iou
+from worker.perception.instances import instance_masks, visible_iou
 from worker.stages.multi_person.state import MultiPersonState
 from worker.stages.state import need
 
@@ -52,6 +53,11 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
             "offset_mm_mean": float(mag.mean() * 1000),
             "offset_mm_max": float(mag.max() * 1000),
         })
+    # the clothed bodies follow the silhouettes better: the instance masks again from them
+    # (seed 003's progressive instance segmentation), for the texture and the scores
+    people_masks = [p.masks for p in people.persons]
+    inst = instance_masks(out, people_masks, with_offsets=True,
+                          foreground=people.foreground)
     ctx.progress(1.0)
     scored = [p["iou_held_out"] for p in per_person if p["iou_held_out"] is not None]
     ctx.metrics["consensus_shape"] = {
@@ -60,4 +66,4 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
         "iou_held_out": float(min(scored)) if scored else None,
         "scored_on": "pixels where nobody else is in front (instance masks)",
     }
-    return replace(state, avatars=tuple(out))
+    return replace(state, avatars=tuple(out), instances=inst)
