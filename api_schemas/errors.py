@@ -31,6 +31,7 @@ class ErrorCode(StrEnum):
     undecodable_media = "undecodable_media"
     video_too_short = "video_too_short"
     too_blurry = "too_blurry"
+    image_too_small = "image_too_small"  # a photo under the shortest side a fit needs
     no_person = "no_person"
     person_not_in_view = "person_not_in_view"
     # multi-view captures
@@ -64,6 +65,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.undecodable_media: 422,
     ErrorCode.video_too_short: 422,
     ErrorCode.too_blurry: 422,
+    ErrorCode.image_too_small: 422,
     ErrorCode.no_person: 422,
     ErrorCode.person_not_in_view: 422,
     ErrorCode.invalid_calibration: 422,

@@ -113,7 +113,21 @@ class ImageOptions(_Options):
     """One photo of a person."""
 
     kind: Literal["image"] = "image"
-    resolution: Literal[128, 256, 512] = Field(256, description="Marching-cubes grid.")
+    focal_length_px: float | None = Field(
+        None, gt=0, description="Camera focal length in pixels, if known."
+    )
+    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Baked texture "
+                                                        "side, px.")
+    method: Literal["classical", "implicit"] = Field(
+        "classical", description='How the clothed surface is made: "classical" grows '
+        "offsets on the fitted body to the photo's silhouette; \"implicit\" is the learned "
+        "occupancy network (seed 001).")
+    resolution: Literal[64, 96, 128, 256] = Field(96, description="Marching-cubes grid "
+                                                  "(implicit method), cells per side.")
+    clothed_shape: bool = Field(True, description="Make the clothed surface (else the naked "
+                                "fitted body is the result).")
+    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
+                              "landmarks and the mask only); all stages when empty.")
 
 
 JobOptions = Annotated[

@@ -49,6 +49,14 @@ STAGES: dict[JobKind, tuple[StageSpec, ...]] = {
         StageSpec("texture"),
         StageSpec("export"),
     ),
+    JobKind.image: (
+        StageSpec("ingest"),
+        StageSpec("perception"),
+        StageSpec("body fit"),
+        StageSpec("clothed shape", switch="clothed_shape"),
+        StageSpec("texture"),
+        StageSpec("export"),
+    ),
 }
 
 AVAILABLE_KINDS = frozenset(STAGES)

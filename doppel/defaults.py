@@ -118,6 +118,9 @@ MAX_FRAME_SIDE = 1280
 # A multi-view job's frames (every view's images, copies and masks: about 8 bytes a pixel)
 # are kept under this many MiB; beyond it each view is sampled more sparsely, with a warning.
 MULTIVIEW_FRAMES_MIB = 6144
+# A photo (image job) whose shorter side is under this many pixels is refused: the person
+# in it is too small for MediaPipe's landmarks and mask to shape a body.
+MIN_IMAGE_SIDE = 256
 # A frame whose variance of the Laplacian (on the 512 px downscale) is under this is blurred.
 BLUR_THRESHOLD = 12.0
 # A person is "found" in a frame if at least this share of the 33 landmarks is visible.

@@ -20,6 +20,7 @@ from doppel.archives import ZipLimits
 
 VIDEO_TYPES = {"video/mp4", "video/quicktime", "video/webm", "video/x-msvideo", "image/gif"}
 IMAGE_TYPES = {"image/png", "image/jpeg"}
+PHOTO_TYPES = IMAGE_TYPES | {"image/webp"}  # what an image job accepts
 ARCHIVE_TYPES = {"application/zip"}
 TEXT_TYPES = {"application/json", "text/plain", "application/yaml"}
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
@@ -42,6 +43,8 @@ def sniff(path: Path) -> str:
         return "video/webm"
     if head.startswith(b"RIFF") and head[8:12] == b"AVI ":
         return "video/x-msvideo"
+    if head.startswith(b"RIFF") and head[8:12] == b"WEBP":
+        return "image/webp"
     if head.startswith((b"GIF87a", b"GIF89a")):
         return "image/gif"
     if head.startswith(b"\x89PNG\r\n\x1a\n"):
@@ -112,7 +115,7 @@ def probe_video(path: Path, name: str = "") -> VideoInfo:
 
 
 def probe_image(path: Path, name: str = "") -> tuple[int, int]:
-    """(width, height) of a decodable PNG/JPEG, else `DoppelError`."""
+    """(width, height) of a decodable PNG/JPEG/WebP, else `DoppelError`."""
     label = name or Path(path).name
     if Path(path).stat().st_size == 0:
         raise DoppelError(ErrorCode.empty_file, f"{label} is empty", "upload the file again")
@@ -178,7 +181,7 @@ def probe(path: Path, name: str = "") -> str:
     media_type = sniff(path)
     if media_type in VIDEO_TYPES:
         probe_video(path, label)
-    elif media_type in IMAGE_TYPES:
+    elif media_type in PHOTO_TYPES:
         probe_image(path, label)
     elif media_type in ARCHIVE_TYPES:
         probe_zip(path, label)
@@ -200,7 +203,7 @@ ACCEPTED_MEDIA: dict[str, frozenset[str]] = {
     "multi_person": frozenset(VIDEO_OR_FRAMES),
     "parts": frozenset(VIDEO_OR_FRAMES),
     "multiview": frozenset(VIDEO_OR_FRAMES | IMAGE_TYPES | TEXT_TYPES),
-    "image": frozenset(IMAGE_TYPES),
+    "image": frozenset(PHOTO_TYPES),
 }
 
 
@@ -287,6 +290,17 @@ def read_frames(path: Path, media_type: str, max_frames: int, max_side: int,
         cap.release()
     return Frames(imgs, np.array(idx), info.fps / _step(idx, step), info.fps,
                   (info.width, info.height), scale, info.frames)
+
+
+def read_photo(path: Path, max_side: int) -> Frames:
+    """One photo (PNG, JPEG or WebP) as a one-frame `Frames` (RGB, scaled so its longer
+    side is at most `max_side`; the EXIF orientation is applied)."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DoppelError(ErrorCode.undecodable_media, f"{Path(path).name} is not an image",
+                          "export it again as PNG, JPEG or WebP")
+    img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
+    return Frames([img], np.array([0]), 1.0, 1.0, (bgr.shape[1], bgr.shape[0]), scale, 1)
 
 
 def _step(indices: Sequence[int], step: int) -> float:

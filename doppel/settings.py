@@ -100,6 +100,8 @@ class Settings(BaseSettings):
     max_frame_side: int = Field(d.MAX_FRAME_SIDE, description="Longest frame side, pixels.")
     multiview_frames_mib: int = Field(d.MULTIVIEW_FRAMES_MIB,
                                       description="Multi-view frames' memory budget, MiB.")
+    min_image_side: int = Field(d.MIN_IMAGE_SIDE, description="Shortest accepted photo side "
+                                "(image job), pixels.")
     blur_threshold: float = Field(d.BLUR_THRESHOLD, description="Laplacian variance floor.")
     min_visible_landmarks: float = Field(d.MIN_VISIBLE_LANDMARKS, description="Share visible.")
     min_detection_rate: float = Field(d.MIN_DETECTION_RATE, description="Share of frames.")

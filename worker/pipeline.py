@@ -18,7 +18,7 @@ from api_schemas.jobs import JobOptions
 from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
 from worker.profiling import measure
-from worker.stages import monocular, multiview
+from worker.stages import image, monocular, multiview
 
 S = TypeVar("S")
 
@@ -88,6 +88,14 @@ PIPELINES: dict[JobKind, Pipeline[Any]] = {
         "deformation": (multiview.deform.run, 0.2),
         "texture": (multiview.texture.run, 0.1),
         "export": (multiview.export.run, 0.1),
+    }),
+    JobKind.image: _pipeline(JobKind.image, image.ImageState, {
+        "ingest": (image.ingest.run, 0.02),
+        "perception": (image.perception.run, 0.1),
+        "body fit": (image.bodyfit.run, 0.3),
+        "clothed shape": (image.shape.run, 0.25),
+        "texture": (image.texture.run, 0.13),
+        "export": (image.export.run, 0.2),
     }),
 }
 

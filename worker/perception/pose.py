@@ -137,6 +137,17 @@ def prominent_track(frames: Frames, min_visible: float) -> np.ndarray | None:
     return np.stack([cx - side / 2, cy - side / 2, side], 1)
 
 
+def detect_static(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Single-image Pose on one RGB image, ungated (no visibility or mask check): landmarks
+    (33, 4) px, mask (H, W) bool, world landmarks (33, 3) m; None when nobody is found.
+    Tells a photo with nobody from one with a person too little of whom is in view."""
+    import mediapipe as mp
+
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                enable_segmentation=True) as pose:
+        return _pose(pose, img)
+
+
 def _pose(pose, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """One detection: landmarks (33, 4) px, mask (H, W) bool, world landmarks (33, 3)."""
     res = pose.process(img)
