@@ -84,3 +84,19 @@ def test_every_accepted_container_decodes(tmp_path, ext, fourcc, media_type):
     assert media.probe(path) == media_type
     assert media_type in media.ACCEPTED_MEDIA["monocular"]
     assert media.probe_video(path).frames == 40
+
+
+def test_a_photo_is_one_frame_in_png_jpeg_or_webp(tmp_path):
+    import numpy as np
+
+    img = np.zeros((300, 500, 3), np.uint8)
+    img[:, :250] = (0, 0, 255)  # BGR red on the left half
+    for ext, kind in ((".png", "image/png"), (".jpg", "image/jpeg"), (".webp", "image/webp")):
+        path = tmp_path / f"photo{ext}"
+        assert cv2.imwrite(str(path), img)
+        assert media.probe(path) == kind and kind in media.ACCEPTED_MEDIA["image"]
+        f = media.read_photo(path, max_side=250)
+        assert len(f.images) == 1 and f.total == 1
+        assert f.source_size == (500, 300) and f.size == (250, 150) and f.scale == 0.5
+        assert f.images[0][75, 10, 0] > 200 and f.images[0][75, 10, 2] < 50  # RGB order
+    assert "image/webp" not in media.ACCEPTED_MEDIA["monocular"]
