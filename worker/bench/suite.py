@@ -453,6 +453,14 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
         if kind not in AVAILABLE_KINDS:
             scores.append({"case": name, "method": f"not supported ({kind})", "kind": kind})
             continue
+        if kind == "image":  # every photo, each clothed-surface method and the naked body
+            from worker.bench.image import method_means, run_image_case
+
+            rows = run_image_case(case_dir, info, out / name, settings)
+            failures += sum(r["method"].endswith("failed") for r in rows)
+            scores += method_means(rows, name)
+            timings += [(f"{r['case']}/{r['method']}", r) for r in rows if "stages_s" in r]
+            continue
         clip = info["clips"][0]
         if kind == "multiview":
             s = run_multiview(case_dir, clip, out / name / "full", settings, name)

@@ -33,7 +33,7 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
         "focal_px": float(cam.K[0, 0]),
         "focal_source": "options" if focal
         else f"assumed {DEFAULT_FOV_DEG:.0f} deg field of view",
-        "keypoint_error_px": float(fm["keypoint_error_px"][0]),
+        "keypoint_error_px_mean": float(fm["keypoint_error_px"][0]),
         "naked_mask_iou": float(fm["mask_iou"][0]),
         "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
                               avatar.phenotype.round(3).tolist(), strict=True)),

@@ -41,6 +41,8 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
     if crowd:
         ctx.warn("several people are in the photo; the most prominent one is reconstructed")
     ctx.metrics["perception"] = {
+        "frames": 1,
+        "detection_rate": 1.0,
         "visible_landmarks": int((per.landmarks[0, :, 3] > VISIBLE).sum()),
         "mask_area": float(per.masks[0].mean()),
         "another_person": bool(crowd),

@@ -1,7 +1,9 @@
 """Clothed shape stage: the clothed surface from the photo. The classical method (the
 default) grows the consensus offsets D (`worker.clothing.consensus`) with the photo as
 the one key frame: a front-silhouette offset field, mirrored left to right by its
-symmetry term; depth the photo does not show stays the body's.
+symmetry term; depth the photo does not show stays the body's. The implicit method
+(`worker.implicit`) replaces the body's mesh with the learned occupancy's surface, skinned
+by the body's weights.
 
 Returns the state with the clothed ``avatar``; adds ``metrics["clothed_shape"]``.
 """
@@ -19,6 +21,8 @@ from worker.stages.state import need
 
 
 def run(ctx: JobContext, state: ImageState) -> ImageState:
+    if state.options.method == "implicit":
+        return _implicit(ctx, state)
     naked = need(state.avatar, "fitted body")
     masks = need(state.perception, "perception").masks
     keys = np.array([0])
@@ -34,6 +38,34 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
         "offset_mm_max": float(mag.max() * 1000),
         "note": "one view: the offsets follow the front silhouette; the depth of the "
                 "clothing is not seen and is the body's",
+    }
+    ctx.progress(1.0)
+    return replace(state, avatar=av)
+
+
+def _implicit(ctx: JobContext, state: ImageState) -> ImageState:
+    from worker.implicit import net
+    from worker.implicit.reconstruct import mask_iou, reconstruct
+
+    naked = need(state.avatar, "fitted body")
+    mask = need(state.perception, "perception").masks[0]
+    res = reconstruct(net.load(), naked, mask, state.options.resolution)
+    ctx.progress(0.9)
+    av = res.avatar
+    ctx.metrics["clothed_shape"] = {
+        "method": "implicit",
+        "iou_naked": float(mask_iou(naked, mask)),
+        "iou": float(mask_iou(av, mask)),
+        "grid": list(res.grid),
+        "cell_mm": round(res.cell_m * 1000, 2),
+        "vertices": int(len(av.rest_vertices)),
+        "faces": int(len(av.faces)),
+        "dropped_faces": res.components_dropped_faces,
+        "volume_m3": round(res.volume_m3, 4),
+        "weights": str(net.WEIGHTS.name),
+        "note": "learned occupancy (pixel-aligned mask features + the fitted body's semantic "
+                "voxels), marching cubes, largest component; anny's skin carried over from "
+                "the fitted body",
     }
     ctx.progress(1.0)
     return replace(state, avatar=av)

@@ -1,0 +1,116 @@
+"""Training data for the implicit network: random clothed anny subjects of the bench's
+kind (`worker.bench.subjects`: phenotypes, garments, static poses) photographed from
+random directions all around, with the true clothed surface's occupancy at points near it.
+
+The network's inputs come from the naked body of the same pose (standing in for the
+fitted one, moved by a small random shift as a fit is off) and the rendered person mask.
+Occupancy: inside the clothed body surface (the body pushed out by the garments'
+thickness), or within `SHELL_M` of a garment sheet (skirts, dresses, hair).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from worker.bench import motion as Mo
+from worker.bench import subjects as S
+from worker.bench.metrics import Surface
+from worker.implicit.features import Scene, make_scene
+from worker.render.camera import look_at_camera
+from worker.render.raster import rasterize, vertex_normals
+
+SIZE = (256, 384)  # photo width, height (the bench's small preset)
+POINTS = 4000  # occupancy samples per photo
+SHELL_M = 0.012  # a garment sheet's half thickness for occupancy, metres
+FIT_SHIFT_M = 0.02  # the stand-in fit is moved by up to this much per axis, metres
+TOPS = ("top", "long_top", "loose_top")
+BOTTOMS = ("trousers", "shorts", "skirt")
+
+
+def random_subject(rng: np.random.Generator, name: str) -> S.Subject:
+    """A random person: phenotype uniform in 0.1..0.9 (height 0.2..0.8), a top and a
+    bottom (or a dress), sometimes long hair; thicknesses as the bench's cast (5-30 mm)."""
+    ph = tuple(np.round(rng.uniform(0.1, 0.9, 6), 3).tolist())
+    ph = (*ph[:4], float(np.round(rng.uniform(0.2, 0.8), 3)), ph[5])
+    col = tuple(int(c) for c in rng.integers(20, 240, 3))
+    if rng.random() < 0.2:
+        garments = [S.Garment("dress", float(rng.uniform(0.005, 0.012)), "solid", (col,),
+                              length=float(rng.uniform(0.3, 0.6)))]
+    else:
+        top = str(rng.choice(TOPS))
+        bot = str(rng.choice(BOTTOMS))
+        garments = [S.Garment(top, float(rng.uniform(0.005, 0.03)), "solid", (col,)),
+                    S.Garment(bot, float(rng.uniform(0.005, 0.018)), "solid", (col,),
+                              length=float(rng.uniform(0.3, 0.6)))]
+    if rng.random() < 0.3:
+        garments.append(S.Garment("long_hair", 0.015, "solid", ((60, 35, 20),),
+                                  length=float(rng.uniform(0.3, 0.7))))
+    return S.Subject(name, ph, tuple(garments))
+
+
+@dataclass
+class Sample:
+    """One training photo: the scene the network sees, its query points (camera
+    coordinates, metres, (N, 3)) and their true occupancy (N,) bool."""
+
+    scene: Scene
+    points: np.ndarray
+    occupied: np.ndarray
+
+
+def photos(subject: S.Subject, views: int, rng: np.random.Generator, seed: int = 0
+           ) -> list[Sample]:
+    """`views` photos of `subject`, each in a random static pose from a random direction."""
+    tpl = S.build_template(subject, seed)
+    m = S.body_model()
+    rig = Mo.Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
+    out = []
+    for _ in range(views):
+        pose = Mo.static_pose(rig, str(rng.choice(Mo.STATIC_POSES)))
+        fr = tpl.pose(pose)[0]
+        lift = np.array([0.0, 0.0, -fr.naked[:, 2].min()])
+        naked, clothed = fr.naked + lift, fr.clothed + lift
+        a = np.radians(rng.uniform(-180, 180))
+        dist, height = rng.uniform(2.8, 3.5), rng.uniform(0.9, 1.5)
+        eye = np.array([dist * np.sin(a), -dist * np.cos(a), height])
+        cam = look_at_camera(eye, [0.0, 0.0, 0.85], *SIZE, fov_y_deg=rng.uniform(36, 48))
+        mask = rasterize(clothed, fr.faces, cam).mask
+        fit = cam.to_camera(naked + rng.uniform(-FIT_SHIFT_M, FIT_SHIFT_M, 3))
+        sc = make_scene(fit, tpl.body_faces, tpl.rest, cam.K, mask)
+        pts, occ = occupancy_samples(cam.to_camera(clothed), fr.faces, len(tpl.rest),
+                                     tpl.body_faces, sc, rng)
+        out.append(Sample(sc, pts, occ))
+    return out
+
+
+def occupancy_samples(clothed: np.ndarray, faces: np.ndarray, body_vertices: int,
+                      body_faces: np.ndarray, sc: Scene, rng: np.random.Generator,
+                      count: int = POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Query points near the clothed surface (60 % within ~1.5 cm, 30 % within ~5 cm,
+    10 % anywhere in the scene's box) and their occupancy. clothed: (V + S, 3) camera
+    coordinates, its first `body_vertices` the clothed body (faces `body_faces`), the rest
+    the garment sheets (`faces` covers all)."""
+    n1, n2 = int(0.6 * count), int(0.3 * count)
+    surf, _ = Surface(clothed, faces).sample(n1 + n2, int(rng.integers(1 << 30)))
+    sig = np.r_[np.full(n1, 0.015), np.full(n2, 0.05)][:, None]
+    near = surf + rng.normal(size=surf.shape) * sig
+    box = rng.uniform(sc.lo, sc.hi, (count - n1 - n2, 3))
+    pts = np.concatenate([near, box])
+    return pts, occupied(pts, clothed, body_vertices, body_faces)
+
+
+def occupied(points: np.ndarray, clothed: np.ndarray, body_vertices: int,
+             body_faces: np.ndarray) -> np.ndarray:
+    """(N,) bool: inside the clothed body (nearest-vertex normal sign) or within `SHELL_M`
+    of a garment sheet's vertex."""
+    body = clothed[:body_vertices]
+    n = vertex_normals(body, body_faces)
+    d, i = cKDTree(body).query(points, workers=1)
+    inside = np.einsum("nk,nk->n", points - body[i], n[i]) < 0
+    if len(clothed) > body_vertices:
+        ds, _ = cKDTree(clothed[body_vertices:]).query(points, workers=1)
+        inside |= ds < SHELL_M
+    return inside

@@ -1,0 +1,90 @@
+"""The implicit clothed surface of one photo: the network's occupancy over a grid around
+the fitted body, marching cubes, the largest component, then an `Avatar` that keeps the
+fitted body's skeleton and pose, with the new mesh skinned by anny's weights (carried over
+from the body), unposed to the rest pose, and given a front/back UV atlas."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from worker.body.avatar import Avatar
+from worker.fitting import silhouette
+from worker.implicit.features import make_scene
+from worker.implicit.mesh import (
+    front_back_uv,
+    largest_component,
+    marching_cubes,
+    signed_volume,
+    transfer_skin,
+    unpose,
+)
+from worker.implicit.net import ImplicitNet
+
+CHUNK = 65536  # points per network call
+
+
+@dataclass
+class Result:
+    """avatar: the clothed avatar (one frame); grid: (X, Y, Z) samples of the occupancy
+    grid; cell_m: its spacing, metres; components_dropped_faces: faces of the pieces the
+    cleanup dropped (0: marching cubes gave one piece); volume_m3: the kept mesh's enclosed
+    volume (positive: wound outwards)."""
+
+    avatar: Avatar
+    grid: tuple[int, int, int]
+    cell_m: float
+    components_dropped_faces: int
+    volume_m3: float
+
+
+@torch.no_grad()
+def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, resolution: int
+                   ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The network's occupancy probability on a grid over the box around the fitted body
+    (frame 0, camera coordinates), `resolution` cells along its longest side. Returns
+    (probabilities (X, Y, Z) float32 indexed [x, y, z], the first sample (3,), spacing m)."""
+    cam = naked.camera
+    body = cam.to_camera(naked.posed(0, with_offsets=False))
+    sc = make_scene(body, naked.faces, naked.rest_vertices, cam.K, mask)
+    ext = sc.hi - sc.lo
+    h = float(ext.max() / resolution)
+    axes = [sc.lo[a] + h * (np.arange(int(np.ceil(ext[a] / h)) + 1)) for a in range(3)]
+    X, Y, Z = np.meshgrid(*axes, indexing="ij")
+    pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
+    maps = net.encode(torch.from_numpy(sc.image)[None], torch.from_numpy(sc.grid)[None])
+    out = np.empty(len(pts), np.float32)
+    for s in range(0, len(pts), CHUNK):
+        gc, uv, extra = (torch.from_numpy(x)[None] for x in sc.point_inputs(pts[s:s + CHUNK]))
+        out[s:s + CHUNK] = torch.sigmoid(net.decode(maps, gc, uv, extra))[0].numpy()
+    return out.reshape(X.shape), sc.lo, h
+
+
+def reconstruct(net: ImplicitNet, naked: Avatar, mask: np.ndarray, resolution: int
+                ) -> Result:
+    """The clothed avatar from the fitted body `naked` (one frame) and the photo's person
+    mask (H, W)."""
+    occ, lo, h = occupancy_grid(net, naked, mask, resolution)
+    v_cam, f_all = marching_cubes(occ, lo, h)
+    v_cam, f = largest_component(v_cam, f_all)
+    cam = naked.camera
+    world = cam.to_world(v_cam)
+    posed_body = naked.posed(0, with_offsets=False)
+    si, sw = transfer_skin(world, posed_body, naked.skin_indices, naked.skin_weights,
+                           len(naked.bone_labels))
+    rest = unpose(world, si, sw, naked.bone_poses[0], naked.rest_bone_poses)
+    tri = v_cam[f]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    uv, face_uv = front_back_uv(cam.project(world)[0], fn, f)
+    av = replace(naked, rest_vertices=rest.astype(np.float32),
+                 offsets=np.zeros_like(rest, dtype=np.float32), faces=f, uv=uv,
+                 face_uv=face_uv, skin_indices=si, skin_weights=sw, frame_offsets=None,
+                 texture=None)
+    return Result(av, tuple(occ.shape), h, int(len(f_all) - len(f)), signed_volume(world, f))
+
+
+def mask_iou(av: Avatar, mask: np.ndarray) -> float:
+    """Silhouette IoU of the avatar's frame 0 with the photo's mask (H, W)."""
+    return silhouette.mesh_iou(av.posed(0), av.faces, av.camera, mask)
