@@ -15,10 +15,10 @@ from tests.servers import REAL, wait_state
 from worker.export import validate
 
 STANDING = REAL / "photos_icon" / "slack_trial2-000150.png"
-# Floors measured on this shared 2-core box with these options (texture 256 px): clothed
-# silhouette IoU 0.000 against the photo's mask (naked body 0.000); front texels seen
-# 0.000.
-FLOORS = {"iou": 0.0, "iou_naked": 0.0, "texels_seen": 0.0}
+# Floors below what this photo measured on the shared 2-core box (`doppel run`, classical,
+# texture 512 px): clothed silhouette IoU 0.935 against the photo's mask (the naked fitted
+# body 0.865); texels seen in the photo 0.274.
+FLOORS = {"iou": 0.90, "iou_naked": 0.80, "texels_seen": 0.22}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}
 
