@@ -20,3 +20,15 @@ def test_every_error_code_has_an_http_status():
     assert set(HTTP_STATUS) == set(ErrorCode)
     assert HTTP_STATUS[ErrorCode.unsupported_media] == 415
     assert HTTP_STATUS[ErrorCode.payload_too_large] == 413
+
+
+def test_image_options_name_their_method_and_stages():
+    opts = JOB_OPTIONS.validate_python({"kind": "image", "method": "implicit",
+                                        "until": "clothed shape"})
+    assert (opts.method, opts.resolution, opts.until) == ("implicit", 96, "clothed shape")
+    assert HTTP_STATUS[ErrorCode.image_too_small] == 422
+    with pytest.raises(ValidationError):
+        JOB_OPTIONS.validate_python({"kind": "image", "method": "magic"})
+    with pytest.raises(ValidationError, match="switched off"):
+        JOB_OPTIONS.validate_python({"kind": "image", "clothed_shape": False,
+                                     "until": "clothed shape"})
