@@ -23,9 +23,9 @@ import numpy as np
 from api_schemas.jobs import ImageOptions
 from api_schemas.kinds import JobKind
 from doppel.settings import Settings
-from worker.bench.scores import GroundTruth, joint_scores, surface_scores
+from worker.bench.scores import SURFACE_SAMPLES, GroundTruth, joint_scores, surface_scores
 from worker.context import JobContext
-from worker.pipeline import PIPELINES, run_stages
+from worker.pipeline import PIPELINES, finish, run_stages
 from worker.stages.state import need
 
 METHODS = ("classical", "implicit")
@@ -39,12 +39,13 @@ def _reporter(out: Path, label: str):
 
 
 def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
-                   methods: Sequence[str] = METHODS, texture_size: int = 256
-                   ) -> list[dict[str, Any]]:
+                   methods: Sequence[str] = METHODS, texture_size: int = 256,
+                   surface_samples: int = SURFACE_SAMPLES) -> list[dict[str, Any]]:
     """Every photo of the case through the image pipeline, once per method in `methods`
     (a method whose stage cannot run, e.g. the implicit one without weights, gives a
     failed row), scored. Returns one row per photo and method plus one for the naked
-    fitted body ("fitted body"); surface scores in mm, runtime in s."""
+    fitted body ("fitted body"); surface scores in mm (Chamfer and normal consistency over
+    `surface_samples` area samples a mesh), runtime in s."""
     name = info.get("case", case_dir.name)
     pipe = PIPELINES[JobKind.image]
     n = len(PREFIX)
@@ -70,7 +71,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
         prefix_s = sum(v["wall_s"] for v in ctx.metrics["stages"].values())
         row = {"case": label, "method": "fitted body", "kind": "image",
                "runtime_s": prefix_s}
-        row |= surface_scores(naked, truth, [0], with_offsets=False)
+        row |= surface_scores(naked, truth, [0], with_offsets=False, samples=surface_samples)
         row |= joint_scores(naked, truth)
         rows.append(row)
         for method in methods:
@@ -85,6 +86,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                 t0 = time.perf_counter()
                 state = run_stages(mctx, pipe.plan(opts)[n:], state, first=n)
                 tail = time.perf_counter() - t0
+                finish(mctx, prefix_s + tail)  # metrics.json beside the artifacts
             except Exception:  # noqa: BLE001
                 err = traceback.format_exc().strip().splitlines()[-1]
                 rows.append({"case": label, "method": f"{method}: failed", "kind": "image",
@@ -95,7 +97,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
             av = need(state.avatar, "avatar")
             s = {"case": label, "method": method, "kind": "image",
                  "runtime_s": round(prefix_s + tail, 2)}
-            s |= surface_scores(av, truth, [0])
+            s |= surface_scores(av, truth, [0], samples=surface_samples)
             s["stages_s"] = {k: v["wall_s"] for k, v in mctx.metrics["stages"].items()}
             s["warnings"] = list(mctx.warnings)
             rows.append(s)

@@ -1,0 +1,41 @@
+"""The bench's single-image case: a rendered photo through the image pipeline with the
+shipped implicit weights, scored against its true clothed surface beside the naked fitted
+body; the implicit mesh is one closed piece, wound outwards."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from doppel.settings import Settings
+from worker.bench.generate import generate
+from worker.bench.image import method_means, run_image_case
+from worker.implicit.net import WEIGHTS
+
+# Ceiling about 1.5 x what the first photo of the small preset measured with the shipped
+# weights on this shared 2-core box (see `weights.json` for the held-out numbers).
+P2S_CEILING_MM = 60.0
+
+
+def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
+    assert WEIGHTS.is_file() and WEIGHTS.stat().st_size < 300_000
+    generate(tmp_path / "cases", "small", cases=("single_images",))
+    case = tmp_path / "cases" / "single_images"
+    info = json.loads((case / "case.json").read_text())
+    info["clips"] = info["clips"][:1]
+    rows = run_image_case(case, info, tmp_path / "out", Settings(), methods=("implicit",),
+                          surface_samples=2000)
+    assert [r["method"] for r in rows] == ["fitted body", "implicit"], rows
+    body, imp = rows
+    for r in rows:
+        assert 0 < r["p2s_mm"] < P2S_CEILING_MM and 0 < r["chamfer_mm"] < P2S_CEILING_MM
+        assert 0.5 < r["normal_consistency"] <= 1
+    metrics = json.loads((tmp_path / "out" / "image_00" / "implicit" / "metrics.json")
+                         .read_text())
+    cs = metrics["clothed_shape"]
+    assert cs["method"] == "implicit" and cs["volume_m3"] > 0.03  # closed, wound outwards
+    assert cs["dropped_faces"] < 0.05 * cs["faces"] and cs["iou"] > 0.7
+    means = method_means(rows, "single_images")
+    assert [m["photos"] for m in means] == [1, 1]
+    assert np.isfinite(means[1]["p2s_mm"])
