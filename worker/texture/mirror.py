@@ -27,11 +27,14 @@ def behind(camera: Camera, pivot: np.ndarray, up: np.ndarray) -> Camera:
 
 
 def back_shot(frame: int, image: np.ndarray, mask: np.ndarray, camera: Camera,
-              vertices: np.ndarray, shade: float = BACK_SHADE) -> Shot:
+              vertices: np.ndarray, shade: float = BACK_SHADE,
+              hide: np.ndarray | None = None) -> Shot:
     """The back guess as a `Shot` for `worker.texture.bake.bake_shots`: the photo
     (H, W, 3) uint8 RGB and mask (H, W) mirrored about the image column of the body's
     centre (the mean of `vertices` (V, 3), the posed body of `frame`, metres), shaded by
-    `shade`, seen by the camera `behind` the body (turned about the image's vertical)."""
+    `shade`, seen by the camera `behind` the body (turned about the image's vertical).
+    hide: (H, W) bool pixels of the photo not to mirror (the face: the back of the head
+    gets its colour from the texture's fill instead)."""
     pivot = vertices.mean(0)
     col = float(camera.project(pivot[None])[0][0, 0])
     h, w = image.shape[:2]
@@ -39,6 +42,25 @@ def back_shot(frame: int, image: np.ndarray, mask: np.ndarray, camera: Camera,
     img = cv2.warpAffine(image, M, (w, h), flags=cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
     img = np.clip(img.astype(np.float32) * shade, 0, 255).astype(np.uint8)
-    m = cv2.warpAffine(mask.astype(np.uint8), M, (w, h), flags=cv2.INTER_NEAREST)
+    keep = mask.astype(np.uint8) if hide is None else (mask.astype(bool) & ~hide).astype(np.uint8)
+    m = cv2.warpAffine(keep, M, (w, h), flags=cv2.INTER_NEAREST)
     up = -camera.R[1]  # the camera's "up" (its y axis points down), world
     return Shot(frame, img, m, behind(camera, pivot, up))
+
+
+def face_disc(landmarks: np.ndarray, size: tuple[int, int], visible: float = 0.5
+              ) -> np.ndarray | None:
+    """(H, W) bool disc over the face from MediaPipe's landmarks (33, 4) px: centred on the
+    seen face points (0-10), radius the ears' distance (or twice the eyes'), or None
+    when too little of the face is seen. size: (W, H)."""
+    face = landmarks[:11]
+    seen = face[face[:, 3] > visible, :2]
+    if len(seen) < 3:
+        return None
+    ears = np.linalg.norm(landmarks[7, :2] - landmarks[8, :2])
+    eyes = np.linalg.norm(landmarks[2, :2] - landmarks[5, :2])
+    r = max(float(ears), 2.0 * float(eyes))
+    w, h = size
+    yy, xx = np.mgrid[:h, :w]
+    c = seen.mean(0)
+    return (xx - c[0]) ** 2 + (yy - c[1]) ** 2 <= r**2

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from worker.render.camera import Camera
-from worker.texture.mirror import back_shot, behind
+from worker.texture.mirror import back_shot, behind, face_disc
 
 
 def _camera() -> Camera:
@@ -46,3 +46,20 @@ def test_the_back_shot_mirrors_and_shades_the_photo_about_the_body():
     assert 193 <= cols.min() and cols.max() <= 204  # mirrored to 13-23 px left of it
     assert shot.image[150, cols[len(cols) // 2], 0] == 125 and shot.image[150, 300, 0] == 50
     assert shot.frame == 0 and shot.camera.width == 400
+
+
+def test_the_face_is_not_mirrored_onto_the_back_of_the_head():
+    cam = _camera()
+    lm = np.zeros((33, 4), np.float32)
+    lm[:11, :2] = [100, 50]
+    lm[:11, 3] = 0.9
+    lm[7, :2], lm[8, :2] = [90, 50], [110, 50]  # ears 20 px apart
+    disc = face_disc(lm, (400, 300))
+    assert disc[50, 100] and disc[50, 119] and not disc[50, 121] and disc.sum() < 1400
+    mask = np.zeros((300, 400), np.uint8)
+    mask[30:200, 80:120] = 1
+    verts = np.array([[0.0, 0.0, 3.0]])  # the centre column is 200: mirrored to 280..320
+    shot = back_shot(0, np.zeros((300, 400, 3), np.uint8), mask, cam, verts, hide=disc)
+    assert shot.mask[150, 300] and not shot.mask[50, 300]  # body kept, face left out
+    lm[:11, 3] = 0.1
+    assert face_disc(lm, (400, 300)) is None  # a face not seen

@@ -1,5 +1,6 @@
 """Texture stage: bake the avatar's UV texture from the photo (the front) and from a
-mirrored, shaded copy of it seen from behind (the back: a guess, `worker.texture.mirror`).
+mirrored, shaded copy of it seen from behind (the back: a guess, `worker.texture.mirror`;
+the face is not mirrored, so the back of the head takes its neighbours' colours).
 
 Returns the state with the avatar's ``texture`` ((S, S, 3) uint8 RGB, S =
 ``options.texture_size``); publishes ``texture.png`` and adds ``metrics["texture"]``.
@@ -15,7 +16,7 @@ from worker.export.preview import write_png
 from worker.stages.image.state import ImageState
 from worker.stages.state import need
 from worker.texture.bake import Shot, bake_shots, texels_seen_share, texture_coverage
-from worker.texture.mirror import BACK_SHADE, back_shot
+from worker.texture.mirror import BACK_SHADE, back_shot, face_disc
 
 
 def run(ctx: JobContext, state: ImageState) -> ImageState:
@@ -26,7 +27,8 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
     t0 = time.perf_counter()
     img, mask, cam = frames.images[0], per.masks[0], avatar.camera
     erode = max(2, round(min(cam.width, cam.height) / 200))
-    shots = [Shot(0, img, mask, cam), back_shot(0, img, mask, cam, avatar.posed(0))]
+    face = face_disc(per.landmarks[0], frames.size)  # not mirrored onto the back of the head
+    shots = [Shot(0, img, mask, cam), back_shot(0, img, mask, cam, avatar.posed(0), hide=face)]
     bake = bake_shots(avatar, shots, size, erode, progress=lambda f: ctx.progress(0.9 * f))
     avatar = replace(avatar, texture=bake.texture)
     path = write_png(ctx.workdir / "texture.png", bake.texture)
@@ -37,7 +39,8 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
         "texels_seen_share": round(front, 4),
         "texels_with_colour_share": round(bake.seen_share, 4),
         "front": "the photo",
-        "back": f"a guess: the photo mirrored left to right, colours x{BACK_SHADE}",
+        "back": f"a guess: the photo mirrored left to right, colours x{BACK_SHADE}"
+                + (", the face left out" if face is not None else ""),
         "png_bytes": path.stat().st_size,
         "wall_s": round(time.perf_counter() - t0, 3),
     }
