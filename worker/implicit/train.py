@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -153,7 +154,8 @@ def main(argv: list[str] | None = None) -> None:
         "train": evaluate(net, train), "held_out": evaluate(net, held),
         "generate_s": round(gen_s, 1), "train_s": round(time.monotonic() - t_train, 1),
         "machine": "2-core shared CPU, 1 torch thread",
-        "command": "python -m worker.implicit.train " + " ".join(argv or []),
+        "command": " ".join(["python -m worker.implicit.train",
+                             *(sys.argv[1:] if argv is None else argv)]),
     }
     a.out.mkdir(parents=True, exist_ok=True)
     torch.save({"model": net.state_dict()}, a.out / "weights.pt")
