@@ -13,8 +13,9 @@ from worker.bench.generate import generate
 from worker.bench.image import method_means, run_image_case
 from worker.implicit.net import WEIGHTS
 
-# Ceiling about 1.5 x what the first photo of the small preset measured with the shipped
-# weights on this shared 2-core box (see `weights.json` for the held-out numbers).
+# The first photo of the small preset (seed 0) measured on this shared 2-core box with the
+# shipped weights: P2S 37.0 mm for the naked fitted body, 28.2 mm for the implicit surface
+# (Chamfer 29.0 / 27.3 mm); the ceiling is about 1.6 x the body's.
 P2S_CEILING_MM = 60.0
 
 
@@ -31,6 +32,7 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
     for r in rows:
         assert 0 < r["p2s_mm"] < P2S_CEILING_MM and 0 < r["chamfer_mm"] < P2S_CEILING_MM
         assert 0.5 < r["normal_consistency"] <= 1
+    assert imp["p2s_mm"] < body["p2s_mm"]  # the clothed surface is nearer the truth
     metrics = json.loads((tmp_path / "out" / "image_00" / "implicit" / "metrics.json")
                          .read_text())
     cs = metrics["clothed_shape"]
