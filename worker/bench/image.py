@@ -40,12 +40,14 @@ def _reporter(out: Path, label: str):
 
 def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                    methods: Sequence[str] = METHODS, texture_size: int = 256,
-                   surface_samples: int = SURFACE_SAMPLES) -> list[dict[str, Any]]:
+                   surface_samples: int = SURFACE_SAMPLES, until: str | None = None
+                   ) -> list[dict[str, Any]]:
     """Every photo of the case through the image pipeline, once per method in `methods`
     (a method whose stage cannot run, e.g. the implicit one without weights, gives a
     failed row), scored. Returns one row per photo and method plus one for the naked
     fitted body ("fitted body"); surface scores in mm (Chamfer and normal consistency over
-    `surface_samples` area samples a mesh), runtime in s."""
+    `surface_samples` area samples a mesh), runtime in s. until: the methods' last stage
+    (e.g. "clothed shape": no texture or export), all when None."""
     name = info.get("case", case_dir.name)
     pipe = PIPELINES[JobKind.image]
     n = len(PREFIX)
@@ -75,7 +77,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
         row |= joint_scores(naked, truth)
         rows.append(row)
         for method in methods:
-            opts = ImageOptions(texture_size=texture_size, method=method)
+            opts = ImageOptions(texture_size=texture_size, method=method, until=until)
             wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
             mctx = JobContext(label, opts, inp, wd, settings,
                               _reporter(out / clip["name"] / method, f"{label}/{method}"))

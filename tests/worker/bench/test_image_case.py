@@ -26,7 +26,7 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
     info = json.loads((case / "case.json").read_text())
     info["clips"] = info["clips"][:1]
     rows = run_image_case(case, info, tmp_path / "out", Settings(), methods=("implicit",),
-                          surface_samples=2000)
+                          surface_samples=2000, until="clothed shape")
     assert [r["method"] for r in rows] == ["fitted body", "implicit"], rows
     body, imp = rows
     for r in rows:
