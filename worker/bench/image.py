@@ -101,6 +101,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                  "runtime_s": round(prefix_s + tail, 2)}
             s |= surface_scores(av, truth, [0], samples=surface_samples)
             s["stages_s"] = {k: v["wall_s"] for k, v in mctx.metrics["stages"].items()}
+            s["peak_rss_mb"] = max(v["peak_rss_mb"] for v in mctx.metrics["stages"].values())
             s["warnings"] = list(mctx.warnings)
             rows.append(s)
     (out / "scores.json").parent.mkdir(parents=True, exist_ok=True)
