@@ -18,7 +18,7 @@ from api_schemas.jobs import JobOptions
 from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
 from worker.profiling import measure
-from worker.stages import monocular, multi_person, multiview
+from worker.stages import image, monocular, multi_person, multiview
 
 S = TypeVar("S")
 
@@ -97,6 +97,14 @@ PIPELINES: dict[JobKind, Pipeline[Any]] = {
         "consensus shape": (multi_person.shape.run, 0.25),
         "texture": (multi_person.texture.run, 0.08),
         "export": (multi_person.export.run, 0.07),
+    }),
+    JobKind.image: _pipeline(JobKind.image, image.ImageState, {
+        "ingest": (image.ingest.run, 0.02),
+        "perception": (image.perception.run, 0.1),
+        "body fit": (image.bodyfit.run, 0.3),
+        "clothed shape": (image.shape.run, 0.25),
+        "texture": (image.texture.run, 0.13),
+        "export": (image.export.run, 0.2),
     }),
 }
 
