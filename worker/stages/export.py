@@ -42,21 +42,53 @@ class Exportable(Protocol):
 S = TypeVar("S", bound=Exportable)
 
 
+class Publisher:
+    """Writes, times and publishes a job's export files (every kind's export stage).
+
+    files: name -> bytes; walls: name -> seconds to write it (and "validation")."""
+
+    def __init__(self, ctx: JobContext) -> None:
+        self.ctx = ctx
+        self.files: dict[str, int] = {}
+        self.walls: dict[str, float] = {}
+
+    def timed(self, name: str, fn: Callable[[], Path], media_type: str, done: float
+              ) -> Path:
+        """Write the file with `fn`, publish it as `name`, then report `done` (0..1)."""
+        t0 = time.perf_counter()
+        path = fn()
+        self.walls[name] = round(time.perf_counter() - t0, 3)
+        self.files[name] = path.stat().st_size
+        self.ctx.publish(name, path, media_type)
+        self.ctx.progress(done)
+        return path
+
+    def validate(self, glbs: dict[str, Path]) -> dict | None:
+        """The Khronos validator's summary of each .glb (None when it is not installed);
+        a file with errors is also a warning of the job."""
+        if not validate.available():
+            return None
+        report: dict = {}
+        t0 = time.perf_counter()
+        for name, path in glbs.items():
+            try:
+                report[name] = validate.summary(validate.validate(path))
+            except (RuntimeError, OSError) as e:
+                report[name] = {"error": str(e)[:500]}
+                continue
+            if report[name]["errors"]:
+                self.ctx.warn(f"{name} has {report[name]['errors']} glTF validation errors: "
+                              f"{', '.join(report[name]['codes'][:5])}")
+        self.walls["validation"] = round(time.perf_counter() - t0, 3)
+        return report or None
+
+
 def run(ctx: JobContext, state: S) -> S:
     avatar = need(state.avatar, "avatar")
     frames = need(state.video_frames, "frames")
     wd = ctx.workdir
-    walls: dict[str, float] = {}
-    files: dict[str, int] = {}
-
-    def timed(name: str, fn: Callable[[], Path], media_type: str, done: float) -> Path:
-        t0 = time.perf_counter()
-        path = fn()
-        walls[name] = round(time.perf_counter() - t0, 3)
-        files[name] = path.stat().st_size
-        ctx.publish(name, path, media_type)
-        ctx.progress(done)
-        return path
+    out = Publisher(ctx)
+    timed = out.timed
 
     glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(avatar, wd / "avatar.glb"),
                 "model/gltf-binary", 0.15)
@@ -85,27 +117,15 @@ def run(ctx: JobContext, state: S) -> S:
                                                      preview.turntable(avatar)),
           "image/png", 0.95)
 
-    report: dict = {}
-    if validate.available():
-        t0 = time.perf_counter()
-        for name, path in (("avatar.glb", glb), ("frames.glb", fglb)):
-            try:
-                report[name] = validate.summary(validate.validate(path))
-            except (RuntimeError, OSError) as e:
-                report[name] = {"error": str(e)[:500]}
-                continue
-            if report[name]["errors"]:
-                ctx.warn(f"{name} has {report[name]['errors']} glTF validation errors: "
-                         f"{', '.join(report[name]['codes'][:5])}")
-        walls["validation"] = round(time.perf_counter() - t0, 3)
+    report = out.validate({"avatar.glb": glb, "frames.glb": fglb})
     ctx.metrics["export"] = {
-        "bytes": files,
-        "wall_s": walls,
+        "bytes": out.files,
+        "wall_s": out.walls,
         "overlay_codec": codec.get("overlay"),
         "glb_vertices": int(len(gltf.split_seams(avatar.faces, avatar.face_uv,
                                                  avatar.uv).source)),
         "joints": len(avatar.bone_labels),
         "frames": avatar.num_frames,
-        "validation": report or None,
+        "validation": report,
     }
     return state

@@ -8,10 +8,11 @@ from api_schemas.jobs import ImageOptions
 from doppel.media import Frames
 from worker.body.avatar import Avatar
 from worker.perception.pose import Perception
+from worker.stages.state import OneCamera
 
 
 @dataclass(frozen=True)
-class ImageState:
+class ImageState(OneCamera):
     """An image job's results so far; each stage returns a copy with its own added.
 
     options: the job's options.
@@ -25,13 +26,3 @@ class ImageState:
     frames: Frames | None = None
     perception: Perception | None = None
     avatar: Avatar | None = None
-
-    @property
-    def video_frames(self) -> Frames | None:
-        """The frames the exports draw on (`worker.stages.export`): the photo."""
-        return self.frames
-
-    @property
-    def camera_records(self) -> list[dict] | None:
-        """One photo: no calibrated cameras to list in ``body.json``."""
-        return None

@@ -1,4 +1,6 @@
-"""Ingest: probe the upload, decode and sample its frames, refuse what cannot work.
+"""Ingest: probe the upload, decode and sample its frames, refuse what cannot work. The
+same stage for every kind of one video (monocular, multi_person): any state with
+``options.max_frames`` and ``frames``.
 
 Returns the state with ``frames`` (`doppel.media.Frames`).
 """
@@ -6,16 +8,26 @@ Returns the state with ``frames`` (`doppel.media.Frames`).
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
 from doppel import media
 from worker.context import JobContext
-from worker.stages.monocular.state import MonocularState
 
 
-def run(ctx: JobContext, state: MonocularState) -> MonocularState:
+class OneVideo(Protocol):
+    """A state this stage can fill: its options sample ``max_frames``."""
+
+    options: Any
+    frames: media.Frames | None
+
+
+S = TypeVar("S", bound=OneVideo)
+
+
+def run(ctx: JobContext, state: S) -> S:
     if len(ctx.inputs) != 1:
         raise DoppelError(
             ErrorCode.invalid_request,

@@ -10,10 +10,11 @@ from api_schemas.jobs import MonocularOptions
 from doppel.media import Frames
 from worker.body.avatar import Avatar
 from worker.perception.pose import Perception
+from worker.stages.state import OneCamera
 
 
 @dataclass(frozen=True)
-class MonocularState:
+class MonocularState(OneCamera):
     """A monocular job's results so far; each stage returns a copy with its own added.
 
     options: the job's options.
@@ -30,13 +31,3 @@ class MonocularState:
     perception: Perception | None = None
     avatar: Avatar | None = None
     frame_ious: np.ndarray | None = None
-
-    @property
-    def video_frames(self) -> Frames | None:
-        """The frames the exports draw on (`worker.stages.export`)."""
-        return self.frames
-
-    @property
-    def camera_records(self) -> list[dict] | None:
-        """One video: no calibrated cameras to list in ``body.json``."""
-        return None

@@ -12,13 +12,12 @@ state is unchanged.
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 from worker.context import JobContext
-from worker.export import gltf, preview, validate
+from worker.export import gltf, preview
 from worker.export.body_json import body_record
+from worker.stages.export import Publisher
 from worker.stages.multi_person.state import MultiPersonState
 from worker.stages.state import need
 
@@ -27,18 +26,9 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     avatars = list(need(state.avatars, "avatars"))
     frames = need(state.video_frames, "frames")
     wd = ctx.workdir
-    walls: dict[str, float] = {}
-    files: dict[str, int] = {}
+    out = Publisher(ctx)
+    timed = out.timed
     glbs: dict[str, Path] = {}
-
-    def timed(name: str, fn: Callable[[], Path], media_type: str, done: float) -> Path:
-        t0 = time.perf_counter()
-        path = fn()
-        walls[name] = round(time.perf_counter() - t0, 3)
-        files[name] = path.stat().st_size
-        ctx.publish(name, path, media_type)
-        ctx.progress(done)
-        return path
 
     for k, av in enumerate(avatars):
         name = f"person_{k}.glb"
@@ -65,24 +55,12 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
         return path
 
     timed("overlay.mp4", overlay, "video/mp4", 0.9)
-    report: dict = {}
-    if validate.available():
-        t0 = time.perf_counter()
-        for name, path in glbs.items():
-            try:
-                report[name] = validate.summary(validate.validate(path))
-            except (RuntimeError, OSError) as e:
-                report[name] = {"error": str(e)[:500]}
-                continue
-            if report[name]["errors"]:
-                ctx.warn(f"{name} has {report[name]['errors']} glTF validation errors: "
-                         f"{', '.join(report[name]['codes'][:5])}")
-        walls["validation"] = round(time.perf_counter() - t0, 3)
+    report = out.validate(glbs)
     ctx.metrics["export"] = {
         "people": len(avatars),
-        "bytes": files,
-        "wall_s": walls,
+        "bytes": out.files,
+        "wall_s": out.walls,
         "overlay_codec": codec.get("overlay"),
-        "validation": report or None,
+        "validation": report,
     }
     return state

@@ -1,6 +1,6 @@
-"""Ingest: the monocular job's (`worker.stages.monocular.ingest`): probe the upload,
-decode and sample its frames, refuse what cannot work. It reads ``options`` and sets
-``frames``, which `MultiPersonState` has too.
+"""Ingest: the one-video stage the monocular job runs too (`worker.stages.monocular.ingest`,
+typed on any state with ``options.max_frames`` and ``frames``): probe the upload, decode
+and sample its frames, refuse what cannot work.
 
 Returns the state with ``frames``.
 """

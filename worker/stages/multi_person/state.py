@@ -9,10 +9,11 @@ from doppel.media import Frames
 from worker.body.avatar import Avatar
 from worker.perception.instances import Instances
 from worker.perception.people import People
+from worker.stages.state import OneCamera
 
 
 @dataclass(frozen=True)
-class MultiPersonState:
+class MultiPersonState(OneCamera):
     """A multi_person job's results so far; each stage returns a copy with its own added.
 
     options: the job's options.
@@ -29,7 +30,3 @@ class MultiPersonState:
     avatars: tuple[Avatar, ...] | None = None
     instances: Instances | None = None
 
-    @property
-    def video_frames(self) -> Frames | None:
-        """The frames the exports draw on."""
-        return self.frames
