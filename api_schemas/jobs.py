@@ -56,40 +56,47 @@ class _Options(BaseModel):
 
 
 class MonocularOptions(_Options):
-    """One video of one person: a self-rotation turn or a person moving."""
+    """One video of one person: turning round on the spot, or moving."""
 
     kind: Literal["monocular"] = "monocular"
-    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the video.")
+    max_frames: int = Field(120, ge=4, le=1000, description="How many frames of the video "
+                            "to use (more: slower, steadier).")
     focal_length_px: float | None = Field(
-        None, gt=0, description="Camera focal length in pixels, if known."
+        None, gt=0, description="The camera's focal length in pixels, if you know it "
+        "(else it is estimated)."
     )
-    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side, px.")
-    consensus_shape: bool = Field(True, description="Grow the clothed shape D (else the naked "
-                                  "fitted body is the result).")
-    frame_refinement: bool = Field(True, description="Refine each frame's surface on top of D.")
-    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
-                              "landmarks and masks only); all stages when empty.")
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Texture image size, "
+                                                   "pixels per side.")
+    consensus_shape: bool = Field(True, description="Shape the clothes and hair onto the "
+                                  "body from the video's outlines (off: the bare body shape "
+                                  "is the result).")
+    frame_refinement: bool = Field(True, description="Fit the surface to every frame's outline "
+                                   "too, for the per-frame meshes (slower).")
+    until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
+                              "the body landmarks and outlines only); all steps when empty.")
 
 
 class MultiviewOptions(_Options):
-    """Synchronized views from calibrated cameras."""
+    """Several cameras filming the same person at once, with their calibration."""
 
     kind: Literal["multiview"] = "multiview"
-    calibration: str | None = Field(None, description="File name of the calibration (when "
-                                    "the upload holds several text files).")
-    max_frames: int = Field(30, ge=1, le=1000, description="Frames sampled from each view.")
-    held_out_view: int | None = Field(None, ge=0, description="Index (in upload order) of a "
-                                      "view the fit does not use, scored instead.")
-    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Baked texture "
-                                                        "side, px.")
-    deformation: bool = Field(True, description="Deform the body to the views' silhouettes "
-                              "(else the fitted naked body is the result).")
-    synchronize: bool = Field(False, description="Search each view's frame offset (up to "
-                              "0.2 s) against the first fit view and remove it; detects every "
-                              "frame of up to 120, so it costs time (else the views are taken "
-                              "as synchronised).")
-    until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
-                              "all stages when empty.")
+    calibration: str | None = Field(None, description="File name of the camera calibration "
+                                    "(when the upload holds several text files).")
+    max_frames: int = Field(30, ge=1, le=1000, description="How many frames of each camera's "
+                            "video to use.")
+    held_out_view: int | None = Field(None, ge=0, description="A camera (its number in upload "
+                                      "order, from 0) left out of the fit and used to check "
+                                      "the result instead.")
+    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Texture image "
+                                                        "size, pixels per side.")
+    deformation: bool = Field(True, description="Shape the clothes and hair onto the body "
+                              "from the cameras' outlines (off: the bare body shape is the "
+                              "result).")
+    synchronize: bool = Field(False, description="Line up cameras that did not start at the "
+                              "same moment (up to 0.2 s apart; slower). Off: the videos are "
+                              "taken as already in step.")
+    until: str | None = Field(None, description='Stop after this step (e.g. "triangulation" '
+                              "for the 3D joints only); all steps when empty.")
 
 
 class PartsOptions(_Options):
@@ -102,21 +109,24 @@ class PartsOptions(_Options):
 
 
 class MultiPersonOptions(_Options):
-    """One video with several people."""
+    """One video with several people in it: an avatar of each."""
 
     kind: Literal["multi_person"] = "multi_person"
-    max_people: int = Field(4, ge=1, le=16, description="People reconstructed at most; the "
-                            "most prominent are kept and the others named in a warning.")
-    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the video.")
+    max_people: int = Field(4, ge=1, le=16, description="Most people to make avatars of; "
+                            "the most visible are kept and a warning says how many were not.")
+    max_frames: int = Field(120, ge=4, le=1000, description="How many frames of the video "
+                            "to use (more: slower, steadier).")
     focal_length_px: float | None = Field(
-        None, gt=0, description="Camera focal length in pixels, if known."
+        None, gt=0, description="The camera's focal length in pixels, if you know it "
+        "(else it is estimated)."
     )
-    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side "
-                                                   "per person, px.")
-    consensus_shape: bool = Field(True, description="Grow each person's clothed shape D "
-                                  "(else the naked fitted bodies are the result).")
-    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
-                              "everyone's landmarks and masks only); all stages when empty.")
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Texture image size "
+                                                   "per person, pixels per side.")
+    consensus_shape: bool = Field(True, description="Shape each person's clothes and hair "
+                                  "onto their body (off: the bare body shapes are the "
+                                  "result).")
+    until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
+                              "everyone's landmarks and outlines only); all steps when empty.")
 
 
 class ImageOptions(_Options):
@@ -124,20 +134,22 @@ class ImageOptions(_Options):
 
     kind: Literal["image"] = "image"
     focal_length_px: float | None = Field(
-        None, gt=0, description="Camera focal length in pixels, if known."
+        None, gt=0, description="The camera's focal length in pixels, if you know it "
+        "(else it is estimated)."
     )
-    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Baked texture "
-                                                        "side, px.")
+    texture_size: Literal[256, 512, 1024, 2048] = Field(1024, description="Texture image "
+                                                        "size, pixels per side.")
     method: Literal["classical", "implicit"] = Field(
-        "classical", description='How the clothed surface is made: "classical" grows '
-        "offsets on the fitted body to the photo's silhouette; \"implicit\" is the learned "
-        "occupancy network (seed 001).")
-    resolution: Literal[64, 96, 128, 256] = Field(96, description="Marching-cubes grid "
-                                                  "(implicit method), cells per side.")
-    clothed_shape: bool = Field(True, description="Make the clothed surface (else the naked "
-                                "fitted body is the result).")
-    until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
-                              "landmarks and the mask only); all stages when empty.")
+        "classical", description='How the clothes are shaped: "classical" pushes the body\'s '
+        "surface out to the person's outline in the photo; \"implicit\" lets a trained "
+        "network guess the clothed shape (can look rougher).")
+    resolution: Literal[64, 96, 128, 256] = Field(96, description="Detail of the \"implicit\" "
+                                                  "method's surface: grid cells along the "
+                                                  "body (96 is about 2 cm).")
+    clothed_shape: bool = Field(True, description="Shape the clothes and hair (off: the bare "
+                                "body shape is the result).")
+    until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
+                              "the body landmarks and outline only); all steps when empty.")
 
 
 JobOptions = Annotated[

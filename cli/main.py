@@ -13,7 +13,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from cli.console import progress_line
 from doppel.settings import Settings, get_settings
 
 
@@ -26,6 +25,9 @@ def default_clip() -> Path | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="doppel", description=__doc__)
+    p.add_argument("--verbose", action="store_true",
+                   help="also show the logs of MediaPipe, absl, TF Lite and protobuf (as "
+                        "DOPPEL_LOG_LEVEL=debug)")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("serve", help="run the API (embedded Redis and worker when no "
@@ -57,6 +59,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--kind", default="monocular", help="job kind")
     r.add_argument("--options", default="{}", help="per-kind options as JSON")
     r.add_argument("--out", required=True, help="directory for the artifacts")
+
+    u = sub.add_parser("submit", help="run one job on a Doppel server over its API: upload, "
+                                      "follow, download (exit 0 succeeded, 1 failed, "
+                                      "3 cancelled, 4 refused, 5 unreachable)")
+    u.add_argument("files", nargs="+", type=Path, help="input files")
+    u.add_argument("--server", required=True, help="the server's URL, e.g. "
+                                                    "http://127.0.0.1:8000")
+    u.add_argument("--key", help="API key (when the server needs one)")
+    u.add_argument("--kind", default="monocular", help="job kind")
+    u.add_argument("--options", default="{}", help="per-kind options as JSON")
+    u.add_argument("--out", required=True, type=Path, help="directory for the artifacts")
 
     k = sub.add_parser("keys", help="manage API keys (stored hashed in Redis)")
     ks = k.add_subparsers(dest="keys_command", required=True)
@@ -101,15 +114,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# The commands that load MediaPipe (or start processes that do): their output is filtered.
+QUIET_COMMANDS = ("serve", "worker", "demo", "run", "submit", "bench")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     settings = get_settings()
+    if args.verbose:
+        os.environ["DOPPEL_LOG_LEVEL"] = "debug"  # for the children too
+    if args.command in QUIET_COMMANDS:
+        from cli.quiet import quiet
+
+        quiet("debug" if args.verbose else settings.log_level)
     from pydantic import ValidationError
 
     try:
         return {
             "serve": cmd_serve, "worker": cmd_worker, "demo": cmd_demo, "run": cmd_run,
-            "keys": cmd_keys, "bench": cmd_bench,
+            "submit": cmd_submit, "keys": cmd_keys, "bench": cmd_bench,
         }[args.command](args, settings) or 0
     except (ValidationError, json.JSONDecodeError) as e:  # --options that are not valid
         print(f"doppel: invalid --options: {e}", file=sys.stderr)
@@ -242,14 +265,13 @@ def resolve_input(file: str | None) -> Path:
 
 
 def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
-    import httpx
-
     from cli.ready import wait_ready
+    from cli.remote import EXIT, submit
     from doppel.redis_server import free_port
 
     clip = resolve_input(args.file)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    options = json.loads(args.options) | {"kind": args.kind}
     port = free_port()
     env = {k: v for k, v in os.environ.items() if k != "DOPPEL_REDIS_URL"}
     env |= {"DOPPEL_HOST": "127.0.0.1", "DOPPEL_STORAGE_BACKEND": "local"}
@@ -258,45 +280,43 @@ def cmd_demo(args: argparse.Namespace, settings: Settings) -> int:
     base = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
     try:
-        with httpx.Client(base_url=base, timeout=60) as c:
-            if not wait_ready(base, server, 120, every_s=0.3):
-                print("doppel: the server did not come up", file=sys.stderr)
-                return 1
-            print(f"doppel: uploading {clip} to {base}", file=sys.stderr)
-            with open(clip, "rb") as f:
-                r = c.post("/v1/jobs", files={"files": (clip.name, f)},
-                           data={"options": json.dumps(json.loads(args.options)
-                                                       | {"kind": args.kind})})
-            if r.status_code != 202:
-                print(f"doppel: upload refused: {r.status_code} {r.text}", file=sys.stderr)
-                return 1
-            job = r.json()
-            while job["state"] in ("queued", "running"):
-                time.sleep(0.5)
-                job = c.get(f"/v1/jobs/{job['id']}").json()
-                print(progress_line(job.get("stage") or job["state"], job["stage_progress"],
-                                    job["progress"], job.get("eta_s")),
-                      end="", file=sys.stderr, flush=True)
-            print(file=sys.stderr)
-            if job["state"] != "succeeded":
-                print(f"doppel: job {job['state']}: {json.dumps(job.get('error'))}",
-                      file=sys.stderr)
-                return 1
-            for a in c.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]:
-                resp = c.get(a["url"], follow_redirects=True)
-                (out / a["name"]).write_bytes(resp.content)
-            (out / "job.json").write_text(json.dumps(job, indent=1))
+        if not wait_ready(base, server, 120, every_s=0.3):
+            print("doppel: the server did not come up", file=sys.stderr)
+            return 1
+        code, job = submit(base, [clip], options, out)
     finally:
         server.terminate()
         try:
             server.wait(20)
         except subprocess.TimeoutExpired:
             server.kill()
+    if code != EXIT["succeeded"]:
+        return code
     print(f"doppel: job {job['id']} succeeded in {time.monotonic() - t0:.1f} s; "
           f"artifacts in {out.resolve()}:")
     for p in sorted(out.iterdir()):
         print(f"  {p.name:<20} {p.stat().st_size:>10} bytes")
     return 0
+
+
+def cmd_submit(args: argparse.Namespace, settings: Settings) -> int:
+    from cli.remote import EXIT, submit
+
+    options = json.loads(args.options)
+    if not isinstance(options, dict):
+        print("doppel: --options must be a JSON object", file=sys.stderr)
+        return 2
+    missing = [str(f) for f in args.files if not f.is_file()]
+    if missing:
+        print(f"doppel: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    code, job = submit(args.server, args.files, options | {"kind": args.kind}, args.out,
+                       key=args.key)
+    if code == EXIT["succeeded"]:
+        print(f"doppel: job {job['id']} succeeded; artifacts in {args.out.resolve()}:")
+        for p in sorted(args.out.iterdir()):
+            print(f"  {p.name:<20} {p.stat().st_size:>10} bytes")
+    return code
 
 
 def cmd_run(args: argparse.Namespace, settings: Settings) -> int:

@@ -133,3 +133,8 @@ MIN_DETECTION_RATE = 0.3
 DEVICE = "auto"
 # Torch threads per job. 0 means all cores.
 TORCH_THREADS = 0
+
+# --- Output ------------------------------------------------------------------
+# "info" keeps the command's output to Doppel's own lines; "debug" lets the native logs of
+# MediaPipe, absl and TF Lite and protobuf's warnings through (they say nothing to a user).
+LOG_LEVEL = "info"

@@ -109,6 +109,9 @@ class Settings(BaseSettings):
     device: str = Field(d.DEVICE, description='"auto", "cpu" or "cuda".')
     torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
 
+    log_level: str = Field(d.LOG_LEVEL, description='"info", or "debug" to also show '
+                           "MediaPipe, absl, TF Lite and protobuf logs.")
+
 
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:

@@ -140,7 +140,7 @@ def parse_options(raw: str | None) -> dict:
         err = e.errors()[0]
         loc = ".".join(str(p) for p in option_path(err["loc"], data["kind"]))
         raise DoppelError(ErrorCode.invalid_options, f"options.{loc}: {err['msg']}",
-                          "see the JobOptions schema in /docs", field=f"options.{loc}") from e
+                          "see the options of each kind in /docs", field=f"options.{loc}") from e
     if opts.kind not in AVAILABLE_KINDS:
         raise DoppelError(ErrorCode.kind_not_available,
                           f"{opts.kind} jobs are not available in this version",

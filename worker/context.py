@@ -18,6 +18,7 @@ from typing import Any
 
 from api_schemas.jobs import JobOptions
 from doppel.settings import Settings
+from worker.eta import EtaEstimator
 
 
 class JobCancelled(Exception):
@@ -74,6 +75,7 @@ class JobContext:
     _stage_index: int = 0
     _t0: float = field(default_factory=time.monotonic)
     _last_report: float = 0.0
+    _eta: EtaEstimator | None = None
 
     @property
     def device(self) -> str:
@@ -92,6 +94,9 @@ class JobContext:
     def begin_stage(self, index: int) -> None:
         """Stage `index` of the plan starts."""
         self._stage_index = index
+        if self._eta is None:
+            self._eta = EtaEstimator([w for _, w in self.plan], self._t0)
+        self._eta.begin(index, time.monotonic())
         self.progress(0.0, force=True)
 
     def job_progress(self, stage_progress: float) -> float:
@@ -112,8 +117,7 @@ class JobContext:
             raise JobCancelled(self.job_id)
         stage_progress = max(0.0, min(1.0, stage_progress))
         p = self.job_progress(stage_progress)
-        elapsed = now - self._t0
-        eta = elapsed / p * (1.0 - p) if p > 0.03 else None
+        eta = self._eta.eta(stage_progress, now) if self._eta is not None else None
         self.reporter.progress(self.stage, stage_progress, p, eta)
 
     def warn(self, message: str) -> None:

@@ -71,13 +71,16 @@ def _pipeline(kind: JobKind, start: Callable[[Any], S],
 
 PIPELINES: dict[JobKind, Pipeline[Any]] = {
     JobKind.monocular: _pipeline(JobKind.monocular, monocular.MonocularState, {
-        "ingest": (monocular.ingest.run, 0.02),
-        "perception": (monocular.perception.run, 0.08),
-        "body fit": (monocular.bodyfit.run, 0.35),
-        "consensus shape": (monocular.shape.run, 0.2),
+        # shares of the self-rotation clip's 210 s on the shared 2-core box (body fit 38 %,
+        # refinement 27 %, consensus 19 %, export 11 %, texture 4 %, perception 1 %),
+        # perception raised for longer, larger clips
+        "ingest": (monocular.ingest.run, 0.01),
+        "perception": (monocular.perception.run, 0.04),
+        "body fit": (monocular.bodyfit.run, 0.37),
+        "consensus shape": (monocular.shape.run, 0.19),
         "frame refinement": (monocular.refine.run, 0.25),
-        "texture": (monocular.texture.run, 0.06),
-        "export": (monocular.export.run, 0.04),
+        "texture": (monocular.texture.run, 0.04),
+        "export": (monocular.export.run, 0.10),
     }),
     JobKind.multiview: _pipeline(JobKind.multiview, multiview.MultiviewState, {
         "ingest": (multiview.ingest.run, 0.05),
