@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from tests.helpers.noise import third_party_lines
 from tests.servers import ROOT
 
 pytestmark = pytest.mark.real
@@ -16,8 +17,11 @@ pytestmark = pytest.mark.real
 
 def doppel(*args: str, cwd=ROOT, timeout=300) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DOPPEL_")}
-    return subprocess.run([sys.executable, "-m", "cli", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    out = subprocess.run([sys.executable, "-m", "cli", *args], cwd=cwd, env=env,
+                         capture_output=True, timeout=timeout)
+    # decoded by hand: text mode would turn the progress line's carriage returns into newlines
+    return subprocess.CompletedProcess(out.args, out.returncode, out.stdout.decode(),
+                                       out.stderr.decode())
 
 
 def test_run_writes_the_artifacts_with_a_progress_bar(tmp_path, clips):
@@ -25,6 +29,9 @@ def test_run_writes_the_artifacts_with_a_progress_bar(tmp_path, clips):
                  '{"max_frames": 30, "until": "perception"}', "--out", str(tmp_path / "o"))
     assert out.returncode == 0, out.stderr[-3000:]
     assert "100.0%" in out.stderr and "perception" in out.stderr
+    assert third_party_lines(out.stderr) == [] and third_party_lines(out.stdout) == []
+    # the progress line is redrawn in place: no newline between its updates
+    assert out.stderr.count("\n") <= 3 + out.stderr.count("warning:"), out.stderr
     names = {p.name for p in (tmp_path / "o").iterdir()}
     assert {"keypoints.json", "preview.png", "metrics.json"} <= names
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
@@ -54,6 +61,7 @@ def test_demo_runs_the_main_job_through_the_service(tmp_path):
                  cwd=tmp_path.parent)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "succeeded" in out.stdout
+    assert third_party_lines(out.stderr) == [] and third_party_lines(out.stdout) == []
     job = json.loads((tmp_path / "demo" / "job.json").read_text())
     assert job["state"] == "succeeded" and job["worker"]
     assert (tmp_path / "demo" / "keypoints.json").stat().st_size > 1000

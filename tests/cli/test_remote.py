@@ -1,0 +1,57 @@
+"""`doppel submit` against the session's real API and worker."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from doppel.redis_server import free_port
+from tests.helpers.jobs import QUICK
+from tests.helpers.noise import third_party_lines
+from tests.servers import ROOT
+
+pytestmark = pytest.mark.real
+
+
+def submit(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DOPPEL_")}
+    out = subprocess.run([sys.executable, "-m", "cli", "submit", *args], cwd=ROOT, env=env,
+                         capture_output=True, timeout=timeout)
+    # decoded by hand: text mode would turn the progress line's carriage returns into newlines
+    return subprocess.CompletedProcess(out.args, out.returncode, out.stdout.decode(),
+                                       out.stderr.decode())
+
+
+def test_submit_uploads_follows_and_downloads(api, worker, clips, tmp_path):
+    out = submit(str(clips["small"]), "--server", api.url, "--options",
+                 json.dumps({k: v for k, v in QUICK.items() if k != "kind"}),
+                 "--out", str(tmp_path / "o"))
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "100.0%" in out.stderr
+    bar = out.stderr.split("\n")[1]  # after the upload line: the bar, redrawn in place
+    assert bar.count("\r[") > 1 and bar.rstrip().endswith("100.0% eta    0s"), out.stderr
+    assert third_party_lines(out.stderr) == []
+    job = json.loads((tmp_path / "o" / "job.json").read_text())
+    assert job["state"] == "succeeded"
+    kp = json.loads((tmp_path / "o" / "keypoints.json").read_text())
+    assert kp  # the artifact itself, downloaded
+    assert {"keypoints.json", "preview.png", "metrics.json"} <= \
+        {p.name for p in (tmp_path / "o").iterdir()}
+
+
+def test_submit_exit_codes(api, worker, clips, tmp_path):
+    failed = submit(str(clips["no_person"]), "--server", api.url, "--options",
+                    '{"until": "perception"}', "--out", str(tmp_path / "f"))
+    assert failed.returncode == 1, failed.stderr[-2000:]
+    assert "no_person" in failed.stderr
+    assert json.loads((tmp_path / "f" / "job.json").read_text())["state"] == "failed"
+    refused = submit(str(clips["small"]), "--server", api.url, "--options",
+                     '{"max_frames": 1}', "--out", str(tmp_path / "r"))
+    assert refused.returncode == 4 and "invalid_options" in refused.stderr
+    gone = submit(str(clips["small"]), "--server", f"http://127.0.0.1:{free_port()}",
+                  "--out", str(tmp_path / "u"), timeout=60)
+    assert gone.returncode == 5 and "could not be reached" in gone.stderr
