@@ -5,6 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Literal
+from urllib.parse import urlsplit
 
 from pydantic import (
     BaseModel,
@@ -35,6 +36,20 @@ IN_FLIGHT_STATES = frozenset({JobState.queued, JobState.running})
 
 class _Options(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+    webhook: str | None = Field(None, max_length=2000, description="A web address (http:// or "
+                                "https://) that is sent the job, signed, when it ends.")
+
+    @field_validator("webhook")
+    @classmethod
+    def _webhook_is_http(cls, url: str | None) -> str | None:
+        """An absolute http(s) URL with a host; nothing else is ever called."""
+        if not url:
+            return None
+        parts = urlsplit(url)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError("must be an http:// or https:// URL with a host")
+        return url
 
     @field_validator("until", check_fields=False)
     @classmethod
@@ -178,6 +193,16 @@ class Artifact(BaseModel):
     url: str | None = None
 
 
+class WebhookDelivery(BaseModel):
+    """One attempt at a job's webhook."""
+
+    at: datetime
+    attempt: int = Field(description="1 for the first try.")
+    status_code: int | None = Field(None, description="The receiver's HTTP status; none "
+                                    "when it could not be reached.")
+    error: str | None = Field(None, description="Why the attempt failed; none on a 2xx.")
+
+
 class Job(BaseModel):
     """A job's status as the API returns it."""
 
@@ -199,6 +224,8 @@ class Job(BaseModel):
     options: dict = Field(default_factory=dict)
     inputs: list[InputFile] = Field(default_factory=list)
     metrics: dict = Field(default_factory=dict, description="Headline metrics once known.")
+    webhook_deliveries: list[WebhookDelivery] = Field(
+        default_factory=list, description="Each attempt at options.webhook, oldest first.")
 
 
 class JobPage(BaseModel):

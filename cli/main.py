@@ -372,7 +372,11 @@ def cmd_keys(args: argparse.Namespace, settings: Settings) -> int:
 
     ring = KeyRing(q.connect(settings), settings)
     if args.keys_command == "create":
-        print(ring.create(args.name, args.max_jobs_in_flight, args.max_stored_upload_bytes))
+        token, secret = ring.create_with_secret(args.name, args.max_jobs_in_flight,
+                                                args.max_stored_upload_bytes)
+        print(token)
+        print(f"webhook secret (signs this key's webhooks; shown once): {secret}",
+              file=sys.stderr)
     elif args.keys_command == "list":
         for k in ring.list():
             print(json.dumps(k))

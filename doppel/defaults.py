@@ -138,3 +138,15 @@ TORCH_THREADS = 0
 # "info" keeps the command's output to Doppel's own lines; "debug" lets the native logs of
 # MediaPipe, absl and TF Lite and protobuf's warnings through (they say nothing to a user).
 LOG_LEVEL = "info"
+
+# --- Webhooks ----------------------------------------------------------------
+# No server-wide secret by default: a job that asks for a webhook needs a key of the
+# keyring (whose own secret signs it) or an operator-chosen DOPPEL_WEBHOOK_SECRET.
+WEBHOOK_SECRET = ""
+# 5 tries 2, 4, 8, 16 s apart ride out a receiver's restart of about half a minute.
+WEBHOOK_ATTEMPTS = 5
+WEBHOOK_BACKOFF_S = 2.0
+# Receivers should answer at once and do their work later; 10 s is generous.
+WEBHOOK_TIMEOUT_S = 10.0
+# A due delivery waits at most this long for a sender to see it.
+WEBHOOK_POLL_S = 0.5

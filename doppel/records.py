@@ -12,6 +12,7 @@ RQ moves the work; these records say where a job stands. Layout (prefix ``doppel
   (hashed, so no owner or key, whatever it holds, can reach another's).
 - ``usage:<owner>``: input bytes stored over the owner's live jobs.
 - ``stage_seconds`` / ``stage_count``: hashes of stage wall time, for /metrics.
+- ``webhooks``: sorted set of job ids whose webhook delivery is due, by due time.
 """
 
 from __future__ import annotations
@@ -26,10 +27,13 @@ import redis
 from api_schemas.jobs import IN_FLIGHT_STATES, TERMINAL_STATES, JobState
 
 P = "doppel:"
+WEBHOOKS = P + "webhooks"  # job id -> when its webhook delivery is due (`doppel.webhooks`)
 
 # Set the given fields unless the record is already terminal (then refused, unless
 # ARGV[1] == "force"), or its state is not in the ARGV[2] list (space separated, empty:
 # any). ARGV[3..] are field/value pairs, values JSON-encoded. Returns the new state or false.
+# A job with a webhook that turns terminal here is put in KEYS[4] (`doppel.webhooks`), due
+# now, atomically with its change of state.
 _UPDATE = """
 if redis.call('EXISTS', KEYS[1]) == 0 then return false end
 local state = cjson.decode(redis.call('HGET', KEYS[1], 'state'))
@@ -42,6 +46,13 @@ if ARGV[2] ~= '' then
 end
 for i = 3, #ARGV, 2 do redis.call('HSET', KEYS[1], ARGV[i], ARGV[i + 1]) end
 local new = cjson.decode(redis.call('HGET', KEYS[1], 'state'))
+if terminal[new] and not terminal[state] then
+  local raw = redis.call('HGET', KEYS[1], 'options')
+  local opts = raw and cjson.decode(raw) or nil
+  if type(opts) == 'table' and type(opts['webhook']) == 'string' then
+    redis.call('ZADD', KEYS[4], redis.call('TIME')[1], KEYS[3])
+  end
+end
 if new == 'running' then redis.call('SADD', KEYS[2], KEYS[3])
 else redis.call('SREM', KEYS[2], KEYS[3]) end
 return new
@@ -83,6 +94,8 @@ class Records:
         pipe.hset(key, mapping={k: json.dumps(v) for k, v in rec.items()})
         pipe.zadd(P + "jobs:" + rec["owner"], {rec["id"]: datetime.now(UTC).timestamp()})
         pipe.incrby(P + "usage:" + rec["owner"], int(rec.get("inputs_bytes", 0)))
+        if rec.get("state") in TERMINAL_STATES and (rec.get("options") or {}).get("webhook"):
+            pipe.zadd(WEBHOOKS, {rec["id"]: datetime.now(UTC).timestamp()})
         pipe.execute()
 
     def get(self, job_id: str) -> dict[str, Any] | None:
@@ -105,7 +118,8 @@ class Records:
         args: list[str] = ["force" if force else "", " ".join(str(s) for s in expect or ())]
         for k, v in patch.items():
             args += [k, json.dumps(v)]
-        new_state = self._update(keys=[P + "job:" + job_id, P + "running", job_id], args=args)
+        new_state = self._update(keys=[P + "job:" + job_id, P + "running", job_id, WEBHOOKS],
+                                 args=args)
         if not new_state:
             return None
         if new_state.decode() in TERMINAL_STATES:

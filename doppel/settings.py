@@ -109,6 +109,17 @@ class Settings(BaseSettings):
     device: str = Field(d.DEVICE, description='"auto", "cpu" or "cuda".')
     torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
 
+    webhook_secret: str = Field(d.WEBHOOK_SECRET, description="Signs the webhooks of jobs "
+                                "made without a key of the keyring (keys off, or keys from "
+                                "DOPPEL_API_KEY_HASHES); empty: such jobs get no webhook.")
+    webhook_attempts: int = Field(d.WEBHOOK_ATTEMPTS, ge=1, description="Tries per webhook.")
+    webhook_backoff_s: float = Field(d.WEBHOOK_BACKOFF_S, gt=0, description="Wait before the "
+                                     "first retry, seconds; doubled each time.")
+    webhook_timeout_s: float = Field(d.WEBHOOK_TIMEOUT_S, gt=0, description="Time a receiver "
+                                     "has to answer, seconds.")
+    webhook_poll_s: float = Field(d.WEBHOOK_POLL_S, gt=0, description="How often due "
+                                  "webhooks are looked for, seconds.")
+
     log_level: str = Field(d.LOG_LEVEL, description='"info", or "debug" to also show '
                            "MediaPipe, absl, TF Lite and protobuf logs.")
 

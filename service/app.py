@@ -11,6 +11,7 @@ from doppel import queue as q
 from doppel.reaper import Reaper
 from doppel.settings import Settings, get_settings
 from doppel.storage import open_store
+from doppel.webhooks import Sender
 from service import errors, health, jobs, web
 from service.keys import KeyRing
 from service.state import AppState
@@ -29,9 +30,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                     KeyRing(conn, settings, decide=True))
         reaper = Reaper(recs, settings.reaper_s, grace_s=settings.heartbeat_ttl_s)
         reaper.start()
+        sender = Sender(recs, settings)
+        sender.start()
         try:
             yield
         finally:
+            sender.stop()
             reaper.stop()
             conn.close()
 

@@ -82,7 +82,7 @@ State = Annotated[AppState, Depends(app_state)]
 Who = Annotated[Principal, Depends(principal)]
 
 # The record fields the API does not show.
-_PRIVATE = ("owner", "idempotency", "inputs_bytes")
+_PRIVATE = ("owner", "idempotency", "inputs_bytes", "webhook_secret")
 
 UPLOAD_DOC = {
     "requestBody": {
@@ -190,6 +190,12 @@ async def create_job(request: Request, st: State, who: Who) -> JSONResponse:
     up = await receive(request, s.spool_dir, s.max_upload_bytes, s.max_files_per_job)
     try:
         options = parse_options(up.fields.get("options"))
+        if options.get("webhook") and not who.webhook_secret:
+            raise DoppelError(ErrorCode.invalid_options, "this server has no secret to sign "
+                              "webhooks with for jobs made without a key",
+                              "use a key made by `doppel keys create` (it has its own "
+                              "secret), or set DOPPEL_WEBHOOK_SECRET on the server",
+                              field="options.webhook")
         if not up.files:
             raise DoppelError(ErrorCode.no_files, "the upload holds no file",
                               'send the video as a part named "files"')
@@ -285,7 +291,10 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
         "worker": None, "attempt": 0, "error": None, "warnings": [], "metrics": {},
         "options": options, "inputs": [x.model_dump() for x in inputs],
         "owner": who.owner, "idempotency": idem, "inputs_bytes": up.size,
+        "webhook_deliveries": [],
     }
+    if options.get("webhook"):
+        rec["webhook_secret"] = who.webhook_secret
     if problem is not None:
         rec |= {"state": JobState.failed.value, "finished_at": now, "stage": "upload",
                 "error": problem.info.model_dump(mode="json", exclude_none=True)}

@@ -34,6 +34,10 @@ def new_token() -> str:
     return "dpl_" + secrets.token_urlsafe(32)
 
 
+def new_webhook_secret() -> str:
+    return "whsec_" + secrets.token_urlsafe(32)
+
+
 @dataclass(frozen=True)
 class Principal:
     """Who is calling. owner: the name jobs are filed under; limits: per-key overrides."""
@@ -41,6 +45,7 @@ class Principal:
     owner: str
     max_jobs_in_flight: int
     max_stored_upload_bytes: int
+    webhook_secret: str = ""  # signs the webhooks of this principal's jobs ("": none)
 
 
 class KeyRing:
@@ -58,16 +63,24 @@ class KeyRing:
     def create(self, name: str, max_jobs_in_flight: int | None = None,
                max_stored_upload_bytes: int | None = None) -> str:
         """A new key named `name`; returns the token (shown once, stored hashed)."""
+        return self.create_with_secret(name, max_jobs_in_flight, max_stored_upload_bytes)[0]
+
+    def create_with_secret(self, name: str, max_jobs_in_flight: int | None = None,
+                           max_stored_upload_bytes: int | None = None) -> tuple[str, str]:
+        """A new key named `name`; returns its token (stored hashed) and the secret that
+        signs its jobs' webhooks (stored as it is: the server signs with it). Both are
+        shown once."""
         if any(m["name"] == name for m in self.list()):
             raise ValueError(f"a key named {name!r} exists already")
-        token = new_token()
+        token, secret = new_token(), new_webhook_secret()
         meta = {"name": name, "max_jobs_in_flight": max_jobs_in_flight,
-                "max_stored_upload_bytes": max_stored_upload_bytes}
+                "max_stored_upload_bytes": max_stored_upload_bytes, "webhook_secret": secret}
         self.r.hset(KEYS, hash_token(token), json.dumps(meta))
-        return token
+        return token, secret
 
     def list(self) -> list[dict]:
-        out = [json.loads(v) | {"hash": k.decode()[:12]} for k, v in self.r.hgetall(KEYS).items()]
+        out = [{k2: v2 for k2, v2 in json.loads(v).items() if k2 != "webhook_secret"}
+               | {"hash": k.decode()[:12]} for k, v in self.r.hgetall(KEYS).items()]
         out += [{"name": f"key-{h[:8]}", "hash": h[:12], "source": "settings"}
                 for h in self.settings.api_key_hashes]
         return out
@@ -88,10 +101,12 @@ class KeyRing:
         if not self.required:
             self.required = self.any_keys()  # a key made since: required from now on
         if not self.required:
-            return Principal(ANONYMOUS, s.max_jobs_in_flight, s.max_stored_upload_bytes)
+            return Principal(ANONYMOUS, s.max_jobs_in_flight, s.max_stored_upload_bytes,
+                             s.webhook_secret)
         h = hash_token(token) if token else None
         if h is not None and h in s.api_key_hashes:
-            return Principal(f"key-{h[:8]}", s.max_jobs_in_flight, s.max_stored_upload_bytes)
+            return Principal(f"key-{h[:8]}", s.max_jobs_in_flight, s.max_stored_upload_bytes,
+                             s.webhook_secret)
         raw = self.r.hget(KEYS, h) if h is not None else None
         if raw is None:
             if not self.any_keys():
@@ -105,6 +120,7 @@ class KeyRing:
             meta["name"],
             meta.get("max_jobs_in_flight") or s.max_jobs_in_flight,
             meta.get("max_stored_upload_bytes") or s.max_stored_upload_bytes,
+            meta.get("webhook_secret") or s.webhook_secret,
         )
 
 

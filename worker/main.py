@@ -28,6 +28,7 @@ from doppel.reaper import Reaper
 from doppel.settings import Settings
 from doppel.storage import open_store
 from doppel.sweeper import Retention, Sweeper
+from doppel.webhooks import Sender
 from worker.scheduler import Scheduler
 
 log = logging.getLogger("doppel.worker")
@@ -91,6 +92,7 @@ def work(settings: Settings, name: str | None = None, burst: bool = False) -> No
     sweeper = Sweeper(recs, open_store(settings), Retention.from_settings(settings),
                       settings.sweep_s)
     reaper.start()
+    Sender(recs, settings).start()  # daemon: goes with the process
     if burst:
         scheduler.tick()  # what is due now, then the queue until it is empty
     else:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+# Signs the webhooks of the stacks' keyless jobs.
+WEBHOOK_SECRET = "whsec_test-stack-secret"
+
 
 def stack_env(root: Path, name: str, redis_url: str) -> dict[str, str]:
     """Settings for one test stack: short heartbeats so a lost worker shows quickly."""
@@ -19,4 +22,7 @@ def stack_env(root: Path, name: str, redis_url: str) -> dict[str, str]:
         "DOPPEL_REAPER_S": "1",
         "DOPPEL_RETRY_INTERVALS_S": "[1, 1, 1]",
         "DOPPEL_TORCH_THREADS": "1",
+        "DOPPEL_WEBHOOK_SECRET": WEBHOOK_SECRET,
+        "DOPPEL_WEBHOOK_BACKOFF_S": "0.3",
+        "DOPPEL_WEBHOOK_POLL_S": "0.1",
     }
