@@ -30,6 +30,7 @@ class ErrorCode(StrEnum):
     unsupported_media = "unsupported_media"
     undecodable_media = "undecodable_media"
     video_too_short = "video_too_short"
+    too_few_stills = "too_few_stills"  # photos around a person: fewer than a fit needs
     too_blurry = "too_blurry"
     image_too_small = "image_too_small"  # a photo under the shortest side a fit needs
     no_person = "no_person"
@@ -64,6 +65,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.unsupported_media: 415,
     ErrorCode.undecodable_media: 422,
     ErrorCode.video_too_short: 422,
+    ErrorCode.too_few_stills: 422,
     ErrorCode.too_blurry: 422,
     ErrorCode.image_too_small: 422,
     ErrorCode.no_person: 422,

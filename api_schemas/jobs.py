@@ -87,6 +87,9 @@ class MonocularOptions(_Options):
                                   "is the result).")
     frame_refinement: bool = Field(True, description="Fit the surface to every frame's outline "
                                    "too, for the per-frame meshes (slower).")
+    fps: float | None = Field(None, gt=0, le=1000, description="For a zip of frames that is a "
+                              "video: its frame rate. Without it, a zip of images (or several "
+                              "photos) is taken as photos around the person, not a video.")
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outlines only); all steps when empty.")
 

@@ -111,6 +111,9 @@ ZIP_MAX_IMAGE_BYTES = 64 * 1024**2
 # --- Video ingest ------------------------------------------------------------
 # Videos shorter than this are refused: too little to fit a body over time.
 MIN_VIDEO_S = 1.0
+# Photos around a person (a zip of stills, or several images) are refused when fewer than
+# this: 6 views 60 degrees apart still show every side once.
+MIN_STILLS = 6
 # At most this many frames are sampled from a video for perception.
 MAX_FRAMES = 120
 # Frames are scaled so their longer side is at most this, for perception and fitting.

@@ -207,6 +207,19 @@ ACCEPTED_MEDIA: dict[str, frozenset[str]] = {
 }
 
 
+# Kinds that also take a set of photos taken around the person (two or more image files,
+# or a zip of images without an `fps` option) as its frames.
+STILLS_KINDS = frozenset({"monocular"})
+
+
+def accepted_media(kind: str, files: int) -> frozenset[str]:
+    """The media types a `kind` job of `files` uploaded files takes: `ACCEPTED_MEDIA`, and
+    photos too for a kind in `STILLS_KINDS` with several files (one photo alone is an
+    image job)."""
+    out = ACCEPTED_MEDIA[kind]
+    return out | PHOTO_TYPES if kind in STILLS_KINDS and files > 1 else out
+
+
 @dataclass
 class Frames:
     """Frames sampled from a video or a zip of images.
@@ -216,6 +229,8 @@ class Frames:
     fps: the source's frames per second (of the sampled sequence: fps / step).
     source_size: (width, height) of the source in pixels; scale: image px per source px.
     total: frames in the source.
+    stills: the frames are photos taken around the person, not a sequence in time: no
+        frame rate (fps 1 by convention), no motion between them.
     """
 
     images: list[np.ndarray]
@@ -225,6 +240,7 @@ class Frames:
     source_size: tuple[int, int]
     scale: float
     total: int
+    stills: bool = False
 
     @property
     def size(self) -> tuple[int, int]:
@@ -301,6 +317,37 @@ def read_photo(path: Path, max_side: int) -> Frames:
                           "export it again as PNG, JPEG or WebP")
     img, scale = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
     return Frames([img], np.array([0]), 1.0, 1.0, (bgr.shape[1], bgr.shape[0]), scale, 1)
+
+
+def read_stills(paths: Sequence[Path], max_frames: int, max_side: int) -> Frames:
+    """Photos (PNG, JPEG or WebP files, in the given order) as `Frames` with ``stills``
+    set: at most `max_frames` evenly spaced ones, each scaled as `read_frames` does and all
+    to the first one's size. Raises `DoppelError` for an undecodable photo or photos of
+    different shapes (aspect ratios more than 2 % apart)."""
+    total = len(paths)
+    step = max(1, -(-total // max_frames))
+    keep = list(range(0, total, step))[:max_frames]
+    imgs, scale, size = [], 1.0, (0, 0)
+    for i in keep:
+        bgr = cv2.imread(str(paths[i]), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise DoppelError(ErrorCode.undecodable_media, f"{Path(paths[i]).name} is not "
+                              "an image", "export it again as PNG, JPEG or WebP")
+        img, s = _fit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), max_side)
+        if imgs:
+            h, w = imgs[0].shape[:2]
+            if abs(img.shape[1] / img.shape[0] - w / h) > 0.02 * w / h:
+                raise DoppelError(ErrorCode.invalid_request,
+                                  f"the photos differ in shape ({Path(paths[i]).name} is "
+                                  f"{bgr.shape[1]}x{bgr.shape[0]} px, the first "
+                                  f"{size[0]}x{size[1]})",
+                                  "take every photo with the same camera, same orientation")
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) \
+                if img.shape[:2] != (h, w) else img
+        else:
+            scale, size = s, (bgr.shape[1], bgr.shape[0])
+        imgs.append(img)
+    return Frames(imgs, np.array(keep), 1.0, 1.0, size, scale, total, stills=True)
 
 
 def _step(indices: Sequence[int], step: int) -> float:

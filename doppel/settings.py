@@ -96,6 +96,8 @@ class Settings(BaseSettings):
                                      description="Largest inflated image member, bytes.")
 
     min_video_s: float = Field(d.MIN_VIDEO_S, description="Shortest accepted video, seconds.")
+    min_stills: int = Field(d.MIN_STILLS, ge=1, description="Fewest photos around a person "
+                            "(monocular job).")
     max_frames: int = Field(d.MAX_FRAMES, description="Frames sampled from a video.")
     max_frame_side: int = Field(d.MAX_FRAME_SIDE, description="Longest frame side, pixels.")
     multiview_frames_mib: int = Field(d.MULTIVIEW_FRAMES_MIB,

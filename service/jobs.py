@@ -266,7 +266,7 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
     file that fails the probe still gets a job record (failed, inputs kept) whose id the
     error names."""
     probed, problem = [], None
-    accepted_types = media.ACCEPTED_MEDIA[options["kind"]]
+    accepted_types = media.accepted_media(options["kind"], len(up.files))
     for f in up.files:
         try:
             mtype = media.probe(f.path, f.name)
@@ -274,6 +274,9 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
                 raise DoppelError(
                     ErrorCode.unsupported_media,
                     f"{f.name} is {mtype}, which a {options['kind']} job does not take",
+                    "upload MP4, MOV, WebM, AVI, animated GIF, a zip of frames or 6 or more "
+                    "photos around the person (one photo: an image job)"
+                    if options["kind"] in media.STILLS_KINDS else
                     "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames"
                     if options["kind"] != "image" else "upload a PNG or JPEG photo",
                 )

@@ -301,14 +301,18 @@ def _trs(node: dict, m: np.ndarray) -> dict:
     return node
 
 
-def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
-    """The rigged, textured, animated avatar as .glb bytes (see the module docstring)."""
+def avatar_glb(avatar: Avatar, name: str = "avatar", animate: bool = True) -> bytes:
+    """The rigged, textured, animated avatar as .glb bytes (see the module docstring).
+    animate: False leaves the "capture" animation out (photos around a person are no
+    sequence): the avatar stands in its rest pose."""
     b = GlbBuilder()
     T = avatar.num_frames
-    roots, samplers, channels = _add_avatar(b, avatar, name, np.arange(T) / float(avatar.fps))
+    times = np.arange(T) / float(avatar.fps) if animate else None
+    roots, samplers, channels = _add_avatar(b, avatar, name, times)
     b.doc["scenes"] = [{"name": name, "nodes": roots}]
     b.doc["scene"] = 0
-    b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
+    if animate:
+        b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
     b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
                        "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
                                                   "(x, z, -y)"}
@@ -338,11 +342,11 @@ def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
     return b.to_bytes()
 
 
-def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
+def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray | None,
                 first_sampler: int = 0) -> tuple[list[int], list[dict], list[dict]]:
     """Add one avatar's mesh, material, skin and joints to `b`; returns (its scene root
     nodes, the samplers and channels of its animation, keyed at `times` (T,) seconds;
-    sampler indices start at `first_sampler`)."""
+    sampler indices start at `first_sampler`; none when `times` is None)."""
     split = split_seams(avatar.faces, avatar.face_uv, avatar.uv)
     rest = avatar.clothed_rest.astype(np.float64)
     normals = vertex_normals(rest, avatar.faces)[split.source]  # smooth across seams
@@ -384,6 +388,8 @@ def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
     for node in joints:
         b.add("nodes", node)
     roots = [mesh_node, *(base + int(r) for r in np.flatnonzero(parents < 0))]
+    if times is None:
+        return roots, [], []
 
     # the capture: per-joint local TRS keys at `times`
     tin = b.accessor(np.asarray(times, np.float32).reshape(-1, 1), "SCALAR", FLOAT,
@@ -465,10 +471,10 @@ def frames_glb(avatar: Avatar, name: str = "frames") -> bytes:
     return b.to_bytes()
 
 
-def write_avatar_glb(avatar: Avatar, path: str | Path) -> Path:
+def write_avatar_glb(avatar: Avatar, path: str | Path, animate: bool = True) -> Path:
     """Write `avatar_glb` to path; returns the path."""
     path = Path(path)
-    path.write_bytes(avatar_glb(avatar))
+    path.write_bytes(avatar_glb(avatar, animate=animate))
     return path
 
 

@@ -90,7 +90,9 @@ def run(ctx: JobContext, state: S) -> S:
     out = Publisher(ctx)
     timed = out.timed
 
-    glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(avatar, wd / "avatar.glb"),
+    # photos around a person are no sequence: the avatar gets no animation, its rest pose
+    glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(avatar, wd / "avatar.glb",
+                                                            animate=not frames.stills),
                 "model/gltf-binary", 0.15)
     fglb = timed("frames.glb", lambda: gltf.write_frames_glb(avatar, wd / "frames.glb"),
                  "model/gltf-binary", 0.35)

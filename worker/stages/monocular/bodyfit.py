@@ -1,6 +1,10 @@
 """Body fit stage: one anny phenotype for the video, a pose and root translation per
 frame, and a perspective camera (`worker.fitting.monocular`).
 
+For photos around a person (`Frames.stills`) the smoothness over time is off, and
+``metrics["body_fit"]["coverage_deg"]`` says how far round them the photos go
+(`worker.fitting.coverage`), with a warning under 180 degrees.
+
 Returns the state with ``avatar`` (the naked fitted body); adds ``metrics["body_fit"]``.
 """
 
@@ -11,11 +15,16 @@ from dataclasses import replace
 import numpy as np
 
 from worker.context import JobContext
+from worker.fitting.coverage import coverage_deg, root_yaw_deg
 from worker.fitting.model import to_avatar
-from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
+from worker.fitting.monocular import CONFIG, DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
 from worker.fitting.motion import jitter_mm
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
+
+# Photos around a person that span less than this (degrees, from the fitted root yaw)
+# leave a side unseen: warned about.
+STILLS_MIN_COVERAGE_DEG = 180.0
 
 
 def run(ctx: JobContext, state: MonocularState) -> MonocularState:
@@ -24,7 +33,12 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     focal = state.options.focal_length_px
     used = np.flatnonzero(per.found)
     cam = camera_for(frames, focal)
-    model, info = fit(frames, per, used, cam, progress=lambda f: ctx.progress(0.95 * f))
+    config = CONFIG
+    if frames.stills:  # photos around the person: no motion between them to smooth
+        config = replace(CONFIG, weights=replace(CONFIG.weights, accel=0.0),
+                         polish_weights=replace(CONFIG.polish_weights, accel=0.0))
+    model, info = fit(frames, per, used, cam, config=config,
+                      progress=lambda f: ctx.progress(0.95 * f))
     avatar = to_avatar(model, frames, used, cam)
     fm = frame_metrics(avatar, per, model, cam, *info["targets"])
     ctx.progress(1.0)
@@ -41,9 +55,17 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
         "naked_mask_iou_mean": float(np.mean(fm["mask_iou"])),
         "phenotype": dict(zip(("gender", "age", "muscle", "weight", "height", "proportions"),
                               avatar.phenotype.round(3).tolist(), strict=True)),
-        "joint_jitter_mm_per_frame": jitter_mm(avatar, frames.times_s[used],
-                                                frames.source_fps),
+        "joint_jitter_mm_per_frame": None if frames.stills else
+        jitter_mm(avatar, frames.times_s[used], frames.source_fps),
         "energy": info["energy"],
         "per_frame": fm,
     }
+    if frames.stills:
+        yaw = root_yaw_deg(avatar)
+        cov = coverage_deg(yaw)
+        ctx.metrics["body_fit"] |= {"coverage_deg": round(cov, 1),
+                                    "root_yaw_deg": yaw.round(1).tolist()}
+        if cov < STILLS_MIN_COVERAGE_DEG:
+            ctx.warn(f"the photos cover {cov:.0f} degrees around the person (less than "
+                     f"{STILLS_MIN_COVERAGE_DEG:.0f}): the sides not seen are guessed")
     return replace(state, avatar=avatar)

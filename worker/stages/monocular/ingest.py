@@ -2,6 +2,10 @@
 same stage for every kind of one video (monocular, multi_person): any state with
 ``options.max_frames`` and ``frames``.
 
+A monocular job also takes photos around the person: several image files, or a zip of
+images without the ``fps`` option (with it, the zip is a video at that rate). Those are
+judged by their count (``min_stills``), not a duration, and marked ``Frames.stills``.
+
 Returns the state with ``frames`` (`doppel.media.Frames`).
 """
 
@@ -28,24 +32,45 @@ S = TypeVar("S", bound=OneVideo)
 
 
 def run(ctx: JobContext, state: S) -> S:
-    if len(ctx.inputs) != 1:
-        raise DoppelError(
-            ErrorCode.invalid_request,
-            f"a {state.options.kind} job takes one video, got {len(ctx.inputs)} files",
-            "upload a single video (or one zip of frames)",
-        )
-    path = ctx.inputs[0]
-    media_type = media.probe(path)
-    if media_type not in media.VIDEO_OR_FRAMES:
-        raise DoppelError(ErrorCode.unsupported_media, f"{path.name} is {media_type}, not a video",
-                          "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
-    ctx.progress(0.1)
-    frames = media.read_frames(path, media_type, state.options.max_frames,
-                               ctx.settings.max_frame_side)
+    types = [media.probe(p) for p in ctx.inputs]
+    takes_stills = state.options.kind in media.STILLS_KINDS
+    fps = getattr(state.options, "fps", None)
+    if takes_stills and len(ctx.inputs) > 1 and all(t in media.PHOTO_TYPES for t in types):
+        ctx.progress(0.1)
+        frames = media.read_stills(ctx.inputs, state.options.max_frames,
+                                   ctx.settings.max_frame_side)
+        media_type, label = "photos", f"{len(ctx.inputs)} photos"
+    else:
+        if len(ctx.inputs) != 1:
+            raise DoppelError(
+                ErrorCode.invalid_request,
+                f"a {state.options.kind} job takes one video, got {len(ctx.inputs)} files",
+                "upload a single video (or one zip of frames)"
+                + (", or 6 or more photos around the person" if takes_stills else ""),
+            )
+        path, media_type = ctx.inputs[0], types[0]
+        label = path.name
+        if media_type not in media.VIDEO_OR_FRAMES:
+            raise DoppelError(ErrorCode.unsupported_media,
+                              f"{path.name} is {media_type}, not a video",
+                              "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
+        ctx.progress(0.1)
+        frames = media.read_frames(path, media_type, state.options.max_frames,
+                                   ctx.settings.max_frame_side, fps_hint=fps or 30.0)
+        if media_type in media.ARCHIVE_TYPES and fps is None and takes_stills:
+            frames = replace(frames, stills=True, fps=1.0, source_fps=1.0)
     if not frames.images:
-        raise DoppelError(ErrorCode.undecodable_media, f"{path.name} has no decodable frame")
+        raise DoppelError(ErrorCode.undecodable_media, f"{label} has no decodable frame")
     duration = frames.total / frames.source_fps
-    if duration < ctx.settings.min_video_s:
+    if frames.stills:
+        if len(frames.images) < ctx.settings.min_stills:
+            raise DoppelError(
+                ErrorCode.too_few_stills,
+                f"{label} holds {len(frames.images)} photos; photos around a person need at "
+                f"least {ctx.settings.min_stills}",
+                "take a photo every 45 degrees or so around the person (8 in all), or give "
+                'the frame rate ("fps") if the frames are a video')
+    elif duration < ctx.settings.min_video_s:
         raise DoppelError(
             ErrorCode.video_too_short,
             f"the video lasts {duration:.2f} s ({frames.total} frames at "
@@ -70,7 +95,8 @@ def run(ctx: JobContext, state: S) -> S:
         "frames_sampled": len(frames.images),
         "source_fps": frames.source_fps,
         "sampled_fps": frames.fps,
-        "duration_s": duration,
+        "duration_s": None if frames.stills else duration,
+        "stills": frames.stills,
         "source_size": list(frames.source_size),
         "frame_size": list(frames.size),
         "median_sharpness": float(np.median(sharp)),
