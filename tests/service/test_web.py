@@ -23,6 +23,8 @@ import pytest
 from api_schemas.jobs import JOB_OPTIONS, JobKind
 from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
+from tests.helpers.glb import accessor, animated_locals, world_matrices
+from tests.helpers.glb import load as load_glb
 from tests.helpers.jobs import QUICK, submit
 from tests.servers import Api, wait_state
 
@@ -281,6 +283,165 @@ def test_upload_watch_view_download(open_page, client, clips):
         " return i && i.complete && i.naturalWidth > 0; }", arg=job_id)
     assert "wall time" in item.inner_text()
     p.shot("jobs")
+
+
+# In the job page: the viewer's avatar.glb posed at capture frames, and frames.glb's mesh of
+# the same frame, drawn with the viewer's camera into a float target that holds each pixel's
+# world position (metres); per frame, over the pixels both cover, how far apart the two
+# surfaces are (pixels more than 5 cm apart are edges where the ray meets another part, and
+# left out). Once with the exact skin, once with three.js's own (the first four influences).
+SKIN_JS = r"""
+async ([id, at]) => {
+  const THREE = await import("three");
+  const { GLTFLoader } = await import("three/addons/loaders/GLTFLoader.js");
+  const { showAvatar, exactSkinShader } = await import("/static/js/viewer.js");
+  const get = async (n) => (await fetch(`/v1/jobs/${id}/artifacts/${n}`)).arrayBuffer();
+  const [avatar, frames] = await Promise.all([get("avatar.glb"), get("frames.glb")]);
+  const head = JSON.parse(new TextDecoder().decode(
+    new Uint8Array(avatar, 20, new DataView(avatar).getUint32(12, true))));
+  const fps = head.extras.fps;
+  const ks = at.map((f) => Math.round(f * (head.extras.frames - 1)));
+  const parse = (buf) => new Promise((res, rej) => new GLTFLoader().parse(buf, "", res, rej));
+  // a material that writes the world position of the surface into the pixel
+  const positions = (skin) => {
+    const m = new THREE.MeshBasicMaterial({ side: THREE.DoubleSide });
+    m.onBeforeCompile = (sh) => {
+      if (skin) skin(sh);
+      sh.vertexShader = "varying vec3 vWorld;\n" + sh.vertexShader.replace(
+        "#include <project_vertex>",
+        "#include <project_vertex>\nvWorld = (modelMatrix * vec4(transformed, 1.0)).xyz;");
+      sh.fragmentShader = "varying vec3 vWorld;\n" + sh.fragmentShader.replace(
+        "#include <dithering_fragment>",
+        "#include <dithering_fragment>\ngl_FragColor = vec4(vWorld, 1.0);");
+    };
+    m.customProgramCacheKey = () => `positions-${skin ? "exact" : "own"}`;
+    return m;
+  };
+  const out = {};
+  for (const exact of [true, false]) {
+    const box = document.createElement("div");
+    box.style.width = "600px";
+    document.body.appendChild(box);
+    const v = await showAvatar(box, avatar.slice(0), { exactSkin: exact });
+    v.renderer.setAnimationLoop(null);
+    const ref = await parse(frames.slice(0));
+    const mixer = new THREE.AnimationMixer(ref.scene);
+    mixer.clipAction(ref.animations[0]).play();
+    v.scene.add(ref.scene);
+    const own = positions(exact ? exactSkinShader(v.skinSets) : null);
+    const plain = positions(null);
+    const size = v.renderer.getDrawingBufferSize(new THREE.Vector2());
+    const target = new THREE.WebGLRenderTarget(size.x, size.y, { type: THREE.FloatType });
+    const draw = (root, material) => {
+      v.root.visible = root === v.root;
+      ref.scene.visible = root === ref.scene;
+      v.scene.overrideMaterial = material;
+      v.scene.background = null;
+      v.renderer.setClearColor(0x000000, 0);
+      v.renderer.setRenderTarget(target);
+      v.renderer.clear();
+      v.renderer.render(v.scene, v.camera);
+      const px = new Float32Array(size.x * size.y * 4);
+      v.renderer.readRenderTargetPixels(target, 0, 0, size.x, size.y, px);
+      v.renderer.setRenderTarget(null);
+      return px;
+    };
+    const rows = [];
+    for (const k of ks) {
+      // just past frame k's key: its STEP key is taken whatever the rounding of the times
+      // (float32 in the file), and the avatar moves a thousandth of a frame
+      const t = (k + 1e-3) / fps;
+      v.setTime(t);
+      mixer.setTime(t);
+      v.scene.updateMatrixWorld(true);
+      const a = draw(v.root, own);
+      const b = draw(ref.scene, plain);
+      const d = [];
+      let edges = 0;
+      for (let i = 0; i < a.length; i += 4) {
+        if (a[i + 3] < 0.5 || b[i + 3] < 0.5) continue;
+        const e = Math.hypot(a[i] - b[i], a[i + 1] - b[i + 1], a[i + 2] - b[i + 2]);
+        if (e > 0.05) edges++; else d.push(e * 1000);
+      }
+      d.sort((x, y) => x - y);
+      const q = (f) => d[Math.min(d.length - 1, Math.floor(f * d.length))];
+      rows.push({ frame: k, pixels: d.length, edges, p50_mm: q(0.5), p99_mm: q(0.99),
+                  max_mm: d[d.length - 1] });
+    }
+    out[exact ? "exact" : "top4"] = { sets: v.skinSets, rows };
+    box.remove();
+  }
+  return out;
+}
+"""
+
+
+def test_the_viewer_shows_the_exact_skin(open_page, client, tmp_path):
+    """The viewer's skin sums every influence set (anny's 9 per vertex, three sets of four):
+    posed at a capture frame it covers the pixels of frames.glb's mesh of that frame; with
+    three.js's first four influences only it does not. The job of the first test has no
+    clothed offsets and no refinement, so its frames.glb is exactly the skinned body."""
+    job_id = made.get("job") or pytest.skip("needs the job of test_upload_watch_view_download")
+    p = open_page()
+    pg = p.page
+    pg.goto(f"/jobs/{job_id}")
+    pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    got = pg.evaluate(SKIN_JS, [job_id, [0.1, 0.5, 0.9]])
+    exact, top4 = got["exact"], got["top4"]
+    print("viewer skin vs frames.glb:", json.dumps(got))
+    assert exact["sets"] == 3 and top4["sets"] == 1, got
+    for e in exact["rows"]:
+        # the same surface up to float noise (larger where the view grazes it)
+        assert e["pixels"] > 5000 and e["edges"] < 0.01 * e["pixels"], got
+        assert e["p50_mm"] < 0.2 and e["p99_mm"] < 1.0, got
+    p99 = {k: np.mean([r["p99_mm"] for r in got[k]["rows"]]) for k in got}
+    assert p99["top4"] > 2 * p99["exact"], p99  # measured 1.9 vs 0.64 mm
+
+    # the same on the CPU in millimetres: every set vs the first four, renormalised
+    g, blob = glb_load(client, job_id, "avatar.glb", tmp_path)
+    fg, fblob = glb_load(client, job_id, "frames.glb", tmp_path)
+    meshes = [n.mesh for n in fg.nodes if n.mesh is not None]
+    prim = g.meshes[0].primitives[0]
+    worst = {"exact": 0.0, "top4": 0.0}
+    for t in (len(meshes) // 10, len(meshes) // 2, len(meshes) - 1):
+        world = world_matrices(g, animated_locals(g, blob, 0, t))
+        ref = accessor(fg, fblob, fg.meshes[meshes[t]].primitives[0].attributes.POSITION)
+        for name, sets in (("exact", None), ("top4", 1)):
+            gap = np.linalg.norm(skin_sets_cpu(g, blob, prim, world, sets) - ref, axis=1)
+            worst[name] = max(worst[name], float(gap.max()) * 1000)
+    print("skinned vs frames.glb, worst vertex mm:", worst)
+    assert worst["exact"] < 0.1 < 1.0 < worst["top4"], worst
+
+
+def glb_load(client, job_id: str, name: str, tmp_path: Path):
+    """An artifact .glb of the job as `tests.helpers.glb.load` reads it."""
+    path = tmp_path / name
+    path.write_bytes(client.get(f"/v1/jobs/{job_id}/artifacts/{name}",
+                                follow_redirects=True).content)
+    return load_glb(path)
+
+
+def skin_sets_cpu(g, blob, prim, world, sets: int | None) -> np.ndarray:
+    """glTF skinning with the first `sets` sets of four influences (all when None), their
+    weights renormalised to 1 as a viewer that reads fewer sets does."""
+    sk = g.skins[0]
+    ibm = accessor(g, blob, sk.inverseBindMatrices).astype(np.float64)
+    jm = np.stack([world[j] for j in sk.joints]) @ ibm
+    a = prim.attributes
+    pos = accessor(g, blob, a["POSITION"]).astype(np.float64)
+    hom = np.concatenate([pos, np.ones((len(pos), 1))], 1)
+    n = 0
+    js, ws = [], []
+    while a.get(f"JOINTS_{n}") is not None and (sets is None or n < sets):
+        js.append(accessor(g, blob, a[f"JOINTS_{n}"]).astype(np.int64))
+        ws.append(accessor(g, blob, a[f"WEIGHTS_{n}"]).astype(np.float64))
+        n += 1
+    j, w = np.concatenate(js, 1), np.concatenate(ws, 1)
+    w /= w.sum(1, keepdims=True)
+    out = np.zeros_like(pos)
+    for k in range(j.shape[1]):
+        out += w[:, k:k + 1] * np.einsum("vij,vj->vi", jm[j[:, k], :3], hom)
+    return out
 
 
 def test_bad_upload_shows_its_error(open_page, clips):

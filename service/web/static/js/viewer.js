@@ -1,6 +1,11 @@
 // The avatar viewer: a glTF binary (avatar.glb) in a three.js scene with orbit and zoom, its
 // captured motion on an AnimationMixer (play/pause), and texture and wireframe switches.
 // glTF is Y-up in metres; Doppel's avatars face +Z, so the camera starts on +Z.
+//
+// Exact skin: avatar.glb keeps every one of anny's skin influences (up to 9 a vertex, in
+// JOINTS_0/WEIGHTS_0, JOINTS_1/WEIGHTS_1, ...), but three.js skins with the first set of
+// four only (up to 17.6 mm off at the worst vertex). So each skinned material's vertex
+// shader is extended to sum the other sets too (`exactSkin`), for positions and normals.
 
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
@@ -13,7 +18,7 @@ const FOV_DEG = 35;
  * fills its width at a 4:5 aspect). Resolves to the viewer's controls once the first frame
  * is drawn. The drawing buffer is preserved, so the canvas can be read back (toDataURL).
  */
-export async function showAvatar(container, glb) {
+export async function showAvatar(container, glb, { exactSkin = true } = {}) {
   const gltf = await new Promise((resolve, reject) =>
     new GLTFLoader().parse(glb, "", resolve, reject));
 
@@ -51,6 +56,14 @@ export async function showAvatar(container, glb) {
   const box = new THREE.Box3().setFromObject(gltf.scene, true);
   const size = box.getSize(new THREE.Vector3());
   const centre = box.getCenter(new THREE.Vector3());
+  // the exact skin once the box is measured (three.js measures with set 0 alone, which the
+  // exact skin no longer scales to 1)
+  let skinSets = 1;
+  if (exactSkin) {
+    gltf.scene.traverse((o) => {
+      if (o.isSkinnedMesh) skinSets = Math.max(skinSets, useEverySkinSet(o));
+    });
+  }
   const camera = new THREE.PerspectiveCamera(FOV_DEG, 0.8, 0.01, 100);
   const dist = (0.56 * Math.max(size.y, size.x * 1.25)) / Math.tan((FOV_DEG * Math.PI) / 360) + size.z / 2;
   const home = centre.clone().add(new THREE.Vector3(0, 0, dist));
@@ -85,6 +98,12 @@ export async function showAvatar(container, glb) {
 
   return {
     hasAnimation: clip !== null,
+    skinSets, // sets of four influences the shader sums (1: three.js's own skinning)
+    root: gltf.scene, // for the browser test: the avatar, its scene, camera and renderer
+    scene,
+    camera,
+    renderer,
+    setTime(t) { mixer.setTime(t); }, // show the captured pose at t seconds
     duration: clip ? clip.duration : 0,
     vertices: countVertices(gltf.scene),
     get playing() { return playing; },
@@ -110,4 +129,76 @@ function countVertices(root) {
   let n = 0;
   root.traverse((o) => { if (o.isMesh) n += o.geometry.attributes.position.count; });
   return n;
+}
+
+// The extra influence sets of a skinned mesh: the GLTFLoader names JOINTS_n / WEIGHTS_n
+// (n >= 1) "joints_n" / "weights_n".
+function extraSets(geometry) {
+  const sets = [];
+  for (let n = 1; geometry.attributes[`joints_${n}`] && geometry.attributes[`weights_${n}`]; n++) {
+    sets.push(n);
+  }
+  return sets;
+}
+
+/**
+ * A material's `onBeforeCompile` that skins with `sets` sets of four influences: the
+ * vertex shader adds, for each set n >= 1, sum_k weights_n[k] * boneMatrix(joints_n[k]) to
+ * the skinned position and to the skin matrix of the normals, as three.js does for set 0.
+ * Exported for the browser test's own materials.
+ */
+export function exactSkinShader(sets) {
+  const extra = Array.from({ length: sets - 1 }, (_, i) => i + 1);
+  const comps = ["x", "y", "z", "w"];
+  const decl = extra.map((n) => `attribute vec4 joints_${n};\nattribute vec4 weights_${n};`)
+    .join("\n");
+  const pos = extra.flatMap((n) => comps.map((c) =>
+    `\tskinned += getBoneMatrix( joints_${n}.${c} ) * skinVertex * weights_${n}.${c};`)).join("\n");
+  const nrm = extra.flatMap((n) => comps.map((c) =>
+    `\tskinMatrix += weights_${n}.${c} * getBoneMatrix( joints_${n}.${c} );`)).join("\n");
+  const vertexChunk = THREE.ShaderChunk.skinning_vertex.replace(
+    "\ttransformed = ( bindMatrixInverse", `${pos}\n\ttransformed = ( bindMatrixInverse`);
+  const normalChunk = THREE.ShaderChunk.skinnormal_vertex.replace(
+    "\tskinMatrix = bindMatrixInverse", `${nrm}\n\tskinMatrix = bindMatrixInverse`);
+  if (vertexChunk === THREE.ShaderChunk.skinning_vertex ||
+      normalChunk === THREE.ShaderChunk.skinnormal_vertex) {
+    throw new Error("this three.js skins differently: the exact skin cannot be added");
+  }
+  return (shader) => {
+    shader.vertexShader = shader.vertexShader
+      .replace("#include <skinning_pars_vertex>", `#include <skinning_pars_vertex>\n${decl}`)
+      .replace("#include <skinning_vertex>", vertexChunk)
+      .replace("#include <skinnormal_vertex>", normalChunk);
+  };
+}
+
+/**
+ * Make `mesh` (a SkinnedMesh) skin with all its influence sets (`exactSkinShader`), set 0's
+ * weights given back the share the loader's normalisation gave the other sets. Returns
+ * the number of sets now used.
+ */
+function useEverySkinSet(mesh) {
+  const sets = extraSets(mesh.geometry);
+  if (!sets.length) return 1;
+  const patch = exactSkinShader(sets.length + 1);
+  // the GLTFLoader scaled set 0 to sum 1 (normalizeSkinWeights): give it back its share,
+  // 1 less the other sets' weights
+  const w0 = mesh.geometry.attributes.skinWeight;
+  for (let i = 0; i < w0.count; i++) {
+    let rest = 0;
+    for (const n of sets) {
+      const w = mesh.geometry.attributes[`weights_${n}`];
+      rest += w.getX(i) + w.getY(i) + w.getZ(i) + w.getW(i);
+    }
+    const k = Math.max(0, 1 - rest);
+    w0.setXYZW(i, w0.getX(i) * k, w0.getY(i) * k, w0.getZ(i) * k, w0.getW(i) * k);
+  }
+  w0.needsUpdate = true;
+  const materials = Array.isArray(mesh.material) ? mesh.material : [mesh.material];
+  for (const m of materials) {
+    m.onBeforeCompile = patch;
+    m.customProgramCacheKey = () => `doppel-skin-${sets.length + 1}`;
+    m.needsUpdate = true;
+  }
+  return sets.length + 1;
 }
