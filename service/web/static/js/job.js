@@ -78,8 +78,9 @@ function metricRows(metrics) {
   const rows = [];
   const labels = {
     frames: "frames used", detection_rate: "person found in (share of frames)",
-    keypoint_error_px: "keypoint error, mean (px)", iou_held_out: "silhouette IoU, held-out frames",
-    iou_refined: "silhouette IoU after refinement", total_wall_s: "total time (s)",
+    keypoint_error_px: "how far the body's joints land from the person's, mean (px)",
+    iou_held_out: "outline match on frames the shape did not see (0-1)",
+    iou_refined: "outline match after the per-frame fit (0-1)", total_wall_s: "total time (s)",
   };
   for (const [k, v] of Object.entries(metrics)) {
     if (k === "stage_wall_s") {
