@@ -12,7 +12,8 @@ import pytest
 from doppel.redis_server import free_port
 from tests.helpers.jobs import QUICK
 from tests.helpers.noise import third_party_lines
-from tests.servers import ROOT
+from tests.helpers.stacks import stack_env
+from tests.servers import ROOT, Api
 
 pytestmark = pytest.mark.real
 
@@ -55,3 +56,27 @@ def test_submit_exit_codes(api, worker, clips, tmp_path):
     gone = submit(str(clips["small"]), "--server", f"http://127.0.0.1:{free_port()}",
                   "--out", str(tmp_path / "u"), timeout=60)
     assert gone.returncode == 5 and "could not be reached" in gone.stderr
+
+
+@pytest.fixture(scope="module")
+def keyed_api(root, redis_server):
+    """An API whose keyring holds one key (no worker: nothing here needs one)."""
+    env = stack_env(root, "remote-keys", redis_server.url.rsplit("/", 1)[0] + "/7")
+    made = subprocess.run([sys.executable, "-m", "cli", "keys", "create", "--name", "remote"],
+                          env={**os.environ, **env}, cwd=ROOT, capture_output=True, text=True,
+                          timeout=60)
+    assert made.returncode == 0, made.stderr
+    assert "webhook secret" in made.stderr and "whsec_" in made.stderr  # shown once
+    a = Api(env, root / "api-remote-keys.log").start()
+    yield a, made.stdout.strip()
+    a.stop()
+
+
+def test_submit_sends_the_key(keyed_api, clips, tmp_path):
+    api, token = keyed_api
+    anon = submit(str(clips["small"]), "--server", api.url, "--out", str(tmp_path / "a"))
+    assert anon.returncode == 4 and "unauthorized" in anon.stderr
+    # with the key the upload gets past access control to the file check
+    keyed = submit(str(clips["empty"]), "--server", api.url, "--key", token,
+                   "--out", str(tmp_path / "k"))
+    assert keyed.returncode == 4 and "empty_file" in keyed.stderr, keyed.stderr
