@@ -42,6 +42,10 @@ def test_submit_uploads_follows_and_downloads(api, worker, clips, tmp_path):
     assert kp  # the artifact itself, downloaded
     assert {"keypoints.json", "preview.png", "metrics.json"} <= \
         {p.name for p in (tmp_path / "o").iterdir()}
+    # the session's `doppel worker` (which ran MediaPipe) and `doppel serve` logged none
+    # of MediaPipe's, absl's or protobuf's lines either
+    for log in (worker.log, api.log):
+        assert third_party_lines(log.read_text(errors="replace")) == [], log
 
 
 def test_submit_exit_codes(api, worker, clips, tmp_path):
