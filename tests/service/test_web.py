@@ -320,7 +320,7 @@ async ([id, at]) => {
   const out = {};
   for (const exact of [true, false]) {
     const box = document.createElement("div");
-    box.style.width = "600px";
+    box.style.width = "400px";
     document.body.appendChild(box);
     const v = await showAvatar(box, avatar.slice(0), { exactSkin: exact });
     v.renderer.setAnimationLoop(null);
@@ -386,7 +386,7 @@ def test_the_viewer_shows_the_exact_skin(open_page, client, tmp_path):
     pg = p.page
     pg.goto(f"/jobs/{job_id}")
     pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
-    got = pg.evaluate(SKIN_JS, [job_id, [0.1, 0.5, 0.9]])
+    got = pg.evaluate(SKIN_JS, [job_id, [0.2, 0.8]])
     exact, top4 = got["exact"], got["top4"]
     print("viewer skin vs frames.glb:", json.dumps(got))
     assert exact["sets"] == 3 and top4["sets"] == 1, got

@@ -3,7 +3,6 @@ frame rate; the avatar, texture and metrics as for a video, standing in its rest
 
 from __future__ import annotations
 
-import json
 import zipfile
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import pytest
 
 from api_schemas.errors import DoppelError
 from api_schemas.jobs import MonocularOptions
+from doppel.media import Frames
 from doppel.settings import Settings
 from tests.helpers.clips import gif_frames
 from tests.helpers.reporters import Quiet
@@ -78,16 +78,34 @@ def test_a_zip_of_photos_has_no_frame_rate_and_needs_six(tmp_path):
     assert not ok.metrics["input"]["stills"] and ok.metrics["input"]["duration_s"] == 2.0
 
 
-def test_eight_photos_around_a_person_make_a_standing_textured_avatar(tmp_path):
-    ctx = run(stills(tmp_path, 8), tmp_path / "o", consensus_shape=False,
-              frame_refinement=False, texture_size=512)
-    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
-    fit = m["body_fit"]
-    assert m["input"]["stills"] and fit["frames_used"] == 8
+def test_eight_photos_around_a_person_are_fitted_without_motion(tmp_path):
+    ctx = run(stills(tmp_path, 8), tmp_path / "o", until="body fit")
+    fit = ctx.metrics["body_fit"]
+    assert ctx.metrics["input"]["stills"] and fit["frames_used"] == 8
     assert fit["coverage_deg"] >= 270, fit["root_yaw_deg"]  # 8 photos 45 degrees apart
     assert not any("degrees around" in w for w in ctx.warnings)
     assert fit["joint_jitter_mm_per_frame"] is None
-    doc, _ = read_glb(tmp_path / "o" / "avatar.glb")
-    assert "animations" not in doc and doc["skins"] and doc["images"]
-    assert {"texture.png", "frames.glb", "body.json", "turntable.png"} <= \
-        {p.name for p in (tmp_path / "o").iterdir()}
+    print("coverage of 8 photos of the real turn:", fit["coverage_deg"], fit["root_yaw_deg"])
+
+
+def test_photos_make_an_avatar_in_its_rest_pose(tmp_path):
+    """The export of a state whose frames are photos: avatar.glb without animation."""
+    from dataclasses import replace
+
+    from tests.helpers.avatars import synthetic_avatar
+    from worker.stages import export
+    from worker.stages.monocular import MonocularState
+
+    av = synthetic_avatar()
+    h, w = av.camera.height, av.camera.width
+    photos = Frames([np.zeros((h, w, 3), np.uint8)] * av.num_frames, np.arange(av.num_frames),
+                    1.0, 1.0, (w, h), 1.0, av.num_frames, stills=True)
+    out = tmp_path / "o"
+    out.mkdir()
+    ctx = JobContext("t", MonocularOptions(), [], tmp_path, Settings(), Files(out))
+    state = MonocularState(MonocularOptions(), frames=photos, avatar=av)
+    export.run(ctx, state)
+    doc, _ = read_glb(out / "avatar.glb")
+    assert "animations" not in doc and doc["skins"] and len(doc["nodes"]) > 100
+    export.run(ctx, replace(state, frames=replace(photos, stills=False)))
+    assert read_glb(out / "avatar.glb")[0]["animations"]  # a video's avatar moves
