@@ -55,7 +55,39 @@ class _Options(BaseModel):
         return until
 
 
-class MonocularOptions(_Options):
+ExportFormat = Literal["glb", "fbx", "bvh", "vrm"]
+EXPORT_FILES: dict[str, str] = {"glb": "avatar.glb", "fbx": "avatar.fbx", "bvh": "motion.bvh",
+                                "vrm": "avatar.vrm"}  # the file each format is published as
+_FORMATS_HELP = ('Avatar files to make besides the rest: "glb" (avatar.glb, always made: '
+                 'the viewer shows it), "fbx" (avatar.fbx for Blender, Unity, Unreal, Maya), '
+                 '"bvh" (motion.bvh, the captured motion alone), "vrm" (avatar.vrm, VRM 1.0 '
+                 "for VTuber apps).")
+_SKELETON_HELP = ('The skeleton of the rigged files: "anny" (104 bones, the body model\'s '
+                  'own) or "mixamo" (Mixamo\'s 52 standard bones and names, so Mixamo '
+                  "animations and retargeting tools apply).")
+
+
+def _formats_field():
+    return Field(default_factory=lambda: ["glb"], min_length=1, max_length=4,
+                 description=_FORMATS_HELP)
+
+
+def _skeleton_field():
+    return Field("anny", description=_SKELETON_HELP)
+
+
+class _Formats(BaseModel):
+    """The export options of the kinds that make one avatar."""
+
+    @field_validator("formats", check_fields=False)
+    @classmethod
+    def _unique(cls, formats: list[str]) -> list[str]:
+        if len(set(formats)) != len(formats):
+            raise ValueError("each format at most once")
+        return formats
+
+
+class MonocularOptions(_Formats, _Options):
     """One video of one person: a self-rotation turn or a person moving."""
 
     kind: Literal["monocular"] = "monocular"
@@ -67,11 +99,13 @@ class MonocularOptions(_Options):
     consensus_shape: bool = Field(True, description="Grow the clothed shape D (else the naked "
                                   "fitted body is the result).")
     frame_refinement: bool = Field(True, description="Refine each frame's surface on top of D.")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and masks only); all stages when empty.")
 
 
-class MultiviewOptions(_Options):
+class MultiviewOptions(_Formats, _Options):
     """Synchronized views from calibrated cameras."""
 
     kind: Literal["multiview"] = "multiview"
@@ -88,6 +122,8 @@ class MultiviewOptions(_Options):
                               "0.2 s) against the first fit view and remove it; detects every "
                               "frame of up to 120, so it costs time (else the views are taken "
                               "as synchronised).")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
                               "all stages when empty.")
 
@@ -115,11 +151,15 @@ class MultiPersonOptions(_Options):
                                                    "per person, px.")
     consensus_shape: bool = Field(True, description="Grow each person's clothed shape D "
                                   "(else the naked fitted bodies are the result).")
+    formats: list[Literal["glb"]] = Field(
+        default_factory=lambda: ["glb"], min_length=1, max_length=1,
+        description='Only "glb" for several people (person_<k>.glb and scene.glb); the '
+        "other formats are made for one avatar (monocular, multiview and image jobs).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "everyone's landmarks and masks only); all stages when empty.")
 
 
-class ImageOptions(_Options):
+class ImageOptions(_Formats, _Options):
     """One photo of a person."""
 
     kind: Literal["image"] = "image"
@@ -136,6 +176,8 @@ class ImageOptions(_Options):
                                                   "(implicit method), cells per side.")
     clothed_shape: bool = Field(True, description="Make the clothed surface (else the naked "
                                 "fitted body is the result).")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and the mask only); all stages when empty.")
 

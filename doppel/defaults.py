@@ -133,3 +133,10 @@ MIN_DETECTION_RATE = 0.3
 DEVICE = "auto"
 # Torch threads per job. 0 means all cores.
 TORCH_THREADS = 0
+
+# --- Export formats ----------------------------------------------------------
+# Blender (Debian's `blender`, run headless) converts the .glb to FBX; found on PATH.
+BLENDER = "blender"
+# One Blender run (start ~3 s, a 104-bone avatar's import and FBX export ~10 s on the
+# shared 2-core box) is stopped after this many seconds: ten times what it takes.
+BLENDER_TIMEOUT_S = 300.0

@@ -106,6 +106,10 @@ class Settings(BaseSettings):
     min_visible_landmarks: float = Field(d.MIN_VISIBLE_LANDMARKS, description="Share visible.")
     min_detection_rate: float = Field(d.MIN_DETECTION_RATE, description="Share of frames.")
 
+    blender: str = Field(d.BLENDER, description="Blender executable (FBX export).")
+    blender_timeout_s: float = Field(d.BLENDER_TIMEOUT_S,
+                                     description="Longest one Blender run, seconds.")
+
     device: str = Field(d.DEVICE, description='"auto", "cpu" or "cuda".')
     torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
 

@@ -88,3 +88,32 @@ def silhouettes(av: Avatar, refined: bool = True) -> np.ndarray:
     """(T, H, W) bool: the avatar's mesh in every frame seen by its camera."""
     return np.stack([rasterize(av.posed(t, refined=refined), av.faces, av.camera).mask
                      for t in range(av.num_frames)])
+
+
+@functools.lru_cache(maxsize=1)
+def bending_avatar(frames: int = 6) -> Avatar:
+    """An anny body (phenotype 0.5) turning and bending: per frame, elbows, knees, hips,
+    shoulders, spine, neck and a wrist rotated by up to 60 degrees about varying axes
+    (anny's own forward pass), with the 6 mm offset D and a small per-frame refinement."""
+    from scipy.spatial.transform import Rotation
+
+    from worker.body.model import model
+
+    labels = list(model().bone_labels)
+    poses = turning_poses(frames).astype(np.float64)
+    rng = np.random.default_rng(7)
+    bent = ["lowerarm01.L", "lowerarm01.R", "lowerleg01.L", "lowerleg01.R", "upperleg01.L",
+            "upperleg01.R", "upperarm01.L", "upperarm01.R", "spine03", "neck01", "wrist.R"]
+    for t in range(frames):
+        for name in bent:
+            rv = rng.normal(size=3)
+            rv *= np.deg2rad(rng.uniform(15, 60)) / np.linalg.norm(rv)
+            poses[t, labels.index(name), :3, :3] = Rotation.from_rotvec(rv).as_matrix()
+    poses[:, 0, :3, 3] = rng.normal(scale=0.05, size=(frames, 3))
+    cam = look_at_camera([0.0, -3.0, 0.2], [0.0, 0.0, 0.0], 256, 384, fov_y_deg=45.0)
+    av = anny_avatar(poses.astype(np.float32), cam, fps=10.0, frame_step=3)
+    normals = vertex_normals(av.rest_vertices, av.faces)
+    av.offsets = (0.006 * normals).astype(np.float32)
+    wave = np.sin(np.arange(frames) / frames * 2 * np.pi)[:, None, None]
+    av.frame_offsets = (0.002 * wave * normals[None]).astype(np.float32)
+    return av

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -301,17 +301,23 @@ def _trs(node: dict, m: np.ndarray) -> dict:
     return node
 
 
-def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
-    """The rigged, textured, animated avatar as .glb bytes (see the module docstring)."""
+def avatar_glb(avatar: Avatar, name: str = "avatar",
+               extend: Callable[[GlbBuilder, list[int]], None] | None = None) -> bytes:
+    """The rigged, textured, animated avatar as .glb bytes (see the module docstring).
+
+    extend: called with the builder and the joints' node indices (one per bone, in
+    `avatar.bone_labels` order) before the file is written, to add extensions (VRM)."""
     b = GlbBuilder()
     T = avatar.num_frames
-    roots, samplers, channels = _add_avatar(b, avatar, name, np.arange(T) / float(avatar.fps))
+    roots, samplers, channels = add_avatar(b, avatar, name, np.arange(T) / float(avatar.fps))
     b.doc["scenes"] = [{"name": name, "nodes": roots}]
     b.doc["scene"] = 0
     b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
     b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
                        "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
                                                   "(x, z, -y)"}
+    if extend is not None:
+        extend(b, list(range(roots[0] + 1, roots[0] + 1 + len(avatar.bone_labels))))
     return b.to_bytes()
 
 
@@ -324,7 +330,7 @@ def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
     nodes, samplers, channels = [], [], []
     for k, av in enumerate(avatars):
         times = np.asarray(av.sample_indices, np.float64) / float(av.fps)
-        roots, s, c = _add_avatar(b, av, f"person_{k}", times, len(samplers))
+        roots, s, c = add_avatar(b, av, f"person_{k}", times, len(samplers))
         nodes += roots
         samplers += s
         channels += c
@@ -338,7 +344,7 @@ def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
     return b.to_bytes()
 
 
-def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
+def add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
                 first_sampler: int = 0) -> tuple[list[int], list[dict], list[dict]]:
     """Add one avatar's mesh, material, skin and joints to `b`; returns (its scene root
     nodes, the samplers and channels of its animation, keyed at `times` (T,) seconds;

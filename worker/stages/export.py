@@ -7,6 +7,13 @@ frames of the video or of the first fit view) and ``turntable.png`` (front, side
 of the textured avatar). When the Khronos validator is installed
 (`worker.export.validate`) both .glb files are checked and the counts land in
 ``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
+
+The options ``formats`` and ``skeleton`` (`api_schemas.jobs`) add files: ``avatar.fbx``
+(Blender converts avatar.glb: `worker.export.blender`), ``motion.bvh``
+(`worker.export.bvh`) and ``avatar.vrm`` (`worker.export.vrm`); with ``skeleton:
+"mixamo"`` every rigged file (avatar.glb, .fbx, .vrm, .bvh) is on Mixamo's skeleton
+(`worker.body.mixamo`), while frames.glb, body.json and the previews keep the fit's own.
+A worker without Blender makes no FBX and says so in a warning.
 """
 
 from __future__ import annotations
@@ -17,10 +24,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol, TypeVar
 
+from api_schemas.jobs import EXPORT_FILES
 from doppel.media import Frames
 from worker.body.avatar import Avatar
+from worker.body.mixamo import to_mixamo
 from worker.context import JobContext
-from worker.export import gltf, preview, validate
+from worker.export import blender, bvh, gltf, preview, validate, vrm
 from worker.export.body_json import body_record
 from worker.stages.state import need
 
@@ -90,7 +99,14 @@ def run(ctx: JobContext, state: S) -> S:
     out = Publisher(ctx)
     timed = out.timed
 
-    glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(avatar, wd / "avatar.glb"),
+    formats = list(getattr(state.options, "formats", ["glb"]))
+    skeleton = getattr(state.options, "skeleton", "anny")
+    rigged = avatar
+    if skeleton == "mixamo":
+        t0 = time.perf_counter()
+        rigged = to_mixamo(avatar)
+        out.walls["mixamo"] = round(time.perf_counter() - t0, 3)
+    glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(rigged, wd / "avatar.glb"),
                 "model/gltf-binary", 0.15)
     fglb = timed("frames.glb", lambda: gltf.write_frames_glb(avatar, wd / "frames.glb"),
                  "model/gltf-binary", 0.35)
@@ -117,15 +133,44 @@ def run(ctx: JobContext, state: S) -> S:
                                                      preview.turntable(avatar)),
           "image/png", 0.95)
 
-    report = out.validate({"avatar.glb": glb, "frames.glb": fglb})
+    checked = {"avatar.glb": glb, "frames.glb": fglb}
+    checked |= extra_formats(ctx, out, rigged, glb, formats)
+    report = out.validate(checked)
     ctx.metrics["export"] = {
         "bytes": out.files,
         "wall_s": out.walls,
         "overlay_codec": codec.get("overlay"),
         "glb_vertices": int(len(gltf.split_seams(avatar.faces, avatar.face_uv,
                                                  avatar.uv).source)),
-        "joints": len(avatar.bone_labels),
+        "joints": len(rigged.bone_labels),
+        "formats": [f for f in formats if EXPORT_FILES[f] in out.files],
+        "skeleton": skeleton,
         "frames": avatar.num_frames,
         "validation": report,
     }
     return state
+
+
+def extra_formats(ctx: JobContext, out: Publisher, avatar: Avatar, glb: Path,
+                  formats: list[str]) -> dict[str, Path]:
+    """Write and publish the formats asked for besides avatar.glb (already written at
+    `glb` from the same `avatar`); returns the glTF-based ones to validate."""
+    wd = ctx.workdir
+    checked: dict[str, Path] = {}
+    if "fbx" in formats:
+        s = ctx.settings
+        if blender.available(s.blender):
+            out.timed("avatar.fbx", lambda: blender.glb_to_fbx(
+                glb, wd / "avatar.fbx", avatar.fps, s.blender, s.blender_timeout_s),
+                "application/octet-stream", 0.96)
+        else:
+            ctx.warn("avatar.fbx was not made: Blender is not installed on this worker "
+                     "(apt-get install blender python3-numpy)")
+    if "bvh" in formats:
+        out.timed("motion.bvh", lambda: bvh.write_bvh(avatar, wd / "motion.bvh"),
+                  "text/plain", 0.97)
+    if "vrm" in formats:
+        checked["avatar.vrm"] = out.timed(
+            "avatar.vrm", lambda: vrm.write_vrm(avatar, wd / "avatar.vrm"),
+            "model/gltf-binary", 0.98)
+    return checked

@@ -1,0 +1,121 @@
+"""The avatar on Mixamo's standard skeleton: anny's ``mixamo`` rig (52 bones named
+``mixamorig:Hips`` ... ``mixamorig:RightHandThumb3``, Mixamo's hierarchy without its
+``_End`` leaves), so Mixamo animations and retargeting tools apply as they are.
+
+- Rest pose: anny's mixamo rig at the avatar's phenotype (its bones' rest transforms).
+- Weights, transferred: every bone of anny's default rig goes to the mixamo bone whose
+  skin overlaps it most on anny's template (sum over vertices of the two rigs' weights
+  multiplied), and a vertex's weights are summed through that map. So the mixamo skin is
+  the avatar's own (all its influences, whatever its mesh: anny's or the image job's
+  marching-cubes surface), only coarser where one mixamo bone takes several anny bones
+  (twist bones, the 6 spine bones, the face).
+- Motion, re-solved: per frame and mixamo bone, the rigid transform that best carries the
+  clothed rest surface onto the default rig's posed clothed surface (weighted Kabsch, the
+  weights that bone's skin weights), then the bone's world pose = that transform @ its rest
+  pose. Bone heads therefore move with their skin; a local transform may hold a small
+  translation (a stretch of a few mm) where anny's finer rig bent inside one mixamo bone.
+
+Everything stays in anny's world (metres, Z up), as every `Avatar`.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from worker.body.avatar import Avatar
+from worker.body.model import lbs, model
+
+PREFIX = "mixamorig:"
+
+
+@functools.lru_cache(maxsize=1)
+def mixamo_model():
+    """anny's ``mixamo`` rig on the default topology, float32, linear blend skinning
+    (its first load builds a cache of its own, ~50 s; later 0.4 s)."""
+    import anny
+
+    return anny.Anny(rig="mixamo", skinning_method="lbs").to(dtype=torch.float32)
+
+
+def _dense(indices: np.ndarray, weights: np.ndarray, bones: int) -> np.ndarray:
+    """(V, K) influences -> (V, bones) dense weights (repeated bones summed)."""
+    idx = np.asarray(indices, np.int64)
+    out = np.zeros((len(idx), bones))
+    np.add.at(out, (np.repeat(np.arange(len(idx)), idx.shape[1]), idx.ravel()),
+              np.asarray(weights, np.float64).ravel())
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def bone_map() -> np.ndarray:
+    """(B_default,) int64: for each bone of anny's default rig, the mixamo bone whose skin
+    overlaps its own most on anny's template (bones with no skin go to their parent's)."""
+    d, m = model(), mixamo_model()
+    wd = _dense(d.vertex_bone_indices.numpy(), d.vertex_bone_weights.numpy(),
+                len(d.bone_labels))
+    wm = _dense(m.vertex_bone_indices.numpy(), m.vertex_bone_weights.numpy(),
+                len(m.bone_labels))
+    overlap = wd.T @ wm  # (B_default, B_mixamo)
+    out = overlap.argmax(1)
+    parents = np.asarray(d.bone_parents, np.int64)
+    for j in range(len(out)):  # parents come first in anny's order
+        if overlap[j].max() <= 0 and parents[j] >= 0:
+            out[j] = out[parents[j]]
+    return out.astype(np.int64)
+
+
+def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted rigid fits. src: (S, 3); dst: (T, S, 3); w: (S,) >= 0. Returns (T, 4, 4)
+    world transforms X with dst ~ R src + t."""
+    w = w / w.sum()
+    cs = w @ src  # (3,)
+    cd = np.einsum("s,tsi->ti", w, dst)  # (T, 3)
+    h = np.einsum("s,si,tsj->tij", w, src - cs, dst - cd[:, None])  # (T, 3, 3)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.swapaxes(-1, -2) @ u.swapaxes(-1, -2)))
+    vt[:, 2] *= d[:, None]
+    r = vt.swapaxes(-1, -2) @ u.swapaxes(-1, -2)
+    x = np.tile(np.eye(4), (len(dst), 1, 1))
+    x[:, :3, :3] = r
+    x[:, :3, 3] = cd - np.einsum("tij,j->ti", r, cs)
+    return x
+
+
+def to_mixamo(avatar: Avatar) -> Avatar:
+    """The avatar re-rigged on anny's mixamo skeleton (see the module docstring): new
+    bone_labels (52), bone_parents, rest_bone_poses, bone_poses (T, 52, 4, 4) and skin
+    (up to 9 influences, rows summing to 1); mesh, offsets, texture and frames unchanged."""
+    m = mixamo_model()
+    B = len(m.bone_labels)
+    with torch.no_grad():
+        ph = torch.as_tensor(np.asarray(avatar.phenotype, np.float32))[None]
+        out = m(pose_parameters=torch.eye(4).repeat(1, B, 1, 1), phenotype_kwargs=ph)
+    rest_poses = out["rest_bone_poses"][0].double().numpy()
+    dense = _dense(bone_map()[np.asarray(avatar.skin_indices)], avatar.skin_weights, B)
+    K = int((dense > 0).sum(1).max())
+    order = np.argsort(-dense, axis=1, kind="stable")[:, :K]
+    weights = np.take_along_axis(dense, order, 1)
+    weights /= weights.sum(1, keepdims=True)
+
+    src = avatar.clothed_rest.astype(np.float64)
+    dst = lbs(src, avatar.skin_indices, avatar.skin_weights, avatar.bone_poses,
+              avatar.rest_bone_poses).astype(np.float64)
+    if dst.ndim == 2:
+        dst = dst[None]
+    poses = np.empty((len(dst), B, 4, 4))
+    parents = np.asarray(m.bone_parents, np.int64)
+    for b in range(B):
+        w = dense[:, b]
+        if w.sum() > 1e-6:
+            poses[:, b] = _kabsch(src, dst, w) @ rest_poses[b]
+        else:  # no skin of its own (none in anny's mixamo rig): follow the parent
+            rel = poses[:, parents[b]] @ np.linalg.inv(rest_poses[parents[b]])
+            poses[:, b] = rel @ rest_poses[b]
+    return replace(avatar, skin_indices=order.astype(np.int64),
+                   skin_weights=weights.astype(np.float32),
+                   bone_labels=list(m.bone_labels), bone_parents=parents,
+                   rest_bone_poses=rest_poses, bone_poses=poses)

@@ -1,0 +1,151 @@
+"""VRM 1.0 export of an `Avatar`: ``avatar.vrm``, the rigged, textured avatar of
+`worker.export.gltf.avatar_glb` (same mesh, skin, texture and "capture" animation, Y up,
+facing +Z, metres) with the ``VRMC_vrm`` extension (specVersion 1.0):
+
+- ``humanoid.humanBones``: VRM's bone names -> our joint nodes, for anny's default rig
+  (`ANNY_BONES`) or anny's mixamo rig (`MIXAMO_BONES`); every bone VRM requires is mapped.
+- ``meta``: name, version, authors and the licence fields (VRM Public License 1.0, the
+  most restrictive choices: only the author may perform as the avatar, personal
+  non-profit use, no redistribution or modification), since the avatar is a real person's
+  likeness; change them with the person's consent.
+- ``lookAt``: the eyes' midpoint relative to the head (anny's eye bones at the avatar's
+  phenotype), type "bone" when the rig has eye bones, else "expression"; VRM's usual
+  range maps (90 degrees in, 10 degrees of eye turn out).
+- ``expressions``: empty unless given. The hook: `vrm_glb(..., expressions=...)` takes VRM
+  expression objects by preset name (``{"happy": {"morphTargetBinds": [{"node": 0,
+  "index": k, "weight": 1.0}]}, ...}``, node 0 being the mesh node) once the mesh carries
+  facial morph targets (the parts job's face work).
+
+Rest pose: anny's A-pose, not the T-pose VRM 1.0 asks for; three-vrm and VRM tools read
+the rest pose as it is (its normalised humanoid takes the bind pose's orientations), but
+a VTuber app's T-pose calibration would see the arms 45 degrees down.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from worker.body.avatar import Avatar
+from worker.body.mixamo import PREFIX
+from worker.export import gltf
+
+LICENSE_URL = "https://vrm.dev/licenses/1.0/"
+_FINGERS = {"Thumb": ("Metacarpal", "Proximal", "Distal")} | {
+    f: ("Proximal", "Intermediate", "Distal") for f in ("Index", "Middle", "Ring", "Little")}
+_ANNY_FINGER = {"Thumb": 1, "Index": 2, "Middle": 3, "Ring": 4, "Little": 5}
+_MIXAMO_FINGER = {"Thumb": "Thumb", "Index": "Index", "Middle": "Middle", "Ring": "Ring",
+                  "Little": "Pinky"}
+
+
+def _sided(pairs: dict[str, str], left: str, right: str) -> dict[str, str]:
+    out = {}
+    for vrm, ours in pairs.items():
+        out["left" + vrm] = ours.format(s=left)
+        out["right" + vrm] = ours.format(s=right)
+    return out
+
+
+# VRM humanoid bone -> anny default rig bone (anny's .L is the model's left, as VRM's)
+ANNY_BONES: dict[str, str] = {
+    "hips": "root", "spine": "spine04", "chest": "spine02", "upperChest": "spine01",
+    "neck": "neck01", "head": "head", "leftEye": "eye.L", "rightEye": "eye.R",
+} | _sided({
+    "UpperLeg": "upperleg01.{s}", "LowerLeg": "lowerleg01.{s}", "Foot": "foot.{s}",
+    "Shoulder": "clavicle.{s}", "UpperArm": "upperarm01.{s}", "LowerArm": "lowerarm01.{s}",
+    "Hand": "wrist.{s}",
+} | {f + p: f"finger{_ANNY_FINGER[f]}-{i + 1}.{{s}}"
+     for f, ps in _FINGERS.items() for i, p in enumerate(ps)}, "L", "R")
+
+# VRM humanoid bone -> anny mixamo rig bone
+MIXAMO_BONES: dict[str, str] = {k: PREFIX + v for k, v in ({
+    "hips": "Hips", "spine": "Spine", "chest": "Spine1", "upperChest": "Spine2",
+    "neck": "Neck", "head": "Head",
+} | _sided({
+    "UpperLeg": "{s}UpLeg", "LowerLeg": "{s}Leg", "Foot": "{s}Foot", "Toes": "{s}ToeBase",
+    "Shoulder": "{s}Shoulder", "UpperArm": "{s}Arm", "LowerArm": "{s}ForeArm",
+    "Hand": "{s}Hand",
+} | {f + p: f"{{s}}Hand{_MIXAMO_FINGER[f]}{i + 1}"
+     for f, ps in _FINGERS.items() for i, p in enumerate(ps)}, "Left", "Right")).items()}
+
+REQUIRED = ("hips", "spine", "head", "leftUpperArm", "leftLowerArm", "leftHand",
+            "rightUpperArm", "rightLowerArm", "rightHand", "leftUpperLeg", "leftLowerLeg",
+            "leftFoot", "rightUpperLeg", "rightLowerLeg", "rightFoot")
+
+
+def human_bones(labels: list[str]) -> dict[str, int]:
+    """VRM humanoid bone -> index into `labels` for the rig those labels are (anny's
+    default or mixamo); raises ValueError when a bone VRM requires is missing."""
+    table = MIXAMO_BONES if labels and labels[0].startswith(PREFIX) else ANNY_BONES
+    index = {n: i for i, n in enumerate(labels)}
+    out = {vrm: index[ours] for vrm, ours in table.items() if ours in index}
+    missing = [b for b in REQUIRED if b not in out]
+    if missing:
+        raise ValueError(f"the skeleton lacks VRM's required bones {missing}")
+    return out
+
+
+def _eyes_from_head(avatar: Avatar) -> np.ndarray:
+    """(3,) glTF frame, metres: the eyes' midpoint minus the head bone's head at rest, from
+    anny's default rig at the avatar's phenotype (the mixamo rig has no eye bones)."""
+    from worker.body.model import model
+
+    m = model()
+    labels = list(m.bone_labels)
+    with torch.no_grad():
+        ph = torch.as_tensor(np.asarray(avatar.phenotype, np.float32))[None]
+        rest = m(pose_parameters=torch.eye(4).repeat(1, len(labels), 1, 1),
+                 phenotype_kwargs=ph)["rest_bone_poses"][0].double().numpy()
+    heads = gltf.points_to_gltf(rest[:, :3, 3])
+    eyes = 0.5 * (heads[labels.index("eye.L")] + heads[labels.index("eye.R")])
+    return eyes - heads[labels.index("head")]
+
+
+def vrmc_vrm(avatar: Avatar, joint_nodes: list[int], name: str = "Doppel avatar",
+             version: str = "1", expressions: dict[str, dict] | None = None) -> dict:
+    """The ``VRMC_vrm`` extension object for an avatar whose joint j is node
+    joint_nodes[j] (see the module docstring)."""
+    bones = human_bones(list(avatar.bone_labels))
+    has_eyes = "leftEye" in bones and "rightEye" in bones
+    rng = {"inputMaxValue": 90.0, "outputScale": 10.0}
+    return {
+        "specVersion": "1.0",
+        "meta": {
+            "name": name, "version": version, "authors": ["Doppel"],
+            "copyrightInformation": "The likeness of the person filmed.",
+            "licenseUrl": LICENSE_URL, "avatarPermission": "onlyAuthor",
+            "allowExcessivelyViolentUsage": False, "allowExcessivelySexualUsage": False,
+            "commercialUsage": "personalNonProfit", "allowPoliticalOrReligiousUsage": False,
+            "allowAntisocialOrHateUsage": False, "creditNotation": "required",
+            "allowRedistribution": False, "modification": "prohibited",
+        },
+        "humanoid": {"humanBones": {k: {"node": joint_nodes[i]} for k, i in bones.items()}},
+        "lookAt": {
+            "type": "bone" if has_eyes else "expression",
+            "offsetFromHeadBone": [float(x) for x in _eyes_from_head(avatar)],
+            "rangeMapHorizontalInner": rng, "rangeMapHorizontalOuter": rng,
+            "rangeMapVerticalDown": rng, "rangeMapVerticalUp": rng,
+        },
+        "expressions": {"preset": dict(expressions or {}), "custom": {}},
+    }
+
+
+def vrm_glb(avatar: Avatar, name: str = "Doppel avatar", version: str = "1",
+            expressions: dict[str, dict] | None = None) -> bytes:
+    """The avatar as VRM 1.0 (.vrm, a .glb) bytes."""
+
+    def extend(b: gltf.GlbBuilder, joint_nodes: list[int]) -> None:
+        b.doc["extensionsUsed"] = [*b.doc.get("extensionsUsed", []), "VRMC_vrm"]
+        b.doc.setdefault("extensions", {})["VRMC_vrm"] = vrmc_vrm(
+            avatar, joint_nodes, name, version, expressions)
+
+    return gltf.avatar_glb(avatar, "avatar", extend=extend)
+
+
+def write_vrm(avatar: Avatar, path: str | Path, **kwargs) -> Path:
+    """Write `vrm_glb` to path (keyword arguments as `vrm_glb`); returns the path."""
+    path = Path(path)
+    path.write_bytes(vrm_glb(avatar, **kwargs))
+    return path
