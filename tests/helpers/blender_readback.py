@@ -2,8 +2,10 @@
 file given (.glb, .vrm or .fbx) into an empty scene whose frame rate is FPS and writes
 what Blender made of it to OUT.npz, prefixed "<i>_" for the i-th file.
 
-Usage: blender -b --python blender_readback.py -- OUT.npz FPS FRAMES FILE...
-FRAMES: comma-separated Blender frames to pose the mesh at.
+Usage: blender -b --python blender_readback.py -- OUT.npz FPS COUNT FRAMES FILE...
+FRAMES: comma-separated capture frame indices k (of COUNT, keyed uniformly) to pose the
+mesh at: Blender frame first + k (last - first) / (COUNT - 1) of the action's range, so
+whatever frame rate an importer keys at (glTF: t * the scene's integer fps; FBX: its own).
 
 Per file: "bones" (names), "parents" (index, -1 root), "groups" (vertex group names),
 "weights" (V, G) dense, "modifiers" (types), "image_sizes" (N, 2), "frame_range" (2,),
@@ -39,7 +41,7 @@ def world_vertices(obj, depsgraph):
     return to_gltf(co)
 
 
-def read(path, fps, frames, out, prefix):
+def read(path, fps, count, frames, out, prefix):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.render.fps = max(1, round(fps))
@@ -74,7 +76,10 @@ def read(path, fps, frames, out, prefix):
     m = np.array(mesh.matrix_world)
     out[prefix + "rest"] = to_gltf(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
     posed = []
-    for f in frames:
+    first, last = out[prefix + "frame_range"]
+    step = (last - first) / max(count - 1, 1)
+    for k in frames:
+        f = first + k * step
         scene.frame_set(int(np.floor(f)), subframe=float(f - np.floor(f)))
         posed.append(world_vertices(mesh, bpy.context.evaluated_depsgraph_get()))
     out[prefix + "posed"] = np.stack(posed)
@@ -82,11 +87,11 @@ def read(path, fps, frames, out, prefix):
 
 def main():
     args = sys.argv[sys.argv.index("--") + 1:]
-    dst, fps, frames, files = args[0], float(args[1]), args[2], args[3:]
+    dst, fps, count, frames, files = args[0], float(args[1]), int(args[2]), args[3], args[4:]
     frames = [float(f) for f in frames.split(",")]
     out = {}
     for i, path in enumerate(files):
-        read(path, fps, frames, out, f"{i}_")
+        read(path, fps, count, frames, out, f"{i}_")
     np.savez(dst, **out)
 
 

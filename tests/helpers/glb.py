@@ -96,3 +96,38 @@ def skin_cpu(g, blob, prim, skin, world) -> np.ndarray:
             out += w[:, k:k + 1] * np.einsum("vij,vj->vi", jm[j[:, k], :3], hom)
         n += 1
     return out
+
+
+def avatar_from_export(glb_path: Path, body_json_path: Path):
+    """An `Avatar` rebuilt from a job's avatar.glb (its seam-split mesh, clothed rest
+    surface and every skin influence, back in anny's axes) and body.json (bones, rest and
+    per-frame bone poses, phenotype, fps); offsets zero (they are in the rest surface),
+    no camera or texture. For checks that re-rig or re-export what a job made."""
+    from worker.body.avatar import Avatar
+    from worker.body.model import ANNY_TO_GLTF
+    from worker.export.body_json import PHENOTYPE_LABELS
+
+    g, blob = load(glb_path)
+    body = json.loads(Path(body_json_path).read_text())
+    prim = g.meshes[0].primitives[0]
+    attrs = prim.attributes
+    rest = (accessor(g, blob, attrs.POSITION).astype(np.float64) @ ANNY_TO_GLTF).astype(
+        np.float32)  # p_anny = A^T p_gltf, row vectors: p @ A
+    joints, weights, n = [], [], 0
+    while attrs.get(f"JOINTS_{n}") is not None:
+        joints.append(accessor(g, blob, attrs[f"JOINTS_{n}"]).astype(np.int64))
+        weights.append(accessor(g, blob, attrs[f"WEIGHTS_{n}"]).astype(np.float32))
+        n += 1
+    faces = accessor(g, blob, prim.indices).astype(np.int64).reshape(-1, 3)
+    return Avatar(
+        rest_vertices=rest, offsets=np.zeros_like(rest), faces=faces,
+        uv=accessor(g, blob, attrs.TEXCOORD_0).astype(np.float32), face_uv=faces,
+        skin_indices=np.concatenate(joints, 1), skin_weights=np.concatenate(weights, 1),
+        bone_labels=list(body["bones"]["labels"]),
+        bone_parents=np.asarray(body["bones"]["parents"], np.int64),
+        rest_bone_poses=np.asarray(body["rest_bone_poses"]["value"], np.float64),
+        bone_poses=np.asarray(body["bone_poses"]["value"], np.float64), camera=None,
+        frame_indices=np.asarray(body["frame_indices"]["value"], np.int64),
+        sample_indices=np.asarray(body["sample_indices"]["value"], np.int64),
+        fps=float(body["fps"]),
+        phenotype=np.array([body["phenotype"][k] for k in PHENOTYPE_LABELS], np.float32))

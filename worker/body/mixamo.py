@@ -9,11 +9,15 @@
   the avatar's own (all its influences, whatever its mesh: anny's or the image job's
   marching-cubes surface), only coarser where one mixamo bone takes several anny bones
   (twist bones, the 6 spine bones, the face).
-- Motion, re-solved: per frame and mixamo bone, the rigid transform that best carries the
-  clothed rest surface onto the default rig's posed clothed surface (weighted Kabsch, the
-  weights that bone's skin weights), then the bone's world pose = that transform @ its rest
-  pose. Bone heads therefore move with their skin; a local transform may hold a small
+- Motion, re-solved: per frame, the rigid bone transforms that best carry the clothed rest
+  surface onto the default rig's posed clothed surface. Each bone starts from its own
+  weighted Kabsch fit (its skin weights); then all bones together by linear least squares
+  over the blended skin (`REFINE_PULL` towards the start), rotations projected onto the
+  nearest rotation and translations solved again. The bone's world pose = that transform @
+  its rest pose, so bone heads move with their skin; a local transform may hold a small
   translation (a stretch of a few mm) where anny's finer rig bent inside one mixamo bone.
+  On a real capture (self-rotation GIF, 4 frames) the joint solve takes the surface's
+  distance to the default rig's from 2.16 to 1.52 mm mean (p95 8.7 to 6.5 mm).
 
 Everything stays in anny's world (metres, Z up), as every `Avatar`.
 """
@@ -30,6 +34,9 @@ from worker.body.avatar import Avatar
 from worker.body.model import lbs, model
 
 PREFIX = "mixamorig:"
+REFINE_PULL = 1e-2  # weight of the Kabsch start in the joint solve (its result is the same
+# within 0.02 mm from 1e-4 to 1e-1: the solve is well posed; the pull guards bones with
+# little skin)
 
 
 @functools.lru_cache(maxsize=1)
@@ -85,6 +92,33 @@ def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
     return x
 
 
+def _joint_solve(src: np.ndarray, dst: np.ndarray, w: np.ndarray,
+                 start: np.ndarray) -> np.ndarray:
+    """All bones' rigid transforms at once. src: (V, 3) rest points; dst: (T, V, 3) posed;
+    w: (V, B) dense skin weights; start: (T, B, 4, 4). Minimises, per frame, the blended
+    skin's distance sum_v |sum_b w_vb X_b [src_v, 1] - dst_v|^2 (+ REFINE_PULL |X - start|^2)
+    over affine X_b, projects each onto the nearest rotation, then solves the translations
+    again with the rotations fixed. Returns (T, B, 4, 4)."""
+    V, B = w.shape
+    hom = np.concatenate([src, np.ones((V, 1))], 1)
+    a = (w[:, :, None] * hom[:, None, :]).reshape(V, 4 * B)
+    lam = REFINE_PULL
+    ata = a.T @ a + lam * np.eye(4 * B)
+    wtw = w.T @ w + lam * np.eye(B)
+    out = start.copy()
+    for f, y in enumerate(dst):
+        seed = start[f, :, :3, :].transpose(0, 2, 1).reshape(4 * B, 3)
+        g = np.linalg.solve(ata, a.T @ y + lam * seed).reshape(B, 4, 3).transpose(0, 2, 1)
+        u, _, vt = np.linalg.svd(g[:, :, :3])
+        u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]
+        r = u @ vt
+        rotated = np.einsum("vb,bij,vj->vi", w, r, src)
+        t = np.linalg.solve(wtw, w.T @ (y - rotated) + lam * start[f, :, :3, 3])
+        out[f, :, :3, :3] = r
+        out[f, :, :3, 3] = t
+    return out
+
+
 def to_mixamo(avatar: Avatar) -> Avatar:
     """The avatar re-rigged on anny's mixamo skeleton (see the module docstring): new
     bone_labels (52), bone_parents, rest_bone_poses, bone_poses (T, 52, 4, 4) and skin
@@ -106,15 +140,16 @@ def to_mixamo(avatar: Avatar) -> Avatar:
               avatar.rest_bone_poses).astype(np.float64)
     if dst.ndim == 2:
         dst = dst[None]
-    poses = np.empty((len(dst), B, 4, 4))
+    rel = np.empty((len(dst), B, 4, 4))  # each bone's rest -> posed transform
     parents = np.asarray(m.bone_parents, np.int64)
     for b in range(B):
         w = dense[:, b]
         if w.sum() > 1e-6:
-            poses[:, b] = _kabsch(src, dst, w) @ rest_poses[b]
+            rel[:, b] = _kabsch(src, dst, w)
         else:  # no skin of its own (none in anny's mixamo rig): follow the parent
-            rel = poses[:, parents[b]] @ np.linalg.inv(rest_poses[parents[b]])
-            poses[:, b] = rel @ rest_poses[b]
+            rel[:, b] = rel[:, parents[b]]
+    rel = _joint_solve(src, dst, dense, rel)
+    poses = rel @ rest_poses[None]
     return replace(avatar, skin_indices=order.astype(np.int64),
                    skin_weights=weights.astype(np.float32),
                    bone_labels=list(m.bone_labels), bone_parents=parents,

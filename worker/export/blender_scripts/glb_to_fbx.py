@@ -3,10 +3,11 @@
 
 Usage: blender -b --factory-startup --python glb_to_fbx.py -- IN.glb OUT.fbx FPS
 
-The scene's frame rate is set to FPS before the import, so capture frame k is Blender (and
-FBX) frame k. Axes: Blender's glTF importer turns glTF's Y up into Blender's Z up; the FBX
-exporter writes Y up, -Z forward (FBX's and Unity's/Unreal's importers' default), units
-metres (scale 1, "apply unit scale"). Leaf bones are not added.
+The scene runs at FPS and the imported keys are moved so capture frame k is Blender (and
+FBX) frame k, baked once per frame. Axes: Blender's glTF importer turns glTF's Y up into
+Blender's Z up; the FBX exporter writes Y up, -Z forward (the default of FBX and of
+Unity's and Unreal's importers), units metres (scale 1, "apply unit scale"). Leaf bones
+are not added.
 """
 
 import sys
@@ -27,6 +28,14 @@ def main() -> None:
     scene.render.fps = max(1, round(fps))
     scene.render.fps_base = scene.render.fps / fps
     bpy.ops.import_scene.gltf(filepath=src)
+    # the importer keys time t at frame t * render.fps (fps_base left out): rescale so
+    # capture frame k (t = k / FPS) is frame k, which the FBX then times at FPS
+    stretch = fps / scene.render.fps
+    for action in bpy.data.actions:
+        for curve in action.fcurves:
+            for key in curve.keyframe_points:
+                for point in (key.co, key.handle_left, key.handle_right):
+                    point.x *= stretch
     actions = list(bpy.data.actions)
     if actions:
         start, end = actions[0].frame_range
