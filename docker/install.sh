@@ -8,8 +8,9 @@
 #                          dependencies. Needs only pyproject.toml in the current folder, so
 #                          this heavy layer stays cached while the code changes.
 #   install.sh project     the project itself (its dependencies are already there).
-#   install.sh anny-cache  builds anny's model cache into $ANNY_CACHE_DIR and makes it
-#                          readable to every user (anny writes its files with mode 0600).
+#   install.sh anny-cache  builds anny's model cache (default and mixamo rigs) into
+#                          $ANNY_CACHE_DIR and makes it readable to every user (anny writes
+#                          its files with mode 0600).
 set -eu
 
 PYTHON=${PYTHON:-python}
@@ -43,7 +44,8 @@ project)
     ;;
 anny-cache)
     : "${ANNY_CACHE_DIR:?set ANNY_CACHE_DIR}"
-    "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs')"
+    # the default rig, and the mixamo rig the `skeleton: "mixamo"` export re-rigs onto
+    "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs'); anny.Anny(rig='mixamo', skinning_method='lbs')"
     chmod -R a+rX "$ANNY_CACHE_DIR"
     ;;
 *)

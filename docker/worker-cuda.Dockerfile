@@ -39,6 +39,12 @@ COPY doppel ./doppel
 COPY service ./service
 COPY worker ./worker
 RUN sh /usr/local/bin/doppel-install project
+# Blender, run headless, converts the avatar to FBX (job option formats: ["fbx"]);
+# python3-numpy for Blender's own Python
+RUN apt-get update -qq \
+    && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+       blender python3-numpy \
+    && rm -rf /var/lib/apt/lists/*
 
 ENV DOPPEL_DEVICE=cuda
 USER doppel
