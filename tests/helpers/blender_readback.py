@@ -9,8 +9,11 @@ whatever frame rate an importer keys at (glTF: t * the scene's integer fps; FBX:
 
 Per file: "bones" (names), "parents" (index, -1 root), "groups" (vertex group names),
 "weights" (V, G) dense, "modifiers" (types), "image_sizes" (N, 2), "frame_range" (2,),
+"connected" (bones, bool: a connected bone ignores its location keys),
 "rest" (V, 3) and "posed" (len(FRAMES), V, 3) the mesh's world vertices in glTF's axes
-(Y up: Blender's (x, y, z) -> (x, z, -y)), metres, "fps" the scene's after the import.
+(Y up: Blender's (x, y, z) -> (x, z, -y)), metres, as imported, and "free_rest",
+"free_posed" the same with every bone disconnected (every location key acting), "fps"
+the scene's after the import.
 """
 
 import sys
@@ -57,6 +60,7 @@ def read(path, fps, count, frames, out, prefix):
     out[prefix + "bones"] = np.array(names)
     out[prefix + "parents"] = np.array([names.index(b.parent.name) if b.parent else -1
                                         for b in bones])
+    out[prefix + "connected"] = np.array([b.use_connect for b in bones])
     groups = [g.name for g in mesh.vertex_groups]
     out[prefix + "groups"] = np.array(groups)
     w = np.zeros((len(mesh.data.vertices), len(groups)), np.float32)
@@ -71,12 +75,25 @@ def read(path, fps, count, frames, out, prefix):
     action = arm.animation_data.action if arm.animation_data else None
     out[prefix + "frame_range"] = np.array(action.frame_range if action else (0, 0))
     out[prefix + "fps"] = np.array(scene.render.fps / scene.render.fps_base)
+    pose(scene, mesh, count, frames, out, prefix)
+    # as the file has it: Blender's FBX importer connects a bone whose parent points at its
+    # head, and a connected bone ignores its location keys; free them and pose again
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="EDIT")
+    for eb in arm.data.edit_bones:
+        eb.use_connect = False
+    bpy.ops.object.mode_set(mode="OBJECT")
+    pose(scene, mesh, count, frames, out, prefix + "free_")
+
+
+def pose(scene, mesh, count, frames, out, prefix):
+    """The mesh's rest and posed world vertices (glTF axes) into out[prefix + ...]."""
     co = np.empty(len(mesh.data.vertices) * 3)
     mesh.data.vertices.foreach_get("co", co)
     m = np.array(mesh.matrix_world)
     out[prefix + "rest"] = to_gltf(co.reshape(-1, 3) @ m[:3, :3].T + m[:3, 3])
     posed = []
-    first, last = out[prefix + "frame_range"]
+    first, last = out[prefix.replace("free_", "") + "frame_range"]
     step = (last - first) / max(count - 1, 1)
     for k in frames:
         f = first + k * step

@@ -3,21 +3,28 @@
 ``_End`` leaves), so Mixamo animations and retargeting tools apply as they are.
 
 - Rest pose: anny's mixamo rig at the avatar's phenotype (its bones' rest transforms).
-- Weights, transferred: every bone of anny's default rig goes to the mixamo bone whose
-  skin overlaps it most on anny's template (sum over vertices of the two rigs' weights
-  multiplied), and a vertex's weights are summed through that map. So the mixamo skin is
-  the avatar's own (all its influences, whatever its mesh: anny's or the image job's
-  marching-cubes surface), only coarser where one mixamo bone takes several anny bones
-  (twist bones, the 6 spine bones, the face).
+- Weights, transferred: every bone of anny's default rig shares its weight out among the
+  mixamo bones in proportion to how their skins overlap on anny's template (`bone_map`),
+  so the mixamo skin is the avatar's own (whatever its mesh: anny's or the image job's
+  marching-cubes surface), coarser where one mixamo bone takes several anny bones (twist
+  bones, the spine, the face), and every mixamo bone gets skin where anny's mixamo rig
+  gives it some (a hard map, each anny bone to one mixamo bone, left Spine1 and both
+  shoulders without any).
 - Motion, re-solved: per frame, the rigid bone transforms that best carry the clothed rest
   surface onto the default rig's posed clothed surface. Each bone starts from its own
   weighted Kabsch fit (its skin weights); then all bones together by linear least squares
   over the blended skin (`REFINE_PULL` towards the start), rotations projected onto the
   nearest rotation and translations solved again. The bone's world pose = that transform @
-  its rest pose, so bone heads move with their skin; a local transform may hold a small
-  translation (a stretch of a few mm) where anny's finer rig bent inside one mixamo bone.
-  On a real capture (self-rotation GIF, 4 frames) the joint solve takes the surface's
-  distance to the default rig's from 2.16 to 1.52 mm mean (p95 8.7 to 6.5 mm).
+  its rest pose, so bone heads move with their skin, not exactly with the fit's joints
+  (anny moves joints with bones Mixamo lacks: its pelvis, clavicle and 5 spine bones), and
+  the local transforms hold translations (stretch) besides rotations. BVH then gets
+  position channels on those joints; Blender's FBX importer joins a bone to a parent
+  that points at it and ignores a joined bone's location keys, so there the captured
+  motion on this skeleton is off by up to ~2 cm (Unity and Unreal keep the keys; the .glb
+  and .vrm are exact in Blender too).
+  On a real capture (self-rotation GIF, 4 frames) the surface is 1.16 mm from the default
+  rig's on average (p95 4.6 mm, worst 18.8 mm); each bone's Kabsch fit alone with a hard
+  bone map gave 2.16 mm (p95 8.7, worst 47 mm).
 
 Everything stays in anny's world (metres, Z up), as every `Avatar`.
 """
@@ -34,6 +41,8 @@ from worker.body.avatar import Avatar
 from worker.body.model import lbs, model
 
 PREFIX = "mixamorig:"
+MIN_WEIGHT = 1e-3  # shares under this are dropped (the soft bone map leaves many tiny ones)
+MAX_INFLUENCES = 8  # kept per vertex, largest first (two glTF JOINTS/WEIGHTS sets)
 REFINE_PULL = 1e-2  # weight of the Kabsch start in the joint solve (its result is the same
 # within 0.02 mm from 1e-4 to 1e-1: the solve is well posed; the pull guards bones with
 # little skin)
@@ -59,20 +68,25 @@ def _dense(indices: np.ndarray, weights: np.ndarray, bones: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=1)
 def bone_map() -> np.ndarray:
-    """(B_default,) int64: for each bone of anny's default rig, the mixamo bone whose skin
-    overlaps its own most on anny's template (bones with no skin go to their parent's)."""
+    """(B_default, B_mixamo) float64, rows summing to 1: how each bone of anny's default rig
+    shares out among the mixamo bones, in proportion to how their skins overlap on anny's
+    template (sum over vertices of the two rigs' weights multiplied). Bones with no skin
+    take their parent's row (the root: the mixamo root's)."""
     d, m = model(), mixamo_model()
     wd = _dense(d.vertex_bone_indices.numpy(), d.vertex_bone_weights.numpy(),
                 len(d.bone_labels))
     wm = _dense(m.vertex_bone_indices.numpy(), m.vertex_bone_weights.numpy(),
                 len(m.bone_labels))
     overlap = wd.T @ wm  # (B_default, B_mixamo)
-    out = overlap.argmax(1)
     parents = np.asarray(d.bone_parents, np.int64)
-    for j in range(len(out)):  # parents come first in anny's order
-        if overlap[j].max() <= 0 and parents[j] >= 0:
-            out[j] = out[parents[j]]
-    return out.astype(np.int64)
+    root = int(np.flatnonzero(np.asarray(m.bone_parents) < 0)[0])
+    for j in range(len(overlap)):  # parents come first in anny's order
+        if overlap[j].sum() <= 0:
+            if parents[j] >= 0:
+                overlap[j] = overlap[parents[j]]
+            else:
+                overlap[j, root] = 1.0
+    return overlap / overlap.sum(1, keepdims=True)
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -129,11 +143,15 @@ def to_mixamo(avatar: Avatar) -> Avatar:
         ph = torch.as_tensor(np.asarray(avatar.phenotype, np.float32))[None]
         out = m(pose_parameters=torch.eye(4).repeat(1, B, 1, 1), phenotype_kwargs=ph)
     rest_poses = out["rest_bone_poses"][0].double().numpy()
-    dense = _dense(bone_map()[np.asarray(avatar.skin_indices)], avatar.skin_weights, B)
-    K = int((dense > 0).sum(1).max())
+    dense = _dense(avatar.skin_indices, avatar.skin_weights,
+                   len(avatar.bone_labels)) @ bone_map()
+    dense[dense < MIN_WEIGHT] = 0.0
+    dense /= dense.sum(1, keepdims=True)
+    K = min(MAX_INFLUENCES, int((dense > 0).sum(1).max()))
     order = np.argsort(-dense, axis=1, kind="stable")[:, :K]
     weights = np.take_along_axis(dense, order, 1)
     weights /= weights.sum(1, keepdims=True)
+    dense = _dense(order, weights, B)  # the kept influences, for the motion's solve
 
     src = avatar.clothed_rest.astype(np.float64)
     dst = lbs(src, avatar.skin_indices, avatar.skin_weights, avatar.bone_poses,
@@ -148,8 +166,7 @@ def to_mixamo(avatar: Avatar) -> Avatar:
             rel[:, b] = _kabsch(src, dst, w)
         else:  # no skin of its own (none in anny's mixamo rig): follow the parent
             rel[:, b] = rel[:, parents[b]]
-    rel = _joint_solve(src, dst, dense, rel)
-    poses = rel @ rest_poses[None]
+    poses = _joint_solve(src, dst, dense, rel) @ rest_poses[None]
     return replace(avatar, skin_indices=order.astype(np.int64),
                    skin_weights=weights.astype(np.float32),
                    bone_labels=list(m.bone_labels), bone_parents=parents,

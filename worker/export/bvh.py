@@ -6,16 +6,19 @@ person: each joint's OFFSET is its bone head's rest position minus its parent's,
 joint's rest orientation is the identity (BVH has no rest rotations), so a frame's
 rotation of joint j is its world rotation relative to rest, rot(P_j) rot(Q_j)^T with P_j
 the posed and Q_j the rest bone transform, expressed in the parent's frame. The root also
-gets its head's position per frame. Leaves get an ``End Site`` along their rest bone axis.
+gets its head's position per frame, as does any joint whose head leaves its rest offset
+(the re-solved mixamo skeleton's): its position channels give its head in the parent's
+frame and take the OFFSET's place, as Blender's and MotionBuilder's readers take them.
+Leaves get an ``End Site`` along their rest bone axis.
 
 Axes and units: anny is Z up with the body facing -Y; BVH tools (Blender, MotionBuilder,
 the CMU files) take Y up, so everything goes through `ANNY_TO_GLTF` ((x, y, z) -> (x, z,
 -y)): Y up, the body facing +Z, its left at +X, as in our .glb. Lengths in centimetres
 (`BVH_UNITS_PER_METRE`), the unit of Mixamo's and MotionBuilder's BVH files. Channels:
-the root ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``, the others
-``Zrotation Xrotation Yrotation``, angles in degrees with R = Rz @ Rx @ Ry (the usual
-BVH reading: v_parent = R v_child + offset). ``Frame Time`` is 1 / the avatar's fps (the
-sampled frames' rate), one MOTION line per used frame.
+the root (and the joints that move) ``Xposition Yposition Zposition Zrotation Xrotation
+Yrotation``, the others ``Zrotation Xrotation Yrotation``, angles in degrees with
+R = Rz @ Rx @ Ry (the usual BVH reading: v_parent = R v_child + offset). ``Frame Time``
+is 1 / the avatar's fps (the sampled frames' rate), one MOTION line per used frame.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ BVH_UNITS_PER_METRE = 100.0  # centimetres
 EULER = "ZXY"  # scipy's intrinsic order: R = Rz @ Rx @ Ry, the channels' order
 END_SITE_FRACTION = 0.5  # a leaf's End Site: half its own offset from its parent, at least
 END_SITE_MIN_M = 0.02  # 2 cm, along its rest bone axis (anny's bones point along local Y)
+STRETCH_M = 1e-4  # a joint whose head leaves its rest offset by more gets position channels
 
 
 def _rotations(m: np.ndarray) -> np.ndarray:
@@ -47,7 +51,9 @@ def bvh_motion(avatar: Avatar) -> dict[str, np.ndarray]:
     Returns "offsets" (B, 3) rest head minus parent head (root: its rest head), "root"
     (T, 3) the root head per frame, "local" (T, B, 3, 3) each joint's rotation in its
     parent's frame, "euler_deg" (T, B, 3) those as Z, X, Y angles in degrees, "end" (B, 3)
-    End Site offsets (used for leaves)."""
+    End Site offsets (used for leaves), "translation" (T, B, 3) each head in its parent's
+    (rest-aligned, rotated) frame, "moves" (B,) bool: the joints whose translation leaves
+    their offset (the root, and the bones of a re-solved skeleton such as the mixamo one)."""
     parents = np.asarray(avatar.bone_parents, np.int64)
     rest = matrices_to_gltf(avatar.rest_bone_poses)  # (B, 4, 4)
     posed = matrices_to_gltf(avatar.bone_poses)  # (T, B, 4, 4)
@@ -62,8 +68,16 @@ def bvh_motion(avatar: Avatar) -> dict[str, np.ndarray]:
     euler = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler(EULER, degrees=True)
     length = np.maximum(END_SITE_FRACTION * np.linalg.norm(offsets, axis=1), END_SITE_MIN_M)
     end = _rotations(rest)[:, :, 1] * length[:, None]
+    # each joint's head in its parent's frame per frame (T, B, 3); root: its world position
+    heads_t = posed[..., :3, 3]
+    moved = heads_t.copy()
+    moved[:, has] = np.einsum("tbji,tbj->tbi", world[:, parents[has]],
+                              heads_t[:, has] - heads_t[:, parents[has]])
+    stretch = np.linalg.norm(moved - offsets[None], axis=2).max(0)  # (B,)
+    stretch[~has] = np.inf  # the root always has its position channels
     return {"offsets": offsets, "root": posed[:, parents < 0][:, 0, :3, 3],
-            "local": local, "euler_deg": euler.reshape(T, B, 3), "end": end}
+            "local": local, "euler_deg": euler.reshape(T, B, 3), "end": end,
+            "translation": moved, "moves": stretch > STRETCH_M}
 
 
 def bvh_text(avatar: Avatar) -> str:
@@ -86,8 +100,8 @@ def bvh_text(avatar: Avatar) -> str:
         lines.append(f"{pad}{{")
         lines.append(f"{pad}\tOFFSET {vec((np.zeros(3) if root else mo['offsets'][j]) * u)}")
         chans = "Zrotation Xrotation Yrotation"
-        lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {chans}" if root
-                     else f"{pad}\tCHANNELS 3 {chans}")
+        lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {chans}"
+                     if mo["moves"][j] else f"{pad}\tCHANNELS 3 {chans}")
         order.append(j)
         for c in children[j]:
             emit(c, depth + 1)
@@ -102,10 +116,10 @@ def bvh_text(avatar: Avatar) -> str:
     emit(roots[0], 0)
     T = avatar.num_frames
     lines += ["MOTION", f"Frames: {T}", f"Frame Time: {1.0 / float(avatar.fps):.8f}"]
-    eul = mo["euler_deg"][:, order]  # (T, B, 3)
     for t in range(T):
-        vals = np.concatenate([mo["root"][t] * u, eul[t].ravel()])
-        lines.append(" ".join(f"{x:.6f}" for x in vals))
+        vals = [np.concatenate([mo["translation"][t, j] * u, mo["euler_deg"][t, j]])
+                if mo["moves"][j] else mo["euler_deg"][t, j] for j in order]
+        lines.append(" ".join(f"{x:.6f}" for x in np.concatenate(vals)))
     return "\n".join(lines) + "\n"
 
 

@@ -22,7 +22,8 @@ bvh = pytest.importorskip("bvh", reason="the BVH parser (pip install bvh; script
 
 def bvh_joint_positions(mocap, frame: int) -> dict[str, np.ndarray]:
     """Forward kinematics of a parsed BVH, by the format's rules alone: p = p_parent +
-    R_parent @ offset, R = R_parent @ Rz Rx Ry (the channels' order), units as in the file."""
+    R_parent @ t, t the joint's position channels where it has them, else its offset;
+    R = R_parent @ the rotations in the channels' order; units as in the file."""
     pos: dict[str, np.ndarray] = {}
     rot: dict[str, np.ndarray] = {}
     for name in mocap.get_joints_names():
@@ -32,12 +33,14 @@ def bvh_joint_positions(mocap, frame: int) -> dict[str, np.ndarray]:
         r = Rotation.from_euler(order, [vals[f"{a}rotation"] for a in order],
                                 degrees=True).as_matrix()
         parent = mocap.joint_parent(name)
-        if parent is None:
-            pos[name] = np.array([vals["Xposition"], vals["Yposition"], vals["Zposition"]])
-            rot[name] = r
+        if "Xposition" in vals:
+            t = np.array([vals["Xposition"], vals["Yposition"], vals["Zposition"]])
         else:
-            off = np.asarray(mocap.joint_offset(name), np.float64)
-            pos[name] = pos[parent.name] + rot[parent.name] @ off
+            t = np.asarray(mocap.joint_offset(name), np.float64)
+        if parent is None:
+            pos[name], rot[name] = t, r
+        else:
+            pos[name] = pos[parent.name] + rot[parent.name] @ t
             rot[name] = rot[parent.name] @ r
     return pos
 
@@ -47,9 +50,19 @@ def bending():
     return bending_avatar()
 
 
-def test_bvh_replays_the_bone_heads(bending):
-    av = bending
-    mocap = bvh.Bvh(bvh_text(av))
+@pytest.fixture(scope="module")
+def rigs(bending):
+    return {"anny": bending, "mixamo": to_mixamo(bending)}
+
+
+@pytest.mark.parametrize("skeleton", ["anny", "mixamo"])
+def test_bvh_replays_the_bone_heads(rigs, skeleton):
+    av = rigs[skeleton]
+    text = bvh_text(av)
+    # anny's joints only turn (the root also moves); the re-solved mixamo joints move too
+    assert text.count("CHANNELS 6") == 1 if skeleton == "anny" else text.count(
+        "CHANNELS 6") > 1
+    mocap = bvh.Bvh(text)
     assert mocap.get_joints_names() == av.bone_labels  # anny's order is depth first
     assert mocap.nframes == av.num_frames
     assert mocap.frame_time == pytest.approx(1.0 / av.fps, abs=1e-7)
@@ -61,18 +74,17 @@ def test_bvh_replays_the_bone_heads(bending):
         got = np.array([pos[n] for n in av.bone_labels]) / BVH_UNITS_PER_METRE
         want = points_to_gltf(av.bone_poses[t, :, :3, 3])  # Y up, as the BVH
         worst = max(worst, float(np.linalg.norm(got - want, axis=1).max()))
-    assert worst < 1e-3, worst  # measured 0.0002 mm
+    assert worst < 1e-3, worst  # measured 0.0002 mm (anny)
 
 
-def test_mixamo_skeleton_names_hierarchy_and_surface(bending):
-    av = bending
-    mx = to_mixamo(av)
+def test_mixamo_skeleton_names_hierarchy_and_surface(rigs):
+    av, mx = rigs["anny"], rigs["mixamo"]
     assert mixamo_parents(mx.bone_labels, mx.bone_parents.tolist()) == MIXAMO_PARENTS
     assert all(n.startswith("mixamorig:") for n in mx.bone_labels)
     np.testing.assert_allclose(mx.skin_weights.sum(1), 1.0, atol=1e-5)
     # the captured motion replayed on the mixamo skin lands on the default rig's surface
     gap = np.linalg.norm(mx.posed(refined=False) - av.posed(refined=False), axis=-1) * 1e3
-    # measured on these bends of up to 60 degrees: 1.03 mm mean, p95 5.1 mm
+    # measured on these bends of up to 60 degrees: 1.41 mm mean, p95 6.7 mm
     assert gap.mean() < 2.0 and np.percentile(gap, 95) < 8.0, (gap.mean(),
                                                               np.percentile(gap, 95))
     # the rest pose is the same surface
@@ -80,8 +92,8 @@ def test_mixamo_skeleton_names_hierarchy_and_surface(bending):
 
 
 @pytest.mark.parametrize("skeleton", ["anny", "mixamo"])
-def test_vrm_humanoid_and_validator(bending, skeleton, tmp_path):
-    av = bending if skeleton == "anny" else to_mixamo(bending)
+def test_vrm_humanoid_and_validator(rigs, skeleton, tmp_path):
+    av = rigs[skeleton]
     path = vrm.write_vrm(av, tmp_path / "avatar.vrm")
     g, _ = load(path)
     assert "VRMC_vrm" in g.extensionsUsed
