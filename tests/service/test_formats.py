@@ -1,0 +1,227 @@
+"""Every export format from one real job (the self-rotation clip, 4 frames, 512 px texture),
+read back by real tools: Blender imports avatar.glb (issue 19, item 6) and avatar.fbx,
+the PyPI BVH parser reads motion.bvh, @pixiv/three-vrm loads avatar.vrm in the real
+browser; numbers against the job's own frames.glb and body.json. And the options' refusals.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.helpers.glb import (
+    accessor,
+    animated_locals,
+    avatar_from_export,
+    load,
+    skin_cpu,
+    world_matrices,
+)
+from tests.helpers.jobs import submit
+from tests.helpers.mixamo import MIXAMO_PARENTS, mixamo_parents
+from tests.servers import ROOT, wait_state
+from worker.export import blender, validate
+from worker.export.bvh import BVH_UNITS_PER_METRE
+from worker.export.gltf import points_to_gltf
+
+pytestmark = pytest.mark.real
+
+FORMATS = ["glb", "fbx", "bvh", "vrm"]
+OPTIONS = {"kind": "monocular", "max_frames": 4, "texture_size": 512, "formats": FORMATS}
+READBACK = ROOT / "tests" / "helpers" / "blender_readback.py"
+THREE = ROOT / "service" / "web" / "vendor" / "three"
+THREE_VRM = ROOT / "tools" / "vrm" / "node_modules" / "@pixiv" / "three-vrm" / "lib"
+
+
+@pytest.fixture(scope="module")
+def job(api, worker, clips, tmp_path_factory) -> tuple[dict, dict[str, dict], Path]:
+    """The job, its artifacts by name and a folder holding every one of them."""
+    out = tmp_path_factory.mktemp("formats")
+    with httpx.Client(base_url=api.url, timeout=60) as c:
+        r = submit(c, clips["real"], options=OPTIONS)
+        assert r.status_code == 202, r.text
+        done = wait_state(c, r.json()["id"], {"succeeded"}, 900)
+        arts = {a["name"]: a for a in
+                c.get(f"/v1/jobs/{done['id']}/artifacts").json()["items"]}
+        for name, a in arts.items():
+            (out / name).write_bytes(c.get(a["url"]).content)
+    return done, arts, out
+
+
+def test_every_format_is_an_artifact(job):
+    done, arts, out = job
+    media = {"avatar.glb": "model/gltf-binary", "avatar.fbx": "application/octet-stream",
+             "motion.bvh": "text/plain", "avatar.vrm": "model/gltf-binary"}
+    for name, mt in media.items():
+        assert arts[name]["media_type"] == mt and arts[name]["size"] > 0, name
+    e = json.loads((out / "metrics.json").read_text())["export"]
+    assert e["formats"] == FORMATS and e["skeleton"] == "anny"
+    assert set(e["wall_s"]) >= {"avatar.fbx", "motion.bvh", "avatar.vrm"}
+    if validate.available():
+        for name in ("avatar.glb", "frames.glb", "avatar.vrm"):
+            assert validate.summary(validate.validate(out / name))["errors"] == 0, name
+    assert not done["warnings"]
+
+
+@pytest.mark.skipif(not blender.available(), reason="Blender missing (scripts/setup.sh)")
+def test_blender_opens_the_avatar_and_the_fbx(job):
+    """Issue 19 item 6 and the FBX: 104 bones, the skinned mesh, the texture on its
+    material, the captured frames as an action; posed at capture frame k the vertices land
+    on frames.glb's frame k (up to the frame refinement's own offsets)."""
+    _, _, out = job
+    body = json.loads((out / "body.json").read_text())
+    T = int(body["frames"])
+    rb_path = out / "readback.npz"
+    blender.run_script(READBACK, [rb_path, body["fps"], T, ",".join(map(str, range(T))),
+                                  out / "avatar.glb", out / "avatar.fbx"])
+    rb = np.load(rb_path)
+    g, blob = load(out / "avatar.glb")
+    fg, fblob = load(out / "frames.glb")
+    frame_meshes = [n.mesh for n in fg.nodes if n.mesh is not None]
+    prim = g.meshes[0].primitives[0]
+    labels = body["bones"]["labels"]
+    for i, name in enumerate(("avatar.glb", "avatar.fbx")):
+        assert list(rb[f"{i}_bones"]) == labels and len(labels) == 104
+        assert rb[f"{i}_parents"].tolist() == body["bones"]["parents"]
+        groups = set(rb[f"{i}_groups"])
+        assert groups <= set(labels) and len(groups) >= 103, (name, len(groups))
+        w = rb[f"{i}_weights"]
+        np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-4)
+        assert (w > 0).sum(1).max() == 9  # every influence kept, not just four
+        assert list(rb[f"{i}_modifiers"]) == ["ARMATURE"]
+        assert [512, 512] in rb[f"{i}_image_sizes"].tolist(), name  # the FBX embeds it
+        assert rb[f"{i}_fps"] == pytest.approx(body["fps"], rel=1e-6)
+        first, last = rb[f"{i}_frame_range"]
+        assert last > first, name  # T keys spread over the action
+        ours = accessor(g, blob, prim.attributes.POSITION)
+        assert np.abs(rb[f"{i}_rest"] - ours).max() < 1e-5  # same vertices, same order
+        for t in range(T):
+            skinned = skin_cpu(g, blob, prim, 0, world_matrices(g, animated_locals(g, blob,
+                                                                                   0, t)))
+            exact = np.linalg.norm(rb[f"{i}_posed"][t] - skinned, axis=1)
+            assert exact.max() < 1e-4, (name, t, exact.max())  # as imported, no bone lost
+            ref = accessor(fg, fblob, fg.meshes[frame_meshes[t]].primitives[0].attributes
+                           .POSITION)
+            gap = np.linalg.norm(rb[f"{i}_posed"][t] - ref, axis=1) * 1e3
+            # measured 0.4-1.2 mm mean, p95 2.4-7.4 mm: the refinement's offsets
+            assert gap.mean() < 3.0 and np.percentile(gap, 95) < 12.0, (
+                name, t, gap.mean(), np.percentile(gap, 95))
+
+
+def test_bvh_replays_the_fitted_joints(job):
+    from tests.worker.export.test_formats import bvh, bvh_joint_positions
+
+    _, _, out = job
+    body = json.loads((out / "body.json").read_text())
+    mocap = bvh.Bvh((out / "motion.bvh").read_text())
+    labels = body["bones"]["labels"]
+    poses = np.asarray(body["bone_poses"]["value"])
+    assert mocap.get_joints_names() == labels and mocap.nframes == len(poses)
+    assert mocap.frame_time == pytest.approx(1.0 / body["fps"], rel=1e-6)
+    worst = 0.0
+    for t in range(len(poses)):
+        pos = bvh_joint_positions(mocap, t)
+        got = np.array([pos[n] for n in labels]) / BVH_UNITS_PER_METRE
+        worst = max(worst, float(np.linalg.norm(got - points_to_gltf(poses[t, :, :3, 3]),
+                                                axis=1).max()))
+    assert worst < 1e-3, worst
+
+
+def test_mixamo_skeleton_replays_the_capture(job):
+    """The captured motion on Mixamo's skeleton (re-rigged from what the job wrote) lands on
+    the default rig's surface."""
+    from worker.body.mixamo import to_mixamo
+
+    _, _, out = job
+    av = avatar_from_export(out / "avatar.glb", out / "body.json")
+    mx = to_mixamo(av)
+    assert mixamo_parents(mx.bone_labels, mx.bone_parents.tolist()) == MIXAMO_PARENTS
+    gap = np.linalg.norm(mx.posed() - av.posed(), axis=-1) * 1e3
+    # measured 1.16 mm mean, p95 4.6 mm
+    assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (gap.mean(),
+                                                              np.percentile(gap, 95))
+
+
+VRM_PAGE = """<!doctype html><html><head><script type="importmap">
+{"imports": {"three": "/three/build/three.module.js", "three/addons/": "/three/examples/jsm/",
+             "@pixiv/three-vrm": "/three-vrm/three-vrm.module.js"}}
+</script><script type="module">
+import * as THREE from "three";
+import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { VRMLoaderPlugin } from "@pixiv/three-vrm";
+const loader = new GLTFLoader();
+loader.register((parser) => new VRMLoaderPlugin(parser));
+loader.load("/avatar.vrm", (gltf) => {
+  const vrm = gltf.userData.vrm;
+  const names = Object.keys(vrm.humanoid.humanBones);
+  const found = names.filter((n) => vrm.humanoid.getRawBoneNode(n));
+  const normalized = names.filter((n) => vrm.humanoid.getNormalizedBoneNode(n));
+  window.result = {meta: vrm.meta.metaVersion, license: vrm.meta.licenseUrl,
+                   bones: names, found, normalized, three: THREE.REVISION,
+                   lookAt: !!vrm.lookAt, expressions: vrm.expressionManager
+                     ? vrm.expressionManager.expressions.length : -1};
+}, undefined, (e) => { window.result = {error: String(e)}; });
+</script></head><body></body></html>"""
+
+
+def test_three_vrm_loads_the_vrm(job):
+    """@pixiv/three-vrm (npm) in the web tests' real Chromium finds VRM 1.0, its licence
+    and every humanoid bone."""
+    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
+
+    if not CHROMIUM.exists() or not THREE_VRM.is_dir():
+        pytest.skip("Chromium or tools/vrm missing (scripts/setup.sh)")
+    _, _, out = job
+    files = {"/avatar.vrm": out / "avatar.vrm"}
+
+    def serve(route) -> None:
+        path = route.request.url.split("//", 1)[1].split("/", 1)[1]
+        path = "/" + path
+        if path == "/":
+            return route.fulfill(body=VRM_PAGE, content_type="text/html")
+        if path in files:
+            return route.fulfill(body=files[path].read_bytes(),
+                                 content_type="model/gltf-binary")
+        for prefix, root in (("/three-vrm/", THREE_VRM), ("/three/", THREE)):
+            if path.startswith(prefix):
+                return route.fulfill(body=(root / path[len(prefix):]).read_bytes(),
+                                     content_type="text/javascript")
+        return route.fulfill(status=404, body="")
+
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page()
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.route("http://vrm.test/**", serve)
+            page.goto("http://vrm.test/")
+            page.wait_for_function("window.result !== undefined", timeout=60_000)
+            res = page.evaluate("window.result")
+        finally:
+            browser.close()
+    assert "error" not in res and not errors, (res, errors)
+    assert res["meta"] == "1" and res["license"] == "https://vrm.dev/licenses/1.0/"
+    from worker.export.vrm import ANNY_BONES, REQUIRED
+
+    assert set(res["found"]) == set(res["bones"]) == set(ANNY_BONES) >= set(REQUIRED)
+    assert set(res["normalized"]) == set(res["bones"])  # its normalised rig is built
+    assert res["lookAt"] and res["expressions"] == 0
+
+
+@pytest.mark.parametrize("options, field", [
+    ({"kind": "monocular", "formats": ["obj"]}, "options.formats.0"),
+    ({"kind": "monocular", "formats": ["fbx", "fbx"]}, "options.formats"),
+    ({"kind": "monocular", "formats": []}, "options.formats"),
+    ({"kind": "image", "skeleton": "smpl"}, "options.skeleton"),
+    ({"kind": "multi_person", "formats": ["glb", "fbx"]}, "options.formats"),
+])
+def test_formats_that_cannot_be_made_are_refused(client, clips, options, field):
+    r = submit(client, clips["real"], options=options)
+    assert r.status_code == 422, r.text
+    err = r.json()["error"]
+    assert err["code"] == "invalid_options" and err["field"] == field, err
