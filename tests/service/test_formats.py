@@ -213,6 +213,33 @@ def test_three_vrm_loads_the_vrm(job):
     assert res["lookAt"] and res["expressions"] == 0
 
 
+def test_job_page_offers_every_format(job, api):
+    """The job page lists the four formats first, each with the tools that open it."""
+    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
+
+    if not CHROMIUM.exists():
+        pytest.skip("Chromium missing (scripts/setup.sh)")
+    done, arts, _ = job
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page()
+            page.goto(f"{api.url}/jobs/{done['id']}")
+            page.wait_for_selector('button[data-artifact="avatar.vrm"]', timeout=60_000)
+            order = page.eval_on_selector_all("button.download",
+                                              "bs => bs.map(b => b.dataset.artifact)")
+            notes = page.eval_on_selector_all(
+                ".format-note", "ns => ns.map(n => [n.dataset.format, n.textContent])")
+        finally:
+            browser.close()
+    formats = ["avatar.glb", "avatar.fbx", "motion.bvh", "avatar.vrm"]
+    assert order[:4] == formats and sorted(order) == sorted(arts)
+    notes = dict(notes)
+    assert list(notes) == formats
+    assert "Unity" in notes["avatar.fbx"] and "Blender" in notes["motion.bvh"]
+    assert "VRM 1.0" in notes["avatar.vrm"]
+
+
 @pytest.mark.parametrize("options, field", [
     ({"kind": "monocular", "formats": ["obj"]}, "options.formats.0"),
     ({"kind": "monocular", "formats": ["fbx", "fbx"]}, "options.formats"),

@@ -97,6 +97,14 @@ function fmtNumber(v) {
   return Number.isInteger(v) ? String(v) : String(+v.toPrecision(4));
 }
 
+// the avatar's formats (job option `formats`), shown first with the tools that open them
+const FORMATS = {
+  "avatar.glb": "glTF 2.0: Blender, three.js, Babylon.js, Godot, Windows 3D Viewer",
+  "avatar.fbx": "FBX: Blender, Unity, Unreal Engine, Maya, 3ds Max, MotionBuilder",
+  "motion.bvh": "BVH motion: Blender, MotionBuilder, Maya, Cascadeur",
+  "avatar.vrm": "VRM 1.0: VSeeFace, VRoid Hub, Warudo, three-vrm, UniVRM (Unity)",
+};
+
 function downloadButton(a) {
   const status = el("span", { class: "small", role: "status" });
   const button = el("button", {
@@ -114,8 +122,11 @@ function downloadButton(a) {
       }
     },
   }, `Download ${a.name}`);
+  const note = FORMATS[a.name]
+    ? el("span", { class: "small format-note", dataset: { format: a.name } }, ` ${FORMATS[a.name]}.`)
+    : "";
   return el("li", {}, button, el("span", { class: "small" }, ` ${a.media_type}, ${fmtBytes(a.size)}`),
-            status);
+            note, status);
 }
 
 async function showResult(job) {
@@ -123,7 +134,8 @@ async function showResult(job) {
   if (!arts.length && job.state !== "succeeded") return;
   $("result").hidden = false;
   $("metrics").tBodies[0].replaceChildren(...metricRows(job.metrics));
-  $("downloads").replaceChildren(...arts.map(downloadButton));
+  const first = (a) => (a.name in FORMATS ? Object.keys(FORMATS).indexOf(a.name) : 99);
+  $("downloads").replaceChildren(...[...arts].sort((a, b) => first(a) - first(b)).map(downloadButton));
   const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
   if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
   // one person's avatar, or a multi_person job's scene with everyone (each person's own
