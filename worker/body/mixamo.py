@@ -18,10 +18,12 @@
   its rest pose, so bone heads move with their skin, not exactly with the fit's joints
   (anny moves joints with bones Mixamo lacks: its pelvis, clavicle and 5 spine bones), and
   the local transforms hold translations (stretch) besides rotations. BVH then gets
-  position channels on those joints; Blender's FBX importer joins a bone to a parent
-  that points at it and ignores a joined bone's location keys, so there the captured
-  motion on this skeleton is off by up to ~2 cm (Unity and Unreal keep the keys; the .glb
-  and .vrm are exact in Blender too).
+  position channels on those joints. Blender's FBX importer joins a bone to a parent
+  that points at it and ignores a joined bone's location keys, so in Blender the FBX on
+  this skeleton replays the capture off by 13 mm on average, up to 12 cm (27 frames of
+  the self-rotation clip), though the file holds it exactly (0.003 mm once the bones are
+  disconnected); the .glb and .vrm are exact in Blender. A rotations-only re-solve would
+  need an optimisation over the whole chain (a top-down one per bone was tried: 14 mm).
   On a real capture (self-rotation GIF, 4 frames) the surface is 1.16 mm from the default
   rig's on average (p95 4.6 mm, worst 18.8 mm); each bone's Kabsch fit alone with a hard
   bone map gave 2.16 mm (p95 8.7, worst 47 mm).
