@@ -70,7 +70,39 @@ class _Options(BaseModel):
         return until
 
 
-class MonocularOptions(_Options):
+ExportFormat = Literal["glb", "fbx", "bvh", "vrm"]
+EXPORT_FILES: dict[str, str] = {"glb": "avatar.glb", "fbx": "avatar.fbx", "bvh": "motion.bvh",
+                                "vrm": "avatar.vrm"}  # the file each format is published as
+_FORMATS_HELP = ('Avatar files to make besides the rest: "glb" (avatar.glb, always made: '
+                 'the viewer shows it), "fbx" (avatar.fbx for Blender, Unity, Unreal, Maya), '
+                 '"bvh" (motion.bvh, the captured motion alone), "vrm" (avatar.vrm, VRM 1.0 '
+                 "for VTuber apps).")
+_SKELETON_HELP = ('The skeleton of the rigged files: "anny" (104 bones, the body model\'s '
+                  'own) or "mixamo" (Mixamo\'s 52 standard bones and names, so Mixamo '
+                  "animations and retargeting tools apply).")
+
+
+def _formats_field():
+    return Field(default_factory=lambda: ["glb"], min_length=1, max_length=4,
+                 description=_FORMATS_HELP)
+
+
+def _skeleton_field():
+    return Field("anny", description=_SKELETON_HELP)
+
+
+class _Formats(BaseModel):
+    """The export options of the kinds that make one avatar."""
+
+    @field_validator("formats", check_fields=False)
+    @classmethod
+    def _unique(cls, formats: list[str]) -> list[str]:
+        if len(set(formats)) != len(formats):
+            raise ValueError("each format at most once")
+        return formats
+
+
+class MonocularOptions(_Formats, _Options):
     """One video of one person: turning round on the spot, or moving."""
 
     kind: Literal["monocular"] = "monocular"
@@ -90,11 +122,13 @@ class MonocularOptions(_Options):
     fps: float | None = Field(None, gt=0, le=1000, description="For a zip of frames that is a "
                               "video: its frame rate. Without it, a zip of images (or several "
                               "photos) is taken as photos around the person, not a video.")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outlines only); all steps when empty.")
 
 
-class MultiviewOptions(_Options):
+class MultiviewOptions(_Formats, _Options):
     """Several cameras filming the same person at once, with their calibration."""
 
     kind: Literal["multiview"] = "multiview"
@@ -113,6 +147,8 @@ class MultiviewOptions(_Options):
     synchronize: bool = Field(False, description="Line up cameras that did not start at the "
                               "same moment (up to 0.2 s apart; slower). Off: the videos are "
                               "taken as already in step.")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "triangulation" '
                               "for the 3D joints only); all steps when empty.")
 
@@ -143,11 +179,15 @@ class MultiPersonOptions(_Options):
     consensus_shape: bool = Field(True, description="Shape each person's clothes and hair "
                                   "onto their body (off: the bare body shapes are the "
                                   "result).")
+    formats: list[Literal["glb"]] = Field(
+        default_factory=lambda: ["glb"], min_length=1, max_length=1,
+        description='Only "glb" for several people (person_<k>.glb and scene.glb); the '
+        "other formats are made for one avatar (monocular, multiview and image jobs).")
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "everyone's landmarks and outlines only); all steps when empty.")
 
 
-class ImageOptions(_Options):
+class ImageOptions(_Formats, _Options):
     """One photo of a person."""
 
     kind: Literal["image"] = "image"
@@ -166,6 +206,8 @@ class ImageOptions(_Options):
                                                   "body (96 is about 2 cm).")
     clothed_shape: bool = Field(True, description="Shape the clothes and hair (off: the bare "
                                 "body shape is the result).")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outline only); all steps when empty.")
 

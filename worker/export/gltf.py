@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -301,14 +301,19 @@ def _trs(node: dict, m: np.ndarray) -> dict:
     return node
 
 
-def avatar_glb(avatar: Avatar, name: str = "avatar", animate: bool = True) -> bytes:
+def avatar_glb(avatar: Avatar, name: str = "avatar",
+               extend: Callable[[GlbBuilder, list[int]], None] | None = None,
+               animate: bool = True) -> bytes:
     """The rigged, textured, animated avatar as .glb bytes (see the module docstring).
+
+    extend: called with the builder and the joints' node indices (one per bone, in
+    `avatar.bone_labels` order) before the file is written, to add extensions (VRM).
     animate: False leaves the "capture" animation out (photos around a person are no
     sequence): the avatar stands in its rest pose."""
     b = GlbBuilder()
     T = avatar.num_frames
     times = np.arange(T) / float(avatar.fps) if animate else None
-    roots, samplers, channels = _add_avatar(b, avatar, name, times)
+    roots, samplers, channels = add_avatar(b, avatar, name, times)
     b.doc["scenes"] = [{"name": name, "nodes": roots}]
     b.doc["scene"] = 0
     if animate:
@@ -316,6 +321,8 @@ def avatar_glb(avatar: Avatar, name: str = "avatar", animate: bool = True) -> by
     b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
                        "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
                                                   "(x, z, -y)"}
+    if extend is not None:
+        extend(b, list(range(roots[0] + 1, roots[0] + 1 + len(avatar.bone_labels))))
     return b.to_bytes()
 
 
@@ -328,7 +335,7 @@ def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
     nodes, samplers, channels = [], [], []
     for k, av in enumerate(avatars):
         times = np.asarray(av.sample_indices, np.float64) / float(av.fps)
-        roots, s, c = _add_avatar(b, av, f"person_{k}", times, len(samplers))
+        roots, s, c = add_avatar(b, av, f"person_{k}", times, len(samplers))
         nodes += roots
         samplers += s
         channels += c
@@ -342,7 +349,7 @@ def scene_glb(avatars: Sequence[Avatar], name: str = "scene") -> bytes:
     return b.to_bytes()
 
 
-def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray | None,
+def add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray | None,
                 first_sampler: int = 0) -> tuple[list[int], list[dict], list[dict]]:
     """Add one avatar's mesh, material, skin and joints to `b`; returns (its scene root
     nodes, the samplers and channels of its animation, keyed at `times` (T,) seconds;
