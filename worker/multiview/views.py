@@ -7,7 +7,8 @@ calibration file. A view is named by its file or folder stem and matched to a ca
 camera by name (`worker.multiview.calibration.match_views`). Views are decoded with `doppel.media`
 (the same sampling for all: they are taken as synchronised unless the synchronization
 stage, opt-in, shifts them), undistorted with OpenCV into their
-calibrated K and padded (right and bottom, so K does not change) to the largest view size.
+calibrated K, turned upright where the calibration says so (caliscope's rotation_count) and
+padded (right and bottom, so K does not change) to the largest view size.
 The sampled frames per view are fewer than ``max_frames`` when all views' frames would
 not fit in ``Settings.multiview_frames_mib`` (a warning says so).
 """
@@ -22,7 +23,7 @@ import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
 from doppel import archives, media
-from worker.multiview import calibration
+from worker.multiview import calibration, calibration_formats
 from worker.render.camera import Camera
 
 CALIBRATION_EXTS = (".json", ".toml", ".yml", ".yaml", ".xml", ".txt")
@@ -41,9 +42,10 @@ def _zip_folder(folder: Path, images: list[Path], out: Path) -> Path:
 
 
 def gather(inputs: list[Path], workdir: Path, calibration_name: str | None
-           ) -> tuple[list[tuple[str, Path]], Path]:
+           ) -> tuple[list[tuple[str, Path]], list[Path]]:
     """The upload's views ((stem, path of a video or zip of frames), in upload order) and
-    its calibration file. Raises `DoppelError` when there is no view or no calibration."""
+    its calibration: one file, or EasyMocap's intri.yml + extri.yml. Raises `DoppelError`
+    when there is no view or no calibration."""
     files: list[Path] = []
     for p in inputs:
         kind = media.sniff(p)
@@ -73,7 +75,9 @@ def gather(inputs: list[Path], workdir: Path, calibration_name: str | None
                               f"no calibration file {calibration_name!r} in the upload",
                               "upload it with the views, or leave options.calibration out")
         texts = named
-    if len(texts) != 1:
+    if calibration_formats.is_intri_extri_pair(texts):
+        texts = sorted(texts)
+    elif len(texts) != 1:
         raise DoppelError(
             ErrorCode.calibration_mismatch,
             "the upload has no calibration file" if not texts else
@@ -85,7 +89,7 @@ def gather(inputs: list[Path], workdir: Path, calibration_name: str | None
         raise DoppelError(ErrorCode.calibration_mismatch,
                           f"a multi-view job needs at least 2 views, the upload has {len(views)}",
                           "upload one video or frame folder per camera")
-    return views, texts[0]
+    return views, texts
 
 
 def _stem(p: Path) -> str:
@@ -137,9 +141,11 @@ def pad(image: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def prepare(frames: media.Frames, view: calibration.CalibratedView, width: int, height: int
             ) -> media.Frames:
-    """A view's decoded frames undistorted into its calibrated K and padded to one size."""
-    return replace(frames, images=[pad(calibration.undistort_image(view, im, frames.scale),
-                                       width, height) for im in frames.images])
+    """A view's decoded frames undistorted into its calibrated K, turned by its `turns`
+    (caliscope's rotation_count) and padded to one size."""
+    return replace(frames, images=[pad(calibration.turn_image(
+        calibration.undistort_image(view, im, frames.scale), view.turns), width, height)
+        for im in frames.images])
 
 
 def decode_at(source: tuple[Path, str], view: calibration.CalibratedView, camera: Camera,

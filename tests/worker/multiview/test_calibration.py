@@ -14,6 +14,12 @@ from tests.helpers.rigs import ring
 from tests.servers import REAL
 from worker.bench.generate import cameras_json
 from worker.multiview import calibration as C
+from worker.multiview import calibration_formats as F
+
+
+def views_of(p):
+    return F.load(p).views
+
 
 QCA = REAL / "multiview_pose2sim" / "Demo_SinglePerson" / "calibration" / "Calib.qca.txt"
 
@@ -24,7 +30,7 @@ def test_our_json_round_trip(tmp_path):
     doc["cameras"][1]["dist"] = [-0.1, 0.01, 0.0, 0.0, 0.0]
     p = tmp_path / "calibration.json"
     p.write_text(json.dumps(doc))
-    views = C.load(p)
+    views = views_of(p)
     assert [v.name for v in views] == list(cams)
     for v, c in zip(views, cams.values(), strict=True):
         np.testing.assert_allclose(v.camera.K, c.K)
@@ -54,7 +60,7 @@ def test_toml_and_opencv_yaml_give_the_same_cameras(tmp_path):
         fs.write(f"height_{n}", c.height)
     fs.release()
     for f in ("c.toml", "c.yml"):
-        views = C.load(tmp_path / f)
+        views = views_of(tmp_path / f)
         assert [v.name for v in views] == list(cams)
         for v, c in zip(views, cams.values(), strict=True):
             np.testing.assert_allclose(v.camera.R, c.R, atol=1e-9)
@@ -66,7 +72,7 @@ def test_toml_and_opencv_yaml_give_the_same_cameras(tmp_path):
 
 @pytest.mark.real
 def test_real_qualisys_file():
-    views = C.load(QCA)
+    views = views_of(QCA)
     assert [v.name for v in views] == ["cam01", "cam02", "cam03", "cam04"]
     v = views[0]
     # 1/64 sub-pixel units; principal point relative to the video field of view
@@ -103,18 +109,18 @@ def _code(fn) -> ErrorCode:
 def test_bad_calibrations_are_refused(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text("{not json")
-    assert _code(lambda: C.load(p)) == ErrorCode.invalid_calibration
+    assert _code(lambda: F.load(p)) == ErrorCode.invalid_calibration
     p.write_text(json.dumps({"cameras": [{"name": "a"}]}))
-    assert _code(lambda: C.load(p)) == ErrorCode.invalid_calibration
+    assert _code(lambda: F.load(p)) == ErrorCode.invalid_calibration
     cams = ring()
     doc = cameras_json(cams)
     doc["cameras"][0]["K"][0][0] = -100.0
     p.write_text(json.dumps(doc))
-    assert _code(lambda: C.load(p)) == ErrorCode.inconsistent_calibration
+    assert _code(lambda: F.load(p)) == ErrorCode.inconsistent_calibration
     doc = cameras_json(cams)
     doc["cameras"][2]["R"][0] = [2.0, 0.0, 0.0]
     p.write_text(json.dumps(doc))
-    assert _code(lambda: C.load(p)) == ErrorCode.inconsistent_calibration
+    assert _code(lambda: F.load(p)) == ErrorCode.inconsistent_calibration
     # every camera turned away from the others: no common volume
     doc = cameras_json(cams)
     for c in doc["cameras"]:
@@ -123,7 +129,7 @@ def test_bad_calibrations_are_refused(tmp_path):
         c["R"] = R2.tolist()
         c["t"] = (-R2 @ (-R.T @ np.array(c["t"]))).tolist()
     p.write_text(json.dumps(doc))
-    assert _code(lambda: C.load(p)) == ErrorCode.inconsistent_calibration
+    assert _code(lambda: F.load(p)) == ErrorCode.inconsistent_calibration
 
 
 def test_views_match_cameras_by_name():

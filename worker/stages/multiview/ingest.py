@@ -15,7 +15,7 @@ import numpy as np
 from api_schemas.errors import DoppelError, ErrorCode
 from doppel import media
 from worker.context import JobContext
-from worker.multiview import calibration
+from worker.multiview import calibration, calibration_formats
 from worker.multiview.views import (
     MAX_SIZE_MISMATCH,
     common_size,
@@ -29,10 +29,13 @@ from worker.stages.multiview.state import MultiviewState, Views
 
 def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     opts = state.options
-    views, cal_path = gather(ctx.inputs, ctx.workdir, opts.calibration)
-    cal = calibration.load(cal_path)
-    order = calibration.match_views([s for s, _ in views], cal)
-    cal = [cal[i] for i in order]
+    views, cal_paths = gather(ctx.inputs, ctx.workdir, opts.calibration)
+    calib = calibration_formats.load(cal_paths)
+    order = calibration.match_views([s for s, _ in views], calib.views, calib.subset_ok)
+    cal = [calib.views[i] for i in order]
+    if len(cal) < len(calib.views):
+        ctx.warn(f"the calibration lists {len(calib.views)} cameras; the {len(cal)} with a "
+                 "view are used")
     ctx.progress(0.05)
     max_frames = opts.max_frames
     decoded: list[media.Frames] = []
@@ -65,8 +68,11 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     if any(not f.images for f in decoded):
         raise DoppelError(ErrorCode.undecodable_media, "a view has no decodable frame")
     cams: list[Camera] = []
-    for (stem, _), f, cv in zip(views, decoded, cal, strict=True):
+    for k, ((stem, _), f, cv) in enumerate(zip(views, decoded, cal, strict=True)):
         sw, sh = f.source_size
+        if not cv.sized:  # the file gave no image size: the video's own
+            cv = cal[k] = replace(cv, camera=Camera(cv.camera.K, cv.camera.R, cv.camera.t, sw,
+                                                    sh), sized=True)
         cw, ch = cv.camera.width, cv.camera.height
         if abs(sw - cw) > MAX_SIZE_MISMATCH * cw or abs(sh - ch) > MAX_SIZE_MISMATCH * ch:
             raise DoppelError(
@@ -76,7 +82,8 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         if (sw, sh) != (cw, ch):
             ctx.warn(f"view {stem} is {sw}x{sh} px, calibrated at {cw}x{ch}: padded/cropped "
                      "at the right and bottom")
-        cams.append(cv.camera.scaled(f.scale) if f.scale != 1.0 else cv.camera)
+        cam = cv.camera.scaled(f.scale) if f.scale != 1.0 else cv.camera
+        cams.append(calibration.turn_camera(cam, cv.turns))
     W, H = common_size(cams)
     cams = [Camera(c.K, c.R, c.t, W, H) for c in cams]
     frames = [prepare(f, cv, W, H) for f, cv in zip(decoded, cal, strict=True)]
@@ -100,7 +107,8 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     ctx.metrics["input"] = {
         "views": [s for s, _ in views],
         "cameras": [c.name for c in cal],
-        "calibration_file": cal_path.name,
+        "calibration_file": " + ".join(p.name for p in cal_paths),
+        "calibration": calib.record(),
         "frames_total": totals[0],
         "frames_sampled": len(frames[0].images),
         "source_fps": frames[0].source_fps,
