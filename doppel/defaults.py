@@ -118,6 +118,11 @@ MAX_FRAME_SIDE = 1280
 # A multi-view job's frames (every view's images, copies and masks: about 8 bytes a pixel)
 # are kept under this many MiB; beyond it each view is sampled more sparsely, with a warning.
 MULTIVIEW_FRAMES_MIB = 6144
+# Re-aiming a multi-view capture's fit cameras from its own detections
+# (`worker.multiview.refinement`) makes the real Pose2Sim capture's views agree (leave-one-
+# camera-out keypoint disagreement 25.5 -> 16.9 px at 1088x1920), but its silhouettes do not
+# follow (held-out IoU 0.581 -> 0.568, 6 frames): the shifts are reported, not applied.
+MULTIVIEW_REAIM_CAMERAS = False
 # A photo (image job) whose shorter side is under this many pixels is refused: the person
 # in it is too small for MediaPipe's landmarks and mask to shape a body.
 MIN_IMAGE_SIDE = 256

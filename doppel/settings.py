@@ -100,6 +100,9 @@ class Settings(BaseSettings):
     max_frame_side: int = Field(d.MAX_FRAME_SIDE, description="Longest frame side, pixels.")
     multiview_frames_mib: int = Field(d.MULTIVIEW_FRAMES_MIB,
                                       description="Multi-view frames' memory budget, MiB.")
+    multiview_reaim_cameras: bool = Field(d.MULTIVIEW_REAIM_CAMERAS, description="Multi-view: "
+                                          "apply the principal-point shifts estimated from "
+                                          "the detections (always reported).")
     min_image_side: int = Field(d.MIN_IMAGE_SIDE, description="Shortest accepted photo side "
                                 "(image job), pixels.")
     blur_threshold: float = Field(d.BLUR_THRESHOLD, description="Laplacian variance floor.")

@@ -173,7 +173,12 @@ def parse_qca(text: str) -> Calibration:
 
     - size: fov_video (right - left + 1) x (bottom - top + 1);
     - focal lengths and principal point: the 1/64 sub-pixel values over 64; the principal
-      point minus the video field of view's left / top; distortion k1, k2, p1, p2 over 64;
+      point minus the video field of view's left / top;
+    - distortion k1, k2, p1, p2 over 64, as Pose2Sim does (doubtful: Pose2Sim's own
+      checkerboard calibration of the demo's cameras, ``Calib_scene.toml``, finds k1
+      -0.03..-0.05, k2 0.01..0.15, near the file's undivided values; but undivided, the
+      real capture's silhouette IoU fell by 0.01-0.02 in every view, 6 frames, and the
+      keypoints' agreement did not change, so Pose2Sim's reading stays);
     - the transform's r11..r33 read by rows are the camera's axes in the world, its
       x, y, z the camera's position in mm: world -> Qualisys camera is (M, -M pos), and the
       Qualisys camera looks down its -z, so the OpenCV camera is that turned by pi about x.

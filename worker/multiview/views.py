@@ -30,6 +30,19 @@ CALIBRATION_EXTS = (".json", ".toml", ".yml", ".yaml", ".xml", ".txt")
 
 MAX_SIZE_MISMATCH = 0.02  # video vs calibration image size, relative
 
+# H.264 / H.265 code frames in 16-px macroblocks and crop the shown frame at the right and
+# bottom (1080 of 1088): a video this much smaller than calibrated is the calibrated frame
+# so cropped, and padding at the right and bottom restores it exactly (measured on the
+# Pose2Sim capture: its 1080-wide cam02 matches the 1088-wide recording of the same camera
+# pixel for pixel from the left, x offset 0.6 px over 1241 SIFT matches)
+CODEC_BLOCK = 16
+
+
+def codec_crop(source: tuple[int, int], calibrated: tuple[int, int]) -> bool:
+    """Whether a (w, h) video is the calibrated (w, h) frame cut at the right / bottom by
+    the codec (each side smaller by less than one macroblock, not larger)."""
+    return all(0 <= c - s < CODEC_BLOCK for s, c in zip(source, calibrated, strict=True))
+
 BYTES_PER_PIXEL = 8  # a sampled frame's cost over the job: RGB frame, RGB copy, two masks
 
 

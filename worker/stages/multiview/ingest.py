@@ -2,7 +2,9 @@
 undistorted and brought to one image size (`worker.multiview.views`); refuses views that
 do not match their cameras and a held-out view that leaves fewer than two to fit.
 
-Returns the state with ``views`` (`Views`). Adds ``metrics["input"]``.
+Returns the state with ``views`` (`Views`). Adds ``metrics["input"]``: the calibration's
+format and unit (and what was converted), and ``codec_padding_px``, the views a codec cut
+at the right / bottom (1080 of 1088), padded back exactly.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from worker.context import JobContext
 from worker.multiview import calibration, calibration_formats
 from worker.multiview.views import (
     MAX_SIZE_MISMATCH,
+    codec_crop,
     common_size,
     frames_within_budget,
     gather,
@@ -68,6 +71,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     if any(not f.images for f in decoded):
         raise DoppelError(ErrorCode.undecodable_media, "a view has no decodable frame")
     cams: list[Camera] = []
+    padded: dict[str, list[int]] = {}
     for k, ((stem, _), f, cv) in enumerate(zip(views, decoded, cal, strict=True)):
         sw, sh = f.source_size
         if not cv.sized:  # the file gave no image size: the video's own
@@ -79,7 +83,9 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
                 ErrorCode.inconsistent_calibration,
                 f"view {stem} is {sw}x{sh} px but its camera was calibrated at {cw}x{ch}",
                 "upload the views at the resolution they were calibrated at")
-        if (sw, sh) != (cw, ch):
+        if (sw, sh) != (cw, ch) and codec_crop((sw, sh), (cw, ch)):
+            padded[stem] = [cw - sw, ch - sh]
+        elif (sw, sh) != (cw, ch):
             ctx.warn(f"view {stem} is {sw}x{sh} px, calibrated at {cw}x{ch}: padded/cropped "
                      "at the right and bottom")
         cam = cv.camera.scaled(f.scale) if f.scale != 1.0 else cv.camera
@@ -115,6 +121,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "sampled_fps": frames[0].fps,
         "source_sizes": [list(f.source_size) for f in decoded],
         "frame_size": [W, H],
+        "codec_padding_px": padded,
         "held_out_view": held,
     }
     return replace(state, views=Views(names=[s for s, _ in views], frames=frames,

@@ -10,7 +10,11 @@ Returns the state with ``skeleton`` (`Skeleton`) and adds ``metrics["triangulati
 (reprojection error in px on the fit views and, for a held-out view, on it). A view's
 detection in a frame that does not meet the triangulated person (its tracker followed a
 bystander) is dropped, its mask cleared in ``detections.masks``, and counted in
-``frames_of_another_person``.
+``frames_of_another_person``. With three or more fit views, the principal-point shifts that
+would re-aim their cameras to agree with the detections are estimated
+(`worker.multiview.refinement`) and reported in ``camera_refinement``; with
+``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` they are applied (when they lower the disagreement on
+held-back frames) and the later stages use the re-aimed cameras.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
 from worker.context import JobContext
+from worker.multiview import refinement
 from worker.multiview.skeleton import (
     AGREEMENT_RADIUS,
     BAD_REPROJECTION,
@@ -57,6 +62,28 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
             f"reprojection error is {med[worst]:.1f} px, {100 * valid.mean():.0f}% of the "
             "joints triangulated",
             "check that the calibration belongs to these views (camera names, order, units)")
+    # re-aim the fit views from their own detections (`worker.multiview.refinement`)
+    shifts, refined = refinement.refine([cams[i] for i in fit_idx], xy[fit_idx],
+                                        conf[fit_idx], tau)
+    med_calibrated = med
+    if refined["applied"] and not ctx.settings.multiview_reaim_cameras:
+        refined |= {"applied": False, "reason": "reported only (DOPPEL_MULTIVIEW_REAIM_CAMERAS "
+                    "is off): the real capture's silhouettes did not follow the shifts"}
+    if refined["applied"]:
+        cams, records = list(cams), list(views.records)
+        for k, i in enumerate(fit_idx):
+            cams[i] = refinement.shifted(cams[i], shifts[k])
+            records[i] = records[i] | {"K": cams[i].K.tolist(), "principal_point_shift_px": [
+                round(float(v), 2) for v in shifts[k]]}
+        views = replace(views, cameras=cams, records=records)
+        X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
+        err, med = reprojection_px(cams, X, xy, conf)
+        valid = np.isfinite(X).all(-1)
+    refined["principal_point_shift_px"] = {
+        names[i]: [round(float(v), 2) for v in shifts[k]] for k, i in enumerate(fit_idx)}
+    refined["reprojection_px_median_as_calibrated"] = {
+        n: round(float(e), 2) for n, e in zip(names, med_calibrated, strict=True)}
+    ctx.progress(0.65)
     other = other_person(cams, X, xy, conf, AGREEMENT_RADIUS * tau)
     conf = np.where(other[..., None], 0.0, conf)
     if other[fit_idx].any():  # once more without them: they may have pulled some joints
@@ -81,5 +108,6 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "inlier_radius_px": round(tau, 1),
         "frames_of_another_person": {n: int(k) for n, k in zip(names, other.sum(1),
                                                                 strict=True)},
+        "camera_refinement": refined,
     }
-    return replace(state, detections=det, skeleton=Skeleton(X, xy, conf))
+    return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
