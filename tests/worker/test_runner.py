@@ -62,3 +62,24 @@ def test_a_finished_record_is_never_overwritten(redis_server, state):
     assert recs.get(f"t-{state}")["state"] == state
     assert f"t-{state}" not in recs.running_ids()
     assert recs.update(f"t-{state}", force=True, state="failed")["state"] == "failed"
+
+
+def test_a_multiview_headline_carries_each_views_scores():
+    from worker.runner import headline
+
+    metrics = {
+        "perception": {"detection_rate": 1.0, "frames": 6},
+        "triangulation": {"reprojection_px_median": {"cam01": 8.2, "cam02": 12.3}},
+        "body_fit": {"keypoint_error_px_mean": 9.5, "views_held_out": ["cam02"],
+                     "mask_iou_per_view": {"cam01": 0.81, "cam02": 0.66},
+                     "keypoint_error_px_per_view": {"cam01": 7.0, "cam02": 14.5},
+                     "keypoint_error_px_median_per_view": {"cam01": 5.5, "cam02": 12.0}},
+    }
+    pv = headline(metrics)["per_view"]
+    assert pv == {
+        "cam01": {"held_out": False, "mask_iou": 0.81, "keypoint_error_px": 7.0,
+                  "keypoint_error_px_median": 5.5, "reprojection_px_median": 8.2},
+        "cam02": {"held_out": True, "mask_iou": 0.66, "keypoint_error_px": 14.5,
+                  "keypoint_error_px_median": 12.0, "reprojection_px_median": 12.3}}
+    del metrics["body_fit"]["mask_iou_per_view"]  # a one-camera job has none
+    assert "per_view" not in headline(metrics)

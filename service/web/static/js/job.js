@@ -92,6 +92,16 @@ function metricRows(metrics) {
                                  el("td", {}, typeof v === "number" ? fmtNumber(v) : String(v))));
 }
 
+/** per_view (a multi-view job's headline): one row per camera, the held-out ones marked. */
+function perViewRows(perView) {
+  const cell = (v) => el("td", {}, v === null || v === undefined ? "–" : fmtNumber(v));
+  return Object.entries(perView).map(([name, s]) => el(
+    "tr", { class: s.held_out ? "held-out" : "", dataset: { view: name } },
+    el("th", { scope: "row" }, name), el("td", {}, s.held_out ? "held out" : "fit"),
+    cell(s.mask_iou), cell(s.keypoint_error_px), cell(s.keypoint_error_px_median),
+    cell(s.reprojection_px_median)));
+}
+
 /** 4 significant digits at most, no trailing zeros: 26.703 -> "26.7", 0.58612 -> "0.5861". */
 function fmtNumber(v) {
   return Number.isInteger(v) ? String(v) : String(+v.toPrecision(4));
@@ -123,6 +133,10 @@ async function showResult(job) {
   if (!arts.length && job.state !== "succeeded") return;
   $("result").hidden = false;
   $("metrics").tBodies[0].replaceChildren(...metricRows(job.metrics));
+  if (job.metrics.per_view) {
+    $("per-view").tBodies[0].replaceChildren(...perViewRows(job.metrics.per_view));
+    $("per-view-card").hidden = false;
+  }
   $("downloads").replaceChildren(...arts.map(downloadButton));
   const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
   if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
