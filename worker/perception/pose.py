@@ -57,9 +57,11 @@ PROBES = 12  # frames looked at on their own to find the most prominent person
 CROP_SIDE = 384  # pixels of the square crop the tracker sees
 
 
-def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
+def detect(frames: Frames, min_visible: float, progress=None,
+           track: np.ndarray | None = None) -> Perception:
     """MediaPipe Pose (video mode, segmentation on) over the frames, following the most
-    prominent person.
+    prominent person (or the given `track`: (N, 3) x0, y0, side of a square crop per
+    frame, px, e.g. a multi-view capture's chosen person).
 
     The tracker follows whoever it locked onto first, and on a wide frame that can be a
     small bystander. So a few probe frames are first looked at on their own; the largest
@@ -71,7 +73,7 @@ def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
 
     n = len(frames.images)
     h, w = frames.images[0].shape[:2]
-    boxes = prominent_track(frames, min_visible)
+    boxes = prominent_track(frames, min_visible) if track is None else track
     lm = np.full((n, 33, 4), np.nan, np.float32)
     world = np.full((n, 33, 3), np.nan, np.float32)
     masks = np.zeros((n, h, w), np.uint8)

@@ -1,6 +1,9 @@
 """Multi-view perception stage: MediaPipe Pose per view (`worker.perception.pose.detect`).
 
-A frame is fitted when the person is found in at least two fit views. Returns the state
+First everyone on a few probe frames of every view, matched across views
+(`worker.multiview.association`): when two or more people are in the capture, a warning
+says how many and every view follows the most central one. A frame is fitted when the
+person is found in at least two fit views. Returns the state
 with ``detections`` (`Detections`, on the undistorted frames); writes ``keypoints.json``
 (one entry per view) and ``preview.png`` (one contact sheet row per view).
 """
@@ -15,6 +18,7 @@ import numpy as np
 from api_schemas.errors import DoppelError, ErrorCode
 from worker.context import JobContext
 from worker.export.preview import write_png
+from worker.multiview import association
 from worker.perception.pose import Perception, detect
 from worker.perception.preview import contact_sheet, keypoints_doc
 from worker.stages.multiview.state import Detections, MultiviewState
@@ -25,19 +29,35 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     views = need(state.views, "views")
     frames, fit, names = views.frames, views.fit, views.names
     C = len(frames)
+    found = association.find_people(frames, views.cameras, ctx.settings.min_visible_landmarks)
+    ctx.progress(0.1)
+    tracks: list = [None] * C
+    if found.count >= 2:
+        tracks = [association.crop_track(found, cam, len(f.images))
+                  for cam, f in zip(views.cameras, frames, strict=True)]
+        ctx.warn(f"{found.count} people are in the capture (seen by two or more cameras); "
+                 "the most central one, nearest the point the cameras look at, is "
+                 "reconstructed")
     pers: list[Perception] = []
     for c, f in enumerate(frames):
         pers.append(detect(f, ctx.settings.min_visible_landmarks,
-                           lambda p, c=c: ctx.progress((c + p) / C * 0.9)))
-    found = np.stack([p.found for p in pers])  # (C, N)
-    fitted = np.flatnonzero(found[fit].sum(0) >= 2)
+                           lambda p, c=c: ctx.progress(0.1 + (c + p) / C * 0.8),
+                           track=tracks[c]))
+    seen = np.stack([p.found for p in pers])  # (C, N)
+    fitted = np.flatnonzero(seen[fit].sum(0) >= 2)
     ctx.metrics["perception"] = {
         "views": {n: {"frames_with_person": int(p.found.sum()),
                       "detection_rate": p.detection_rate} for n, p in zip(names, pers,
                                                                          strict=True)},
-        "frames": int(found.shape[1]),
-        "detection_rate": float(found.mean()),
+        "frames": int(seen.shape[1]),
+        "detection_rate": float(seen.mean()),
         "frames_fitted": int(len(fitted)),
+        "people": {"count": found.count, "per_probe_frame": found.counts.tolist(),
+                   "probe_frames": found.probes.tolist(),
+                   "reconstructed": "the most central" if found.count >= 2 else
+                   "the most prominent in each view",
+                   "doc": "people seen by two or more views on the probe frames, matched "
+                          "across views by epipolar consistency"},
     }
     if len(fitted) == 0:
         raise DoppelError(ErrorCode.no_person,
