@@ -207,3 +207,34 @@ def crop_track(found: CapturePeople, cam: Camera, n: int) -> np.ndarray | None:
     t = np.arange(n)
     b = np.array(boxes)
     return np.stack([np.interp(t, keys, b[:, k]) for k in range(3)], 1)
+
+
+def redetect(images: list[np.ndarray], cams: list[Camera], X: list[np.ndarray],
+             min_visible: float, radius_px: float, min_share: float
+             ) -> list[Detection | None]:
+    """For frames whose tracked detection was of somebody else: everyone in each image
+    (H, W, 3) (iterative masking), and the one whose confident landmarks land within
+    `radius_px` of the person's triangulated keypoints X (23, 3) metres projected by that
+    view's camera, for at least `min_share` of them (the best such; None when nobody
+    does). anny keypoints are compared with their MediaPipe counterparts."""
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    import mediapipe as mp
+
+    from worker.body import keypoints
+
+    out: list[Detection | None] = []
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                enable_segmentation=True) as pose:
+        for img, cam, x in zip(images, cams, X, strict=True):
+            target = cam.project(x)[0]  # (23, 2)
+            best, best_share = None, min_share
+            for d in frame_people(pose, img, SEARCH, min_visible):
+                xy, conf = keypoints.targets(d.landmarks[None])
+                ok = (conf[0] > 0.5 * keypoints.WEIGHTS) & np.isfinite(target).all(-1)
+                if ok.sum() < 4:
+                    continue
+                share = float((np.linalg.norm(xy[0] - target, axis=-1)[ok] < radius_px).mean())
+                if share >= best_share:
+                    best, best_share = d, share
+            out.append(best)
+    return out

@@ -9,9 +9,12 @@ fails with ``inconsistent_calibration``.
 Returns the state with ``skeleton`` (`Skeleton`) and adds ``metrics["triangulation"]``
 (reprojection error in px on the fit views and, for a held-out view, on it). A view's
 detection in a frame that does not meet the triangulated person (its tracker followed a
-bystander) is dropped, its mask cleared in ``detections.masks``, and counted in
-``frames_of_another_person``. With three or more fit views, the principal-point shifts that
-would re-aim their cameras to agree with the detections are estimated
+bystander) is looked at again for everyone in it (`worker.multiview.association.redetect`):
+the person found where the triangulated skeleton projects replaces it (counted in
+``frames_found_again``); otherwise it is dropped, its mask cleared in
+``detections.masks``, and counted in ``frames_of_another_person``. With three or more fit
+views, the principal-point shifts that would re-aim their cameras to agree with the
+detections are estimated
 (`worker.multiview.refinement`) and reported in ``camera_refinement``; with
 ``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` they are applied (when they lower the disagreement on
 held-back frames) and the later stages use the re-aimed cameras.
@@ -24,12 +27,14 @@ from dataclasses import replace
 import numpy as np
 
 from api_schemas.errors import DoppelError, ErrorCode
+from worker.body import keypoints
 from worker.context import JobContext
-from worker.multiview import refinement
+from worker.multiview import association, refinement
 from worker.multiview.skeleton import (
     AGREEMENT_RADIUS,
     BAD_REPROJECTION,
     INLIER_SHARE,
+    MIN_AGREEMENT,
     other_person,
     reprojection_px,
     triangulate,
@@ -85,6 +90,24 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         n: round(float(e), 2) for n, e in zip(names, med_calibrated, strict=True)}
     ctx.progress(0.65)
     other = other_person(cams, X, xy, conf, AGREEMENT_RADIUS * tau)
+    found_again = 0
+    if other.any():  # the tracker followed somebody else: look for the person themselves
+        cs, ts = np.nonzero(other)
+        ok_t = np.isfinite(X).all(-1).any(-1)
+        pick = [(c, t) for c, t in zip(cs, ts, strict=True) if ok_t[t]]
+        again = association.redetect([det.images[c, t] for c, t in pick],
+                                     [cams[c] for c, _ in pick], [X[t] for _, t in pick],
+                                     ctx.settings.min_visible_landmarks,
+                                     AGREEMENT_RADIUS * tau, MIN_AGREEMENT)
+        masks = det.masks.copy()
+        for (c, t), d in zip(pick, again, strict=True):
+            if d is None:
+                continue
+            kx, kc = keypoints.targets(d.landmarks[None])
+            xy[c, t], conf[c, t], masks[c, t] = kx[0], kc[0], d.mask
+            other[c, t] = False
+            found_again += 1
+        det = replace(det, masks=masks)
     conf = np.where(other[..., None], 0.0, conf)
     if other[fit_idx].any():  # once more without them: they may have pulled some joints
         X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
@@ -108,6 +131,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "inlier_radius_px": round(tau, 1),
         "frames_of_another_person": {n: int(k) for n, k in zip(names, other.sum(1),
                                                                 strict=True)},
+        "frames_found_again": found_again,
         "camera_refinement": refined,
     }
     return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
