@@ -217,16 +217,19 @@ def fetch_inputs(store: Store, job_id: str, inputs: list[dict], dst: Path) -> li
 
 
 def per_view(metrics: dict) -> dict:
-    """A multi-view job's scores per camera, for the job page's table: {view: {held_out,
-    mask_iou, keypoint_error_px, keypoint_error_px_median, reprojection_px_median}}."""
-    bf, tri = metrics["body_fit"], metrics.get("triangulation", {})
-    held = set(bf.get("views_held_out", []))
-    return {v: {"held_out": v in held, "mask_iou": iou,
-                "keypoint_error_px": bf["keypoint_error_px_per_view"].get(v),
+    """A multi-view job's scores per camera so far, for the job page's table: {view:
+    {held_out, reprojection_px_median, mask_iou, keypoint_error_px,
+    keypoint_error_px_median}} (None where a stage has not run)."""
+    inp, bf = metrics["input"], metrics.get("body_fit", {})
+    tri = metrics.get("triangulation", {})
+    views, held = inp["views"], inp.get("held_out_view")
+    return {v: {"held_out": k == held,
+                "reprojection_px_median": tri.get("reprojection_px_median", {}).get(v),
+                "mask_iou": bf.get("mask_iou_per_view", {}).get(v),
+                "keypoint_error_px": bf.get("keypoint_error_px_per_view", {}).get(v),
                 "keypoint_error_px_median": bf.get("keypoint_error_px_median_per_view",
-                                                   {}).get(v),
-                "reprojection_px_median": tri.get("reprojection_px_median", {}).get(v)}
-            for v, iou in bf["mask_iou_per_view"].items()}
+                                                   {}).get(v)}
+            for k, v in enumerate(views)}
 
 
 def headline(metrics: dict) -> dict:
@@ -237,8 +240,8 @@ def headline(metrics: dict) -> dict:
         out["frames"] = metrics["perception"]["frames"]
     if "body_fit" in metrics:
         out["keypoint_error_px"] = round(metrics["body_fit"]["keypoint_error_px_mean"], 2)
-        if "mask_iou_per_view" in metrics["body_fit"]:
-            out["per_view"] = per_view(metrics)
+    if "views" in metrics.get("input", {}):
+        out["per_view"] = per_view(metrics)
     if metrics.get("consensus_shape", {}).get("iou_held_out") is not None:
         out["iou_held_out"] = round(metrics["consensus_shape"]["iou_held_out"], 4)
     if "frame_refinement" in metrics:

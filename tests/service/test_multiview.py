@@ -16,11 +16,12 @@ from worker.bench.generate import cameras_json
 from worker.export import validate
 
 CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
-# Bounds around what this machine kind measured on the real capture (8-10 frames, cam04
-# held out, no deformation: held-out naked-body IoU 0.63 against MediaPipe's mask, fit-view
-# triangulation reprojection 25 px at 725x1280): a floor and a ceiling with some room.
-HELD_OUT_IOU_FLOOR = 0.5
-REPROJECTION_PX_CEILING = 40.0
+# Bounds around what this machine kind measured on the real capture with these options (6
+# frames, cam04 held out, no deformation; issue 18: held-out naked-body IoU 0.589 against
+# MediaPipe's mask, fit-view triangulation reprojection 26.8 px mean at 725x1280): a floor
+# and a ceiling with some room.
+HELD_OUT_IOU_FLOOR = 0.55
+REPROJECTION_PX_CEILING = 32.0
 
 
 def post(client, paths, options: dict):
@@ -60,6 +61,16 @@ def test_real_capture_through_the_service(client, tmp_path):
     assert [c["fit"] for c in body["cameras"]] == [True, True, True, False]
     m = json.loads(files["metrics.json"].read_text())
     tri, bf = m["triangulation"], m["body_fit"]
+    # the Qualisys file's units, said so; cam01 and cam02 are 1080 of the calibrated 1088
+    # px wide (the codec's crop), padded back without a warning
+    assert m["input"]["calibration"]["format"] == "qualisys-qca"
+    assert m["input"]["calibration"]["unit"] == "mm"
+    assert m["input"]["codec_padding_px"] == {"cam01": [8, 0], "cam02": [8, 0]}
+    assert not any("padded" in w for w in job["warnings"])
+    # the job page's per-view table
+    pv = job["metrics"]["per_view"]
+    assert [v["held_out"] for v in pv.values()] == [False, False, False, True]
+    assert pv["cam04"]["mask_iou"] == bf["mask_iou_per_view"]["cam04"]
     assert tri["joints_triangulated_share"] > 0.8
     assert tri["reprojection_px_fit_views"] < REPROJECTION_PX_CEILING
     assert bf["views_held_out"] == ["cam04"]

@@ -24,7 +24,7 @@ from api_schemas.jobs import JOB_OPTIONS, JobKind
 from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
 from tests.helpers.jobs import QUICK, submit
-from tests.servers import Api, wait_state
+from tests.servers import REAL, Api, wait_state
 
 pytestmark = pytest.mark.real
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -360,40 +360,36 @@ def test_cancel_from_the_job_page(open_page, clips, client):
 
 
 def test_a_multiview_job_shows_a_table_per_view(open_page, client, tmp_path):
-    """The bench's synthetic 4-camera case, 2 frames, up to the body fit: the job page's
-    per-view table has one row per camera, the held-out one marked."""
-    from worker.bench import generate as G
-    from worker.bench import subjects as S
-
-    case = tmp_path / "multiview"
-    info = G.case_multiview(case, G.PRESETS["small"], 0, S.default_subjects(0),
-                            np.random.default_rng([0, 2]))
-    paths = [case / i for i in info["clips"][0]["inputs"] if not i.startswith("input/moment/")]
+    """The real Pose2Sim capture, 1 frame, up to the triangulation: the job page's per-view
+    table has one row per camera, the held-out one marked, the stages not run blank."""
+    capture = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
+    paths = [capture / "calibration" / "Calib.qca.txt",
+             *sorted((capture / "videos").glob("cam*.mp4"))]
     handles = [open(q, "rb") for q in paths]
     try:
         r = client.post("/v1/jobs", files=[("files", (q.name, h)) for q, h in
                                            zip(paths, handles, strict=True)],
-                        data={"options": json.dumps({"kind": "multiview", "max_frames": 2,
+                        data={"options": json.dumps({"kind": "multiview", "max_frames": 1,
                                                      "held_out_view": 3,
-                                                     "until": "body fit"})})
+                                                     "until": "triangulation"})})
     finally:
         for h in handles:
             h.close()
     assert r.status_code == 202, r.text
     job = wait_state(client, r.json()["id"], {"succeeded"}, 300)
-    assert len(job["metrics"]["per_view"]) == 4
+    pv = job["metrics"]["per_view"]
+    assert list(pv) == ["cam01", "cam02", "cam03", "cam04"]
     p = open_page()
     pg = p.page
     pg.goto(f"/jobs/{job['id']}")
     pg.wait_for_selector("#per-view-card:not([hidden])")
     rows = pg.query_selector_all("#per-view tbody tr")
-    assert len(rows) == 4
-    roles = [r.query_selector_all("td")[0].inner_text() for r in rows]
-    assert roles == ["fit", "fit", "fit", "held out"]
+    assert [r.get_attribute("data-view") for r in rows] == list(pv)
+    cells = [[c.inner_text() for c in r.query_selector_all("td")] for r in rows]
+    assert [c[0] for c in cells] == ["fit", "fit", "fit", "held out"]
     assert "held-out" in (rows[3].get_attribute("class") or "")
-    iou = float(rows[3].query_selector_all("td")[1].inner_text())
-    assert iou == pytest.approx(job["metrics"]["per_view"][rows[3].get_attribute(
-        "data-view")]["mask_iou"], abs=1e-3)
+    assert float(cells[3][4]) == pytest.approx(pv["cam04"]["reprojection_px_median"], rel=1e-3)
+    assert cells[3][1] == "–"  # no body fit yet: no silhouette IoU
     p.shot("job-multiview")
 
 

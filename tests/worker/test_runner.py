@@ -68,6 +68,7 @@ def test_a_multiview_headline_carries_each_views_scores():
     from worker.runner import headline
 
     metrics = {
+        "input": {"views": ["cam01", "cam02"], "held_out_view": 1},
         "perception": {"detection_rate": 1.0, "frames": 6},
         "triangulation": {"reprojection_px_median": {"cam01": 8.2, "cam02": 12.3}},
         "body_fit": {"keypoint_error_px_mean": 9.5, "views_held_out": ["cam02"],
@@ -81,5 +82,9 @@ def test_a_multiview_headline_carries_each_views_scores():
                   "keypoint_error_px_median": 5.5, "reprojection_px_median": 8.2},
         "cam02": {"held_out": True, "mask_iou": 0.66, "keypoint_error_px": 14.5,
                   "keypoint_error_px_median": 12.0, "reprojection_px_median": 12.3}}
-    del metrics["body_fit"]["mask_iou_per_view"]  # a one-camera job has none
+    del metrics["body_fit"]  # stopped after the triangulation
+    assert headline(metrics)["per_view"]["cam02"] == {
+        "held_out": True, "reprojection_px_median": 12.3, "mask_iou": None,
+        "keypoint_error_px": None, "keypoint_error_px_median": None}
+    del metrics["input"]  # a one-camera job has none
     assert "per_view" not in headline(metrics)
