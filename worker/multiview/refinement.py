@@ -79,11 +79,12 @@ def estimate_shifts(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, thresh
     return d
 
 
-def refine(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, thresh_px: float
-           ) -> tuple[np.ndarray, dict]:
+def refine(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, thresh_px: float,
+           final: bool = True) -> tuple[np.ndarray, dict]:
     """The fit views' principal-point shifts (C, 2) px (zeros when not worth it) and what
     they bought. The shifts are estimated on the even frames and judged on the odd ones
-    (all frames when there are fewer than 4), then estimated again on all frames."""
+    (all frames when there are fewer than 4), then, with `final`, estimated again on all
+    frames (without, the even frames' shifts are returned: to report, not to apply)."""
     T = xy.shape[1]
     judge = np.arange(1, T, 2) if T >= 4 else np.arange(T)
     train = np.arange(0, T, 2) if T >= 4 else np.arange(T)
@@ -105,4 +106,4 @@ def refine(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, thresh_px: floa
         info["reason"] = f"gains less than {100 * MIN_GAIN:.0f} % on the held-back frames"
         return np.zeros_like(d), info
     info["applied"] = True
-    return estimate_shifts(cams, xy, conf, thresh_px), info
+    return (estimate_shifts(cams, xy, conf, thresh_px) if final else d), info

@@ -14,10 +14,10 @@ the person found where the triangulated skeleton projects replaces it (counted i
 ``frames_found_again``); otherwise it is dropped, its mask cleared in
 ``detections.masks``, and counted in ``frames_of_another_person``. With three or more fit
 views, the principal-point shifts that would re-aim their cameras to agree with the
-detections are estimated
-(`worker.multiview.refinement`) and reported in ``camera_refinement``; with
-``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` they are applied (when they lower the disagreement on
-held-back frames) and the later stages use the re-aimed cameras.
+detections are estimated (`worker.multiview.refinement`) and reported in
+``camera_refinement``; with ``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` they are applied (when
+they lower the disagreement on held-back frames) and the later stages use the re-aimed
+cameras.
 """
 
 from __future__ import annotations
@@ -68,10 +68,11 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
             "joints triangulated",
             "check that the calibration belongs to these views (camera names, order, units)")
     # re-aim the fit views from their own detections (`worker.multiview.refinement`)
+    reaim = ctx.settings.multiview_reaim_cameras
     shifts, refined = refinement.refine([cams[i] for i in fit_idx], xy[fit_idx],
-                                        conf[fit_idx], tau)
+                                        conf[fit_idx], tau, final=reaim)
     med_calibrated = med
-    if refined["applied"] and not ctx.settings.multiview_reaim_cameras:
+    if refined["applied"] and not reaim:
         refined |= {"applied": False, "reason": "reported only (DOPPEL_MULTIVIEW_REAIM_CAMERAS "
                     "is off): the real capture's silhouettes did not follow the shifts"}
     if refined["applied"]:
