@@ -67,6 +67,9 @@ class MonocularOptions(_Options):
     consensus_shape: bool = Field(True, description="Grow the clothed shape D (else the naked "
                                   "fitted body is the result).")
     frame_refinement: bool = Field(True, description="Refine each frame's surface on top of D.")
+    solver: Literal["learned", "classical"] = Field(
+        "learned", description='Body fit: "learned" (the pose prior learned from real '
+        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and masks only); all stages when empty.")
 
@@ -88,6 +91,9 @@ class MultiviewOptions(_Options):
                               "0.2 s) against the first fit view and remove it; detects every "
                               "frame of up to 120, so it costs time (else the views are taken "
                               "as synchronised).")
+    solver: Literal["learned", "classical"] = Field(
+        "learned", description='Body fit: "learned" (the pose prior learned from real '
+        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
     until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
                               "all stages when empty.")
 
@@ -115,6 +121,9 @@ class MultiPersonOptions(_Options):
                                                    "per person, px.")
     consensus_shape: bool = Field(True, description="Grow each person's clothed shape D "
                                   "(else the naked fitted bodies are the result).")
+    solver: Literal["learned", "classical"] = Field(
+        "learned", description='Body fit: "learned" (the pose prior learned from real '
+        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "everyone's landmarks and masks only); all stages when empty.")
 
@@ -136,6 +145,9 @@ class ImageOptions(_Options):
                                                   "(implicit method), cells per side.")
     clothed_shape: bool = Field(True, description="Make the clothed surface (else the naked "
                                 "fitted body is the result).")
+    solver: Literal["learned", "classical"] = Field(
+        "learned", description='Body fit: "learned" (the pose prior learned from real '
+        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and the mask only); all stages when empty.")
 

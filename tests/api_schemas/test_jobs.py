@@ -32,3 +32,12 @@ def test_image_options_name_their_method_and_stages():
     with pytest.raises(ValidationError, match="switched off"):
         JOB_OPTIONS.validate_python({"kind": "image", "clothed_shape": False,
                                      "until": "clothed shape"})
+
+
+def test_fit_kinds_take_a_solver():
+    for kind in ("monocular", "multiview", "multi_person", "image"):
+        assert JOB_OPTIONS.validate_python({"kind": kind}).solver == "learned"
+        opts = JOB_OPTIONS.validate_python({"kind": kind, "solver": "classical"})
+        assert opts.solver == "classical"
+        with pytest.raises(ValidationError):
+            JOB_OPTIONS.validate_python({"kind": kind, "solver": "psychic"})

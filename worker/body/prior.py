@@ -10,6 +10,8 @@ limbs weakly: they move a lot).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
@@ -56,3 +58,27 @@ def pose_prior(rotvecs: torch.Tensor, limits: torch.Tensor, pull: torch.Tensor) 
     angle = angle2.sqrt()
     over = torch.relu(angle - limits)
     return (pull * angle2).sum(-1).mean() + 50.0 * (over**2).sum(-1).mean()
+
+
+LEARNED_SCALE = 20.0
+"""The learned prior's energy (`worker.body.motion_prior.gmm.LearnedPrior`) times this, so
+that the fits' one prior weight serves both: at held-out CMU poses with 10 degrees of
+noise per bone its gradient is then about 1.5x the classical prior's (measured 0.19 x 0.01
+x 20 = 0.038 vs 0.026 per frame), and out of anny's A-pose it pulls toward real poses."""
+
+
+def pose_energy(solver: str) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The pose prior of a fit: rotation vectors of `worker.body.model.FIT_BONES[1:]`
+    (T, N, 3) radians -> scalar. solver "learned": the GMM trained on CMU motion;
+    "classical": `pose_prior` with `bone_rules`."""
+    from worker.body import model as body
+
+    if solver == "learned":
+        from worker.body.motion_prior.gmm import LearnedPrior
+
+        learned = LearnedPrior()
+        return lambda rv: LEARNED_SCALE * learned(rv)
+    if solver != "classical":
+        raise ValueError(f"unknown solver {solver!r}")
+    limits, pull = (torch.tensor(a) for a in bone_rules(list(body.FIT_BONES[1:])))
+    return lambda rv: pose_prior(rv, limits, pull)

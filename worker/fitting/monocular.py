@@ -54,7 +54,7 @@ class FitWeights:
     cover: float = 0.1
     """Mask boundary points far from every projected vertex (Geman-McClure), same unit."""
     prior: float = 0.01
-    """The pose prior (`worker.body.prior.pose_prior`)."""
+    """The pose prior (`worker.body.prior.pose_energy` of the config's solver)."""
     pheno: float = 0.05
     """Squared distance of the phenotype from the average (0.5 in every dimension)."""
     accel: float = 1.6e-4
@@ -83,9 +83,25 @@ class FitConfig:
     """Adam step of the three stages (radians, metres)."""
     boundary_points: int = 160
     """Mask boundary points per frame for the cover term."""
+    solver: str = "learned"
+    """The pose prior (`worker.body.prior.pose_energy`): "learned" or "classical"."""
+    start: str = "learned"
+    """The start pose: "learned" (`worker.fitting.learned_start`, one frame's evidence
+    -> pose) or "rest" (anny's rest pose)."""
+    learned_root: bool = True
+    """Start the root's orientation from the learned start too (else from the torso of
+    MediaPipe's world landmarks, `torso_rotation`)."""
 
 
-CONFIG = FitConfig()
+CONFIG = FitConfig(iters=(20, 40, 25))
+"""The learned solver: it starts near the answer, so it takes fewer steps."""
+CLASSICAL = FitConfig(solver="classical", start="rest")
+"""Today's fit: hand-built prior, rest-pose start, 220 steps."""
+
+
+def config_for(solver: str) -> FitConfig:
+    """The fit's config for a job's `solver` option ("learned" or "classical")."""
+    return {"learned": CONFIG, "classical": CLASSICAL}[solver]
 
 
 def camera_for(frames: Frames, focal_px: float | None) -> Camera:
@@ -99,26 +115,36 @@ def camera_for(frames: Frames, focal_px: float | None) -> Camera:
     return Camera(K, body.ANNY_TO_CAMERA, np.zeros(3), w, h)
 
 
-def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
-              hip_rest: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame root rotation vectors (T, 3) and translations (T, 3) in anny's world, from
-    MediaPipe's world landmarks (which way the torso faces) and the 2D torso length
-    (how far away it is). hip_rest: (3,) the hips' midpoint at rest, anny world."""
-    T = len(world)
-    rv = np.zeros((T, 3))
-    tr = np.zeros((T, 3))
-    f = cam.K[0, 0]
-    depth = np.zeros(T)
-    for i in range(T):
-        w = world[i]
+def torso_rotation(world: np.ndarray) -> np.ndarray:
+    """(T, 3, 3): per frame the rotation taking anny's axes to camera axes that the torso of
+    MediaPipe's world landmarks (T, 23, 3), anny-ordered, camera axes, shows: its left
+    from the hips and shoulders, its up from hips to shoulders."""
+    out = np.zeros((len(world), 3, 3))
+    for i, w in enumerate(world):
         left = (w[5] + w[11]) - (w[6] + w[12])  # person's left, camera axes
         up = (w[5] + w[6]) - (w[11] + w[12])
         up = -up if up[1] > 0 else up  # camera y points down: up has negative y
         a = left / (np.linalg.norm(left) + 1e-9)
         u = up - a * (up @ a)
         u /= np.linalg.norm(u) + 1e-9
-        R_cam = np.stack([a, np.cross(u, a), u], 1)  # anny X, Y, Z -> camera
-        rv[i] = roma.rotmat_to_rotvec(torch.tensor(body.ANNY_TO_CAMERA.T @ R_cam)).numpy()
+        out[i] = np.stack([a, np.cross(u, a), u], 1)  # anny X, Y, Z -> camera
+    return out
+
+
+def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
+              hip_rest: np.ndarray, root_cam: np.ndarray | None = None,
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame root rotation vectors (T, 3) and translations (T, 3) in anny's world, from
+    MediaPipe's world landmarks (which way the torso faces, `torso_rotation`, unless
+    root_cam (T, 3, 3) gives the root's rotation in camera axes) and the 2D torso length
+    (how far away it is). hip_rest: (3,) the hips' midpoint at rest, anny world."""
+    T = len(world)
+    R_cam = torso_rotation(world) if root_cam is None else root_cam
+    rv = roma.rotmat_to_rotvec(torch.tensor(body.ANNY_TO_CAMERA.T @ R_cam)).numpy()
+    tr = np.zeros((T, 3))
+    f = cam.K[0, 0]
+    depth = np.zeros(T)
+    for i in range(T):
         sho = (xy[i, 5] + xy[i, 6]) / 2
         hip = (xy[i, 11] + xy[i, 12]) / 2
         depth[i] = f * torso_m / max(np.linalg.norm(sho - hip), 1.0)
@@ -157,9 +183,18 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         rest = m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1))
         kp_rest = reg(rest)[0].numpy()
     torso_m = float(np.linalg.norm((kp_rest[5] + kp_rest[6]) / 2 - (kp_rest[11] + kp_rest[12]) / 2))
+    start_rv, start_root = None, None
+    if config.start == "learned":
+        from worker.fitting.learned_start.model import load_default
+
+        start_rv, start_root = load_default().predict(xy_np, conf_np, world_np)
     root_rv, transl = init_root(world_np, xy_np, cam, torso_m,
-                                (kp_rest[11] + kp_rest[12]) / 2)
+                                (kp_rest[11] + kp_rest[12]) / 2,
+                                start_root if config.learned_root else None)
     model = BodyModel(T, root_rv, transl)
+    if start_rv is not None:
+        with torch.no_grad():
+            model.rv.copy_(torch.tensor(start_rv))
 
     xy = torch.tensor(xy_np)
     conf = torch.tensor(conf_np)
@@ -170,7 +205,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     dist = torch.tensor(np.stack([
         silhouette.outside_distance(silhouette.resize_mask(per.masks[i], s)) for i in used]))
     bnd, bnd_ok = silhouette.boundary_samples(per.masks, used, s, config.boundary_points)
-    limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
+    pose_prior = prior.pose_energy(config.solver)
     R_cam = torch.tensor(cam.R, dtype=torch.float32)
     subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
     torso = torch.tensor([5, 6, 11, 12])
@@ -209,7 +244,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
             ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
                 SIL_SIDE * 0.02) ** 2
-            eprior = prior.pose_prior(model.rv, limits, pull)
+            eprior = pose_prior(model.rv)
             j = out["bone_poses"][:, :, :3, 3]
             eacc = (acceleration(j, times) ** 2).sum(-1).mean() if T > 2 else j.sum() * 0
             epheno = ((model.phenotype() - 0.5) ** 2).sum()

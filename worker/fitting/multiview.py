@@ -61,7 +61,7 @@ class FitWeights:
     """Squared distance outside each view's mask of the projected vertices, in 2 % of the
     silhouette map's side, averaged over views."""
     prior: float = 0.01
-    """The pose prior (`worker.body.prior.pose_prior`)."""
+    """The pose prior (`worker.body.prior.pose_energy` of the config's solver)."""
     accel: float = 20.0
     """Squared second difference of the joints per sampled-frame step (m^2): sampled
     frames are far apart in time, so this only keeps jumps out, it does not hold limbs
@@ -88,6 +88,8 @@ class FitConfig:
     """Geman-McClure scale of the 3D joint term: the skeleton is already robustly
     triangulated, so only gross errors should be discounted (a small scale leaves far
     joints unpulled)."""
+    solver: str = "learned"
+    """The pose prior (`worker.body.prior.pose_energy`): "learned" or "classical"."""
 
 
 CONFIG = FitConfig()
@@ -165,7 +167,7 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         np.zeros_like(silhouette.resize_mask(masks[c, t].astype(np.uint8), s), np.float32)
         for t in range(T)] for c in range(C)]))
     seen_t = torch.tensor(seen, dtype=torch.float32)
-    limits, pull = (torch.tensor(a) for a in prior.bone_rules(list(body.FIT_BONES[1:])))
+    pose_prior = prior.pose_energy(config.solver)
     sub = torch.arange(0, m.template_vertices.shape[-2], 7)
     torso = torch.tensor([5, 6, 11, 12])
     ext = torch.tensor(EXTREMITIES)
@@ -195,7 +197,7 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
                 d2 = (silhouette.sample(dist[c], pv * s) ** 2).mean(-1)  # (T,)
                 esil = esil + (seen_t[c] * d2).sum() / (seen_t[c].sum() + 1e-6) / (
                     SIL_SIDE * 0.02) ** 2 / C
-            eprior = prior.pose_prior(model.rv, limits, pull)
+            eprior = pose_prior(model.rv)
             j = out["bone_poses"][:, :, :3, 3]
             eacc = ((j[2:] - 2 * j[1:-1] + j[:-2]) ** 2).sum(-1).mean() if T > 2 \
                 else j.sum() * 0

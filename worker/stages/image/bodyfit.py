@@ -13,7 +13,7 @@ import numpy as np
 
 from worker.context import JobContext
 from worker.fitting.model import to_avatar
-from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
+from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, config_for, fit, frame_metrics
 from worker.stages.image.state import ImageState
 from worker.stages.state import need
 
@@ -24,7 +24,8 @@ def run(ctx: JobContext, state: ImageState) -> ImageState:
     focal = state.options.focal_length_px
     used = np.array([0])
     cam = camera_for(frames, focal)
-    model, info = fit(frames, per, used, cam, progress=lambda f: ctx.progress(0.95 * f))
+    model, info = fit(frames, per, used, cam, config_for(state.options.solver),
+                      progress=lambda f: ctx.progress(0.95 * f))
     avatar = to_avatar(model, frames, used, cam)
     fm = frame_metrics(avatar, per, model, cam, *info["targets"])
     ctx.progress(1.0)

@@ -15,7 +15,7 @@ import numpy as np
 
 from worker.context import JobContext
 from worker.fitting.model import to_avatar
-from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
+from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, config_for, fit, frame_metrics
 from worker.fitting.motion import jitter_mm
 from worker.fitting.people import fill_gaps, ground_people
 from worker.perception.people import MAX_GAP_S
@@ -32,7 +32,7 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
     avatars, per_person = [], []
     for k, per in enumerate(people.persons):
         used = np.flatnonzero(per.found)
-        model, info = fit(frames, per, used, cam,
+        model, info = fit(frames, per, used, cam, config_for(state.options.solver),
                           progress=lambda f, k=k: ctx.progress(0.9 * (k + f) / P))
         av = to_avatar(model, frames, used, cam)
         fm = frame_metrics(av, per, model, cam, *info["targets"])

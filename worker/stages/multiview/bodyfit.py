@@ -16,7 +16,7 @@ import numpy as np
 from worker.context import JobContext
 from worker.fitting.model import to_avatar
 from worker.fitting.motion import jitter_mm
-from worker.fitting.multiview import fit, view_scores
+from worker.fitting.multiview import CONFIG, fit, view_scores
 from worker.stages.multiview.state import MultiviewState
 from worker.stages.state import need
 
@@ -29,6 +29,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     xy, conf, masks = sk.keypoints, sk.confidence, det.masks
     idx = np.flatnonzero(fit_v)
     model, info = fit([cams[i] for i in idx], xy[idx], conf[idx], masks[idx], sk.points,
+                      replace(CONFIG, solver=state.options.solver),
                       progress=lambda f: ctx.progress(0.9 * f))
     first = views.first_fit
     frames = views.frames[first]
