@@ -83,14 +83,7 @@ def detect(frames: Frames, min_visible: float, progress=None) -> Perception:
         for i, img in enumerate(frames.images):
             if boxes is not None:
                 x0, y0, side = boxes[i]
-                got = _pose(pose, _crop(img, x0, y0, side, CROP_SIDE))
-                if got is not None:
-                    pts, mask, wl = got
-                    s = side / CROP_SIDE
-                    pts[:, 0] = pts[:, 0] * s + x0
-                    pts[:, 1] = pts[:, 1] * s + y0
-                    pts[:, 2] *= s
-                    got = pts, _uncrop(mask, x0, y0, side, w, h), wl
+                got = crop_pose(pose, img, x0, y0, side, CROP_SIDE, w, h)
             else:
                 got = _pose(pose, img)
             if got is not None:
@@ -158,6 +151,21 @@ def _pose(pose, img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | 
                     for p in res.pose_landmarks.landmark], np.float32)
     wl = np.array([(p.x, p.y, p.z) for p in res.pose_world_landmarks.landmark], np.float32)
     return pts, np.asarray(res.segmentation_mask) > 0.5, wl
+
+
+def crop_pose(pose, img: np.ndarray, x0: float, y0: float, side: float, out: int, w: int,
+              h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """`_pose` on the square crop [x0, x0 + side) x [y0, y0 + side) of img seen at out x
+    out, its landmarks and mask put back in the (h, w) frame."""
+    got = _pose(pose, _crop(img, x0, y0, side, out))
+    if got is None:
+        return None
+    pts, mask, wl = got
+    s = side / out
+    pts[:, 0] = pts[:, 0] * s + x0
+    pts[:, 1] = pts[:, 1] * s + y0
+    pts[:, 2] *= s
+    return pts, _uncrop(mask, x0, y0, side, w, h), wl
 
 
 def _crop(img: np.ndarray, x0: float, y0: float, side: float, out: int) -> np.ndarray:

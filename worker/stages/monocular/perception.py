@@ -17,7 +17,7 @@ from api_schemas.errors import DoppelError, ErrorCode
 from worker.context import JobContext
 from worker.perception.pose import VISIBLE, detect, fully_in_view, other_people
 from worker.perception.preview import contact_sheet, keypoints_doc
-from worker.perception.tracking import keep_one_person
+from worker.perception.tracking import keep_one_person, recover_lost
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
 
@@ -26,6 +26,7 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     frames = need(state.frames, "frames")
     per = detect(frames, ctx.settings.min_visible_landmarks, ctx.progress)
     per, switched = keep_one_person(per, frames.times_s)
+    per, recovered = recover_lost(frames, per, ctx.settings.min_visible_landmarks)
     n, hits = len(per.found), int(per.found.sum())
     ctx.metrics["perception"] = {
         "frames": n,
@@ -36,6 +37,7 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
         if hits else 0.0,
         "mean_mask_area": float(per.masks[per.found].mean()) if hits else 0.0,
         "frames_of_another_person": switched,
+        "frames_recovered": recovered,
     }
     if per.detection_rate < ctx.settings.min_detection_rate:
         raise DoppelError(
