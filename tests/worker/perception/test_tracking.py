@@ -4,7 +4,7 @@ hands over to."""
 import numpy as np
 
 from worker.perception.pose import Perception
-from worker.perception.tracking import identity_segments, keep_one_person
+from worker.perception.tracking import identity_segments, keep_one_person, predicted_boxes
 
 
 def _person(cx: float, cy: float, height: float) -> np.ndarray:
@@ -39,3 +39,17 @@ def test_a_walker_then_somebody_else():
     assert dropped == 2 and per.found.sum() == 10  # the input is left as it was
     per = kept
     assert per.found.sum() == 8 and not per.found[10:].any() and per.masks[10:].sum() == 0
+
+
+def test_the_lost_walker_is_looked_for_where_the_walk_predicts():
+    t = np.arange(12) / 5.0
+    lm = np.stack([_person(1000 - 300 * x, 500, 300) for x in t])
+    found = np.ones(12, bool)
+    found[[0, 5, 6, 11]] = False
+    lm[~found] = np.nan
+    box = predicted_boxes(lm, found, t)
+    # between found frames: on the walk's line; before and after: held at the ends
+    assert np.allclose(box[5:7, 0], 1000 - 300 * t[5:7], atol=1)
+    assert np.allclose(box[[0, 11], 0], [1000 - 300 * t[1], 1000 - 300 * t[10]], atol=1)
+    assert np.allclose(box[:, 1], 500) and np.all(box[:, 2] > 250)
+    assert np.isnan(predicted_boxes(lm, np.zeros(12, bool), t)).all()
