@@ -68,8 +68,9 @@ class MonocularOptions(_Options):
                                   "fitted body is the result).")
     frame_refinement: bool = Field(True, description="Refine each frame's surface on top of D.")
     solver: Literal["learned", "classical"] = Field(
-        "learned", description='Body fit: "learned" (the pose prior learned from real '
-        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
+        "classical", description='Body fit: "classical" (the hand-built per-bone prior, '
+        'rest-pose start) or "learned" (the pose prior learned from real motion, CMU mocap, '
+        "and in one-camera fits the learned start with fewer steps).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and masks only); all stages when empty.")
 
@@ -92,8 +93,9 @@ class MultiviewOptions(_Options):
                               "frame of up to 120, so it costs time (else the views are taken "
                               "as synchronised).")
     solver: Literal["learned", "classical"] = Field(
-        "learned", description='Body fit: "learned" (the pose prior learned from real '
-        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
+        "classical", description='Body fit: "classical" (the hand-built per-bone prior, '
+        'rest-pose start) or "learned" (the pose prior learned from real motion, CMU mocap, '
+        "and in one-camera fits the learned start with fewer steps).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "triangulation"); '
                               "all stages when empty.")
 
@@ -122,8 +124,9 @@ class MultiPersonOptions(_Options):
     consensus_shape: bool = Field(True, description="Grow each person's clothed shape D "
                                   "(else the naked fitted bodies are the result).")
     solver: Literal["learned", "classical"] = Field(
-        "learned", description='Body fit: "learned" (the pose prior learned from real '
-        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
+        "classical", description='Body fit: "classical" (the hand-built per-bone prior, '
+        'rest-pose start) or "learned" (the pose prior learned from real motion, CMU mocap, '
+        "and in one-camera fits the learned start with fewer steps).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "everyone's landmarks and masks only); all stages when empty.")
 
@@ -146,8 +149,9 @@ class ImageOptions(_Options):
     clothed_shape: bool = Field(True, description="Make the clothed surface (else the naked "
                                 "fitted body is the result).")
     solver: Literal["learned", "classical"] = Field(
-        "learned", description='Body fit: "learned" (the pose prior learned from real '
-        'motion, CMU mocap) or "classical" (the hand-built per-bone prior).')
+        "classical", description='Body fit: "classical" (the hand-built per-bone prior, '
+        'rest-pose start) or "learned" (the pose prior learned from real motion, CMU mocap, '
+        "and in one-camera fits the learned start with fewer steps).")
     until: str | None = Field(None, description='Stop after this stage (e.g. "perception" for '
                               "landmarks and the mask only); all stages when empty.")
 

@@ -36,8 +36,8 @@ def test_image_options_name_their_method_and_stages():
 
 def test_fit_kinds_take_a_solver():
     for kind in ("monocular", "multiview", "multi_person", "image"):
-        assert JOB_OPTIONS.validate_python({"kind": kind}).solver == "learned"
-        opts = JOB_OPTIONS.validate_python({"kind": kind, "solver": "classical"})
-        assert opts.solver == "classical"
+        assert JOB_OPTIONS.validate_python({"kind": kind}).solver == "classical"
+        opts = JOB_OPTIONS.validate_python({"kind": kind, "solver": "learned"})
+        assert opts.solver == "learned"
         with pytest.raises(ValidationError):
             JOB_OPTIONS.validate_python({"kind": kind, "solver": "psychic"})

@@ -60,11 +60,11 @@ def pose_prior(rotvecs: torch.Tensor, limits: torch.Tensor, pull: torch.Tensor) 
     return (pull * angle2).sum(-1).mean() + 50.0 * (over**2).sum(-1).mean()
 
 
-LEARNED_SCALE = 20.0
+LEARNED_SCALE = 5.0
 """The learned prior's energy (`worker.body.motion_prior.gmm.LearnedPrior`) times this, so
-that the fits' one prior weight serves both: at held-out CMU poses with 10 degrees of
-noise per bone its gradient is then about 1.5x the classical prior's (measured 0.19 x 0.01
-x 20 = 0.038 vs 0.026 per frame), and out of anny's A-pose it pulls toward real poses."""
+that the fits' one prior weight serves both. On 40 frames of the real self-rotation GIF
+(rest start, 220 steps) 5 gave naked-body IoU 0.832 / keypoint error 5.4 px, 20 gave
+0.831 / 6.1 px (classical 0.837 / 5.0 px)."""
 
 
 def pose_energy(solver: str) -> Callable[[torch.Tensor], torch.Tensor]:

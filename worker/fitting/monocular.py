@@ -83,25 +83,25 @@ class FitConfig:
     """Adam step of the three stages (radians, metres)."""
     boundary_points: int = 160
     """Mask boundary points per frame for the cover term."""
-    solver: str = "learned"
-    """The pose prior (`worker.body.prior.pose_energy`): "learned" or "classical"."""
-    start: str = "learned"
-    """The start pose: "learned" (`worker.fitting.learned_start`, one frame's evidence
-    -> pose) or "rest" (anny's rest pose)."""
+    solver: str = "classical"
+    """The pose prior (`worker.body.prior.pose_energy`): "classical" or "learned"."""
+    start: str = "rest"
+    """The start pose: "rest" (anny's rest pose) or "learned"
+    (`worker.fitting.learned_start`, one frame's evidence -> pose)."""
     learned_root: bool = True
-    """Start the root's orientation from the learned start too (else from the torso of
+    """With the learned start, the root's orientation from it too (else from the torso of
     MediaPipe's world landmarks, `torso_rotation`)."""
 
 
-CONFIG = FitConfig(iters=(20, 40, 25))
-"""The learned solver: it starts near the answer, so it takes fewer steps."""
-CLASSICAL = FitConfig(solver="classical", start="rest")
-"""Today's fit: hand-built prior, rest-pose start, 220 steps."""
+CONFIG = FitConfig()
+"""The classical solver (the default): hand-built prior, rest-pose start, 220 steps."""
+LEARNED = FitConfig(solver="learned", start="learned", iters=(20, 40, 25))
+"""The learned solver: the learned prior, from the learned start, so fewer steps (85)."""
 
 
 def config_for(solver: str) -> FitConfig:
-    """The fit's config for a job's `solver` option ("learned" or "classical")."""
-    return {"learned": CONFIG, "classical": CLASSICAL}[solver]
+    """The fit's config for a job's `solver` option ("classical" or "learned")."""
+    return {"classical": CONFIG, "learned": LEARNED}[solver]
 
 
 def camera_for(frames: Frames, focal_px: float | None) -> Camera:

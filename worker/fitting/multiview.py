@@ -88,8 +88,8 @@ class FitConfig:
     """Geman-McClure scale of the 3D joint term: the skeleton is already robustly
     triangulated, so only gross errors should be discounted (a small scale leaves far
     joints unpulled)."""
-    solver: str = "learned"
-    """The pose prior (`worker.body.prior.pose_energy`): "learned" or "classical"."""
+    solver: str = "classical"
+    """The pose prior (`worker.body.prior.pose_energy`): "classical" or "learned"."""
 
 
 CONFIG = FitConfig()
