@@ -91,6 +91,13 @@ def _skeleton_field():
     return Field("anny", description=_SKELETON_HELP)
 
 
+def _solver_field():
+    return Field("classical", description='How the body is fitted: "classical" (hand-set '
+                 'joint limits, starting from the rest pose) or "learned" (a pose prior '
+                 "learned from real motion capture and, for one camera, a trained first "
+                 "guess that needs fewer steps).")
+
+
 class _Formats(BaseModel):
     """The export options of the kinds that make one avatar."""
 
@@ -124,6 +131,7 @@ class MonocularOptions(_Formats, _Options):
                               "photos) is taken as photos around the person, not a video.")
     formats: list[ExportFormat] = _formats_field()
     skeleton: Literal["anny", "mixamo"] = _skeleton_field()
+    solver: Literal["learned", "classical"] = _solver_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outlines only); all steps when empty.")
 
@@ -149,6 +157,7 @@ class MultiviewOptions(_Formats, _Options):
                               "taken as already in step.")
     formats: list[ExportFormat] = _formats_field()
     skeleton: Literal["anny", "mixamo"] = _skeleton_field()
+    solver: Literal["learned", "classical"] = _solver_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "triangulation" '
                               "for the 3D joints only); all steps when empty.")
 
@@ -183,6 +192,7 @@ class MultiPersonOptions(_Options):
         default_factory=lambda: ["glb"], min_length=1, max_length=1,
         description='Only "glb" for several people (person_<k>.glb and scene.glb); the '
         "other formats are made for one avatar (monocular, multiview and image jobs).")
+    solver: Literal["learned", "classical"] = _solver_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "everyone's landmarks and outlines only); all steps when empty.")
 
@@ -208,6 +218,7 @@ class ImageOptions(_Formats, _Options):
                                 "body shape is the result).")
     formats: list[ExportFormat] = _formats_field()
     skeleton: Literal["anny", "mixamo"] = _skeleton_field()
+    solver: Literal["learned", "classical"] = _solver_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outline only); all steps when empty.")
 

@@ -17,7 +17,7 @@ import numpy as np
 from worker.context import JobContext
 from worker.fitting.coverage import coverage_deg, root_yaw_deg
 from worker.fitting.model import to_avatar
-from worker.fitting.monocular import CONFIG, DEFAULT_FOV_DEG, camera_for, fit, frame_metrics
+from worker.fitting.monocular import DEFAULT_FOV_DEG, camera_for, config_for, fit, frame_metrics
 from worker.fitting.motion import jitter_mm
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
@@ -33,10 +33,10 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     focal = state.options.focal_length_px
     used = np.flatnonzero(per.found)
     cam = camera_for(frames, focal)
-    config = CONFIG
+    config = config_for(state.options.solver)
     if frames.stills:  # photos around the person: no motion between them to smooth
-        config = replace(CONFIG, weights=replace(CONFIG.weights, accel=0.0),
-                         polish_weights=replace(CONFIG.polish_weights, accel=0.0))
+        config = replace(config, weights=replace(config.weights, accel=0.0),
+                         polish_weights=replace(config.polish_weights, accel=0.0))
     model, info = fit(frames, per, used, cam, config=config,
                       progress=lambda f: ctx.progress(0.95 * f))
     avatar = to_avatar(model, frames, used, cam)
