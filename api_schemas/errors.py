@@ -39,6 +39,10 @@ class ErrorCode(StrEnum):
     calibration_mismatch = "calibration_mismatch"  # views and calibrated cameras differ
     frame_count_mismatch = "frame_count_mismatch"  # the views are not the same length
     inconsistent_calibration = "inconsistent_calibration"  # numbers that cannot be right
+    # part close-ups (parts jobs)
+    invalid_parts = "invalid_parts"  # a part's video missing, given twice, or a file unnamed
+    no_face = "no_face"  # no face found in the head video
+    no_hand = "no_hand"  # no hand found in a hand video or photo
     # running
     cancelled = "cancelled"
     worker_lost = "worker_lost"
@@ -72,6 +76,9 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.calibration_mismatch: 422,
     ErrorCode.frame_count_mismatch: 422,
     ErrorCode.inconsistent_calibration: 422,
+    ErrorCode.invalid_parts: 422,
+    ErrorCode.no_face: 422,
+    ErrorCode.no_hand: 422,
     ErrorCode.cancelled: 409,
     ErrorCode.worker_lost: 500,
     ErrorCode.timeout: 500,

@@ -99,6 +99,26 @@ class PartsOptions(_Options):
     body: str | None = Field(None, description="File name of the body video.")
     head: str | None = Field(None, description="File name of the head video.")
     hands: list[str] = Field(default_factory=list, description="File names of hand videos.")
+    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the body "
+                            "video.")
+    head_max_frames: int = Field(60, ge=2, le=1000, description="Frames sampled from the "
+                                 "head video (every other one shapes the head, the rest are "
+                                 "held out and scored).")
+    hand_max_frames: int = Field(30, ge=1, le=1000, description="Frames sampled from each "
+                                 "hand video.")
+    focal_length_px: float | None = Field(
+        None, gt=0, description="Body camera focal length in pixels, if known."
+    )
+    head_focal_length_px: float | None = Field(
+        None, gt=0, description="Head camera focal length in pixels, if known."
+    )
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side, px.")
+    consensus_shape: bool = Field(True, description="Grow the body's clothed shape D (else "
+                                  "the naked fitted body is the base).")
+    frame_refinement: bool = Field(True, description="Refine each body frame's surface on "
+                                   "top of D.")
+    until: str | None = Field(None, description='Stop after this stage (e.g. "head fit"); '
+                              "all stages when empty.")
 
 
 class MultiPersonOptions(_Options):

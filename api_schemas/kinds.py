@@ -49,6 +49,18 @@ STAGES: dict[JobKind, tuple[StageSpec, ...]] = {
         StageSpec("texture"),
         StageSpec("export"),
     ),
+    JobKind.parts: (
+        StageSpec("ingest"),
+        StageSpec("perception"),
+        StageSpec("body fit"),
+        StageSpec("consensus shape", switch="consensus_shape"),
+        StageSpec("frame refinement", switch="frame_refinement"),
+        StageSpec("head fit"),
+        StageSpec("hand fit"),
+        StageSpec("fusion"),
+        StageSpec("texture"),
+        StageSpec("export"),
+    ),
     JobKind.multi_person: (
         StageSpec("ingest"),
         StageSpec("perception"),

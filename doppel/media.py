@@ -201,7 +201,7 @@ VIDEO_OR_FRAMES = VIDEO_TYPES | ARCHIVE_TYPES
 ACCEPTED_MEDIA: dict[str, frozenset[str]] = {
     "monocular": frozenset(VIDEO_OR_FRAMES),
     "multi_person": frozenset(VIDEO_OR_FRAMES),
-    "parts": frozenset(VIDEO_OR_FRAMES),
+    "parts": frozenset(VIDEO_OR_FRAMES | PHOTO_TYPES),  # hands may be photos
     "multiview": frozenset(VIDEO_OR_FRAMES | IMAGE_TYPES | TEXT_TYPES),
     "image": frozenset(PHOTO_TYPES),
 }

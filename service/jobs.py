@@ -26,6 +26,7 @@ from api_schemas.jobs import (
     JobState,
 )
 from api_schemas.kinds import AVAILABLE_KINDS
+from api_schemas.parts import assign_roles
 from doppel import media
 from doppel import queue as q
 from doppel.records import now_iso
@@ -275,6 +276,12 @@ def _store_and_queue(st: AppState, who: Principal, job_id: str, options: dict, u
             mtype = media.sniff(f.path) if f.size else "application/octet-stream"
             problem = problem or e
         probed.append(mtype)
+    if options["kind"] == "parts" and problem is None:
+        try:  # which file is which part: refused now, not after the queue
+            assign_roles([f.name for f in up.files], options.get("body"), options.get("head"),
+                         options.get("hands") or ())
+        except DoppelError as e:
+            problem = e
     now = now_iso()
     inputs = [InputFile(name=f.name, media_type=m, size=f.size, sha256=f.sha256)
               for f, m in zip(up.files, probed, strict=True)]

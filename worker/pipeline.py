@@ -18,7 +18,7 @@ from api_schemas.jobs import JobOptions
 from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
 from worker.profiling import measure
-from worker.stages import image, monocular, multi_person, multiview
+from worker.stages import image, monocular, multi_person, multiview, parts
 
 S = TypeVar("S")
 
@@ -88,6 +88,18 @@ PIPELINES: dict[JobKind, Pipeline[Any]] = {
         "deformation": (multiview.deform.run, 0.2),
         "texture": (multiview.texture.run, 0.1),
         "export": (multiview.export.run, 0.1),
+    }),
+    JobKind.parts: _pipeline(JobKind.parts, parts.PartsState, {
+        "ingest": (parts.ingest.run, 0.02),
+        "perception": (parts.perception.run, 0.08),
+        "body fit": (parts.body.fit, 0.3),
+        "consensus shape": (parts.body.shape, 0.15),
+        "frame refinement": (parts.body.refine, 0.15),
+        "head fit": (parts.headfit.run, 0.06),
+        "hand fit": (parts.handfit.run, 0.06),
+        "fusion": (parts.fusion.run, 0.02),
+        "texture": (parts.texture.run, 0.1),
+        "export": (parts.export.run, 0.06),
     }),
     JobKind.multi_person: _pipeline(JobKind.multi_person, multi_person.MultiPersonState, {
         "ingest": (multi_person.ingest.run, 0.02),

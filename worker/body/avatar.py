@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from worker.body.expressions import Expressions
 from worker.body.model import lbs
 from worker.render.camera import Camera
 
@@ -39,6 +40,8 @@ class Avatar:
     phenotype: (6,) float32 anny phenotype (gender, age, muscle, weight, height,
         proportions) in 0..1.
     texture: (S, S, 3) uint8 RGB baked texture, or None before the texture stage.
+    expressions: the face's facial actions over a head video (a parts job), exported as
+        morph targets with their own animation; None for the other kinds.
     """
 
     rest_vertices: np.ndarray
@@ -59,6 +62,7 @@ class Avatar:
     phenotype: np.ndarray
     frame_offsets: np.ndarray | None = None
     texture: np.ndarray | None = None
+    expressions: Expressions | None = None
 
     @property
     def num_frames(self) -> int:

@@ -7,7 +7,10 @@ poses); every influence of anny's skinning kept (JOINTS_n/WEIGHTS_n, n = 0, 1, .
 many sets of four as the densest vertex needs, largest weights first, so JOINTS_0 alone
 is the best top-4); one animation "capture" replaying the per-frame bone poses at the
 avatar's fps with translation and rotation keys (scale keys too when a pose has scale)
-for every joint, root translation included.
+for every joint, root translation included. A face with expressions (a parts job's
+`Avatar.expressions`) adds one morph target per facial action (POSITION deltas as sparse
+accessors, named in the mesh's ``extras.targetNames`` as anny names them, e.g. "jawOpen")
+and a second animation "expressions" playing their weights from the head video.
 
 `frames.glb`: the refined surface of every used frame (`Avatar.posed(t)`) as one mesh
 per frame sharing indices and UVs, all textured; one animation "frames" shows frame t
@@ -217,6 +220,23 @@ class GlbBuilder:
         self.doc["accessors"].append(acc)
         return len(self.doc["accessors"]) - 1
 
+    def sparse_accessor(self, array: np.ndarray) -> int:
+        """Store a FLOAT VEC3 array (N, 3) that is mostly zero as a sparse accessor (no
+        base buffer view: the rest reads as zeros), with min/max over all N rows."""
+        a = np.ascontiguousarray(array, dtype=np.float32).reshape(-1, 3)
+        rows = np.flatnonzero(np.abs(a).max(1) > 0)
+        acc = {"componentType": FLOAT, "count": int(len(a)), "type": "VEC3",
+               "min": [_num(x) for x in a.min(0)], "max": [_num(x) for x in a.max(0)]}
+        if len(rows):
+            itype = USHORT if len(a) < 65536 else UINT
+            idx = rows.astype(_DTYPE[itype])
+            acc["sparse"] = {"count": int(len(rows)),
+                             "indices": {"bufferView": self.view(idx.tobytes()),
+                                         "componentType": itype},
+                             "values": {"bufferView": self.view(a[rows].tobytes())}}
+        self.doc["accessors"].append(acc)
+        return len(self.doc["accessors"]) - 1
+
     def add(self, key: str, obj: dict) -> int:
         self.doc.setdefault(key, []).append(obj)
         return len(self.doc[key]) - 1
@@ -309,6 +329,8 @@ def avatar_glb(avatar: Avatar, name: str = "avatar") -> bytes:
     b.doc["scenes"] = [{"name": name, "nodes": roots}]
     b.doc["scene"] = 0
     b.add("animations", {"name": "capture", "samplers": samplers, "channels": channels})
+    if avatar.expressions is not None:
+        _add_expression_track(b, avatar.expressions, roots[0])
     b.doc["extras"] = {"units": "metres", "up": "+Y", "fps": float(avatar.fps),
                        "frames": T, "source_axes": "anny Z up, converted (x, y, z) -> "
                                                   "(x, z, -y)"}
@@ -362,8 +384,15 @@ def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
         attrs[f"WEIGHTS_{s}"] = b.accessor(ww, "VEC4", FLOAT, ARRAY_BUFFER)
     ind = b.accessor(split.faces.reshape(-1, 1), "SCALAR", itype, ELEMENT_ARRAY_BUFFER)
     mat = _material(b, avatar.texture)
-    mesh = b.add("meshes", {"name": name, "primitives": [
-        {"attributes": attrs, "indices": ind, "material": mat, "mode": 4}]})
+    prim = {"attributes": attrs, "indices": ind, "material": mat, "mode": 4}
+    mesh_doc: dict = {"name": name, "primitives": [prim]}
+    if avatar.expressions is not None:
+        ex = avatar.expressions
+        prim["targets"] = [{"POSITION": b.sparse_accessor(points_to_gltf(
+            ex.deltas[k][split.source]))} for k in range(len(ex.names))]
+        mesh_doc["weights"] = [0.0] * len(ex.names)
+        mesh_doc["extras"] = {"targetNames": list(ex.names)}
+    mesh = b.add("meshes", mesh_doc)
 
     parents = np.asarray(avatar.bone_parents, np.int64)
     rest_world = matrices_to_gltf(avatar.rest_bone_poses)
@@ -401,6 +430,17 @@ def _add_avatar(b: GlbBuilder, avatar: Avatar, name: str, times: np.ndarray,
             channels.append({"sampler": first_sampler + len(samplers) - 1,
                              "target": {"node": base + j, "path": path}})
     return roots, samplers, channels
+
+
+def _add_expression_track(b: GlbBuilder, ex, mesh_node: int) -> None:
+    """The animation "expressions": the morph weights of `ex` (an `Expressions`) on the
+    mesh node, one key per head-video frame at its fps (LINEAR)."""
+    times = (np.arange(ex.num_frames) / float(ex.fps)).astype(np.float32)
+    tin = b.accessor(times.reshape(-1, 1), "SCALAR", FLOAT, minmax=True)
+    out = b.accessor(np.asarray(ex.weights, np.float32).reshape(-1, 1), "SCALAR", FLOAT)
+    b.add("animations", {"name": "expressions", "samplers": [
+        {"input": tin, "output": out, "interpolation": "LINEAR"}],
+        "channels": [{"sampler": 0, "target": {"node": mesh_node, "path": "weights"}}]})
 
 
 def _gltf_camera(b: GlbBuilder, avatar: Avatar) -> int:

@@ -36,7 +36,7 @@ import roma
 import torch
 
 from worker.body.avatar import Avatar
-from worker.body.expressions import Expressions, action_deltas
+from worker.body.expressions import action_deltas
 from worker.fitting.optimise import gmof
 from worker.perception.face import FaceTrack
 from worker.render.camera import Camera
@@ -176,7 +176,6 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     key[::2] = True
     if T == 1:
         key[:] = True
-    centres_t = torch.tensor(P, dtype=torch.float32)
     Kmat = torch.tensor(_kernel(P, P), dtype=torch.float32)
     Knorm = Kmat / Kmat.sum(1, keepdim=True)
     Pt = torch.tensor(P, dtype=torch.float32)
@@ -249,25 +248,22 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     world[:, :3, :3] = R
     world[:, :3, 3] = centre + tw - np.einsum("tij,j->ti", R, centre)
     offsets, coverage = spread(np.asarray(rest_vertices, np.float64), P, disp)
-    del centres_t
     return HeadFit(used.astype(np.int64), key, world, w, tuple(names), offsets, coverage,
                    err, camera)
 
 
 def head_avatar(base: Avatar, fit: HeadFit, frame_indices: np.ndarray, fps: float) -> Avatar:
-    """The body of `base` (its rest mesh and skin; its clothed offsets kept off the face)
-    moved through the head video: bones ``world[t] @ rest_bone_poses``, the head's shape
-    blended in by coverage, each frame's expression as its frame offsets, the head
-    video's camera. frame_indices: (T,) source-video index of each fitted frame."""
-    names, deltas = action_deltas()
-    cov = fit.coverage[:, None]
-    offsets = (base.offsets * (1.0 - cov) + fit.offsets).astype(np.float32)
-    expr = Expressions(names, deltas, fit.weights, fps)
+    """`base` (the fused avatar: rest mesh, offsets, skin and expressions as they are)
+    moved through the head video: bones ``world[t] @ rest_bone_poses``, each frame's
+    expression (``base.expressions``, one weight row per fitted frame) as its frame
+    offsets, the head video's camera. frame_indices: (T,) source-video index of each
+    fitted frame."""
     poses = np.einsum("tij,bjk->tbik", fit.world, base.rest_bone_poses)
-    return replace(base, offsets=offsets, bone_poses=poses, camera=fit.camera,
+    frame_offsets = None if base.expressions is None else base.expressions.offsets()
+    return replace(base, bone_poses=poses, camera=fit.camera,
                    frame_indices=np.asarray(frame_indices, np.int64),
                    sample_indices=fit.used.copy(), fps=float(fps),
-                   frame_offsets=expr.offsets(), texture=None)
+                   frame_offsets=frame_offsets, texture=None)
 
 
 def rest_body(camera: Camera, phenotype: np.ndarray | None = None) -> Avatar:

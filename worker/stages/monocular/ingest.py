@@ -8,6 +8,7 @@ Returns the state with ``frames`` (`doppel.media.Frames`).
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
@@ -34,13 +35,20 @@ def run(ctx: JobContext, state: S) -> S:
             f"a {state.options.kind} job takes one video, got {len(ctx.inputs)} files",
             "upload a single video (or one zip of frames)",
         )
-    path = ctx.inputs[0]
+    frames, ctx.metrics["input"] = read_video(ctx, ctx.inputs[0], state.options.max_frames)
+    return replace(state, frames=frames)
+
+
+def read_video(ctx: JobContext, path: Path, max_frames: int) -> tuple[media.Frames, dict]:
+    """Probe, decode and sample one video (`max_frames` frames) and refuse what cannot work
+    (not a video, undecodable, too short, too blurred); returns (the frames, the
+    ``metrics["input"]`` section). Also the parts job's reader of each of its videos."""
     media_type = media.probe(path)
     if media_type not in media.VIDEO_OR_FRAMES:
         raise DoppelError(ErrorCode.unsupported_media, f"{path.name} is {media_type}, not a video",
                           "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
     ctx.progress(0.1)
-    frames = media.read_frames(path, media_type, state.options.max_frames,
+    frames = media.read_frames(path, media_type, max_frames,
                                ctx.settings.max_frame_side)
     if not frames.images:
         raise DoppelError(ErrorCode.undecodable_media, f"{path.name} has no decodable frame")
@@ -64,7 +72,7 @@ def run(ctx: JobContext, state: S) -> S:
     blurred = int((sharp < ctx.settings.blur_threshold).sum())
     if blurred:
         ctx.warn(f"{blurred} of {len(sharp)} frames are blurred")
-    ctx.metrics["input"] = {
+    return frames, {
         "media_type": media_type,
         "frames_total": frames.total,
         "frames_sampled": len(frames.images),
@@ -76,4 +84,3 @@ def run(ctx: JobContext, state: S) -> S:
         "median_sharpness": float(np.median(sharp)),
         "blurred_frames": blurred,
     }
-    return replace(state, frames=frames)

@@ -1,0 +1,43 @@
+"""Ingest: which uploaded file is which part (`api_schemas.parts.assign_roles`, the API's
+own rule), then each video probed, decoded and sampled as a monocular job's
+(`worker.stages.monocular.ingest.read_video`).
+
+Returns the state with ``roles``, ``body`` (a monocular state holding the body video's
+frames), ``head_frames``; adds ``metrics["input"]`` (the body video's, else the head's),
+``metrics["head_input"]`` and ``metrics["parts"]`` (the roles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from api_schemas.errors import DoppelError, ErrorCode
+from api_schemas.parts import assign_roles
+from worker.context import JobContext
+from worker.stages.monocular.ingest import read_video
+from worker.stages.monocular.state import MonocularState
+from worker.stages.parts.state import PartsState, Share, body_options
+
+
+def run(ctx: JobContext, state: PartsState) -> PartsState:
+    opts = state.options
+    by_name = {p.name: p for p in ctx.inputs}
+    roles = assign_roles([p.name for p in ctx.inputs], opts.body, opts.head, opts.hands)
+    if roles.hands:
+        raise DoppelError(ErrorCode.invalid_parts,
+                          f"hand close-ups ({', '.join(roles.hands.values())}) are not built "
+                          "yet in this version: send the body and head videos only",
+                          "leave the hand videos out")
+    ctx.metrics["parts"] = {"body": roles.body, "head": roles.head, "hands": roles.hands}
+    body = head_frames = None
+    if roles.body:
+        frames, ctx.metrics["input"] = read_video(Share(ctx, 0.0, 0.5), by_name[roles.body],
+                                                  opts.max_frames)
+        body = MonocularState(options=body_options(opts), frames=frames)
+    if roles.head:
+        head_frames, info = read_video(Share(ctx, 0.5, 1.0), by_name[roles.head],
+                                       opts.head_max_frames)
+        ctx.metrics["head_input"] = info
+        ctx.metrics.setdefault("input", info)
+    ctx.progress(1.0)
+    return replace(state, roles=roles, body=body, head_frames=head_frames)
