@@ -5,7 +5,7 @@ A file is given its role by the options (``body``, ``head``, ``hands``), else by
 ``body.*``, ``head.*`` (or ``face.*``), ``hand_left.*`` / ``hand_right.*`` (also ``left_hand``,
 ``hand_l``, ``hand.L``, ... and plain ``hand.*`` / ``hands.*`` when only one hand is sent).
 A hand named in ``options.hands`` gets its side from its name when that says it, else the
-first is the left hand and the second the right. Allowed sets: a head alone; the body with
+first side the other files leave free (left, then right). Allowed sets: a head alone; the body with
 the head, the hands or both. Everything else is ``invalid_parts``, naming the role that is
 missing or given twice, or the file that has none.
 """
@@ -93,12 +93,6 @@ def assign_roles(names: list[str], body: str | None = None, head: str | None = N
             given[f"hand_{side}"].append(value)
         else:
             unsided.append(value)
-    for value in unsided:  # the first hand without a side is the left one
-        free = [s for s in SIDES if not given[f"hand_{s}"]]
-        if not free:
-            raise _refuse(f"options.hands lists {len(hands)} hands: at most one left and "
-                          "one right")
-        given[f"hand_{free[0]}"].append(value)
     loose_hands: list[str] = []
     for name in uploaded:
         if name in named:
@@ -111,6 +105,12 @@ def assign_roles(names: list[str], body: str | None = None, head: str | None = N
             loose_hands.append(name)
         else:
             given[role].append(name)
+    for value in unsided:  # a hand without a side takes the first side left free
+        free = [s for s in SIDES if not given[f"hand_{s}"]]
+        if not free:
+            raise _refuse(f"options.hands lists {len(hands)} hands: at most one left and "
+                          "one right")
+        given[f"hand_{free[0]}"].append(value)
     for name in loose_hands:
         free = [s for s in SIDES if not given[f"hand_{s}"]]
         if len(loose_hands) > 1 or not free:
@@ -119,7 +119,7 @@ def assign_roles(names: list[str], body: str | None = None, head: str | None = N
         given[f"hand_{free[0]}"].append(name)
     for role, files in given.items():
         if len(files) > 1:
-            what = role.replace("_", " ")
+            what = f"{role[5:]} hand" if role.startswith("hand_") else role
             raise _refuse(f"the {what} is given twice: {', '.join(files)}")
     roles = Roles(body=(given["body"] or [None])[0], head=(given["head"] or [None])[0],
                   hands={s: given[f"hand_{s}"][0] for s in SIDES if given[f"hand_{s}"]})

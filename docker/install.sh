@@ -44,6 +44,8 @@ project)
 anny-cache)
     : "${ANNY_CACHE_DIR:?set ANNY_CACHE_DIR}"
     "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs')"
+    # the parts job's facial actions (worker.body.expressions): a cache of its own
+    "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs', facial_actions='all')"
     chmod -R a+rX "$ANNY_CACHE_DIR"
     ;;
 *)

@@ -30,12 +30,24 @@ def load(path: Path) -> tuple[Obj, bytes]:
 
 
 def accessor(g: Obj, blob: bytes, i: int) -> np.ndarray:
-    """Accessor i -> (count, C) array (MAT4: (count, 4, 4) row-major)."""
+    """Accessor i -> (count, C) array (MAT4: (count, 4, 4) row-major); a sparse accessor's
+    rows are written over its base view, or over zeros without one."""
     a = g.accessors[i]
-    bv = g.bufferViews[a.bufferView]
     nc = _NC[a.type]
-    out = np.frombuffer(blob, _DT[a.componentType], a.count * nc,
-                        (bv.byteOffset or 0) + (a.byteOffset or 0)).reshape(a.count, nc)
+    if a.bufferView is None:
+        out = np.zeros((a.count, nc), _DT[a.componentType])
+    else:
+        bv = g.bufferViews[a.bufferView]
+        out = np.frombuffer(blob, _DT[a.componentType], a.count * nc,
+                            (bv.byteOffset or 0) + (a.byteOffset or 0)).reshape(a.count, nc)
+    if a.sparse:
+        sp, out = a.sparse, out.copy()
+        iv, vv = g.bufferViews[sp.indices.bufferView], g.bufferViews[sp["values"].bufferView]
+        rows = np.frombuffer(blob, _DT[sp.indices.componentType], sp.count,
+                             (iv.byteOffset or 0) + (sp.indices.byteOffset or 0))
+        out[rows] = np.frombuffer(blob, _DT[a.componentType], sp.count * nc,
+                                  (vv.byteOffset or 0) + (sp["values"].byteOffset or 0)
+                                  ).reshape(sp.count, nc)
     return out.reshape(-1, 4, 4).transpose(0, 2, 1) if a.type == "MAT4" else out
 
 

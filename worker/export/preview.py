@@ -191,12 +191,26 @@ def render_textured(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
+FACE_ZOOM = 2.0  # the face panel's magnification over the turntable's views
+
+
 def turntable(avatar: Avatar, height: int = 768) -> np.ndarray:
     """Front, side and back views of the textured rest pose + D side by side:
-    (height, 3 * (height // 2), 3) uint8 RGB."""
+    (height, 3 * (height // 2), 3) uint8 RGB. An avatar with a face of its own (a parts
+    job's, with ``expressions``) gets a fourth view: the face from the front at
+    `FACE_ZOOM` times the others' scale, (height, 4 * (height // 2), 3)."""
     v = avatar.clothed_rest
+    cams = turntable_cameras(v, height)
+    if avatar.expressions is not None:
+        moved = np.abs(avatar.expressions.deltas).max(axis=(0, 2)) > 0
+        if moved.any():
+            front = cams[0]
+            centre = v[moved].mean(0).astype(np.float64)
+            dist = np.linalg.norm(front.center - v.mean(0)) / FACE_ZOOM
+            cams.append(look_at_camera(centre + dist * np.array([0.0, -1.0, 0.0]), centre,
+                                       front.width, front.height, 30.0))
     views = [render_textured(v, avatar.faces, avatar.uv, avatar.face_uv, avatar.texture, c)
-             for c in turntable_cameras(v, height)]
+             for c in cams]
     return np.concatenate(views, axis=1)
 
 

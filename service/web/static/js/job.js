@@ -181,9 +181,12 @@ async function showViewer(art) {
   toggle($("wireframe"), false, (on) => v.setWireframe(on));
   $("reset-view").disabled = false;
   $("reset-view").addEventListener("click", () => v.resetView());
+  box.viewer = v; // the viewer's controls, for scripts (and the browser tests)
+  box.dataset.expressions = String(v.expressions.length);
   box.dataset.state = "ready";
   status.textContent = `${v.vertices} vertices` +
-    (v.hasAnimation ? `, ${v.duration.toFixed(1)} s of captured motion` : ", no animation");
+    (v.hasAnimation ? `, ${v.duration.toFixed(1)} s of captured motion` : ", no animation") +
+    (v.expressions.length ? `, ${v.expressions.length} facial expressions` : "");
 }
 
 setupHeader("job");

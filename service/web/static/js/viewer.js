@@ -1,5 +1,7 @@
 // The avatar viewer: a glTF binary (avatar.glb) in a three.js scene with orbit and zoom, its
 // captured motion on an AnimationMixer (play/pause), and texture and wireframe switches.
+// Every animation of the file plays together: a parts job's avatar also has "expressions",
+// the face's morph-target weights from the head video.
 // glTF is Y-up in metres; Doppel's avatars face +Z, so the camera starts on +Z.
 
 import * as THREE from "three";
@@ -40,9 +42,20 @@ export async function showAvatar(container, glb) {
     }
   });
 
+  // meshes with morph targets (a face's expressions): their names and live weights
+  const morphed = [];
+  gltf.scene.traverse((o) => {
+    if (o.isMesh && o.morphTargetInfluences && o.morphTargetInfluences.length) morphed.push(o);
+  });
+  const expressionNames = morphed.length
+    ? Object.entries(morphed[0].morphTargetDictionary || {})
+      .sort((a, b) => a[1] - b[1]).map(([name]) => name)
+    : [];
+
   const mixer = new THREE.AnimationMixer(gltf.scene);
-  const clip = gltf.animations[0] || null;
-  if (clip) mixer.clipAction(clip).play();
+  const clips = gltf.animations;
+  for (const c of clips) mixer.clipAction(c).play();
+  const clip = clips[0] || null;
   mixer.update(0); // the first captured pose
   gltf.scene.updateMatrixWorld(true); // the bones too, before the skinned box is measured
 
@@ -85,8 +98,13 @@ export async function showAvatar(container, glb) {
 
   return {
     hasAnimation: clip !== null,
-    duration: clip ? clip.duration : 0,
+    duration: clips.reduce((d, c) => Math.max(d, c.duration), 0),
     vertices: countVertices(gltf.scene),
+    expressions: expressionNames,
+    /** The first morphed mesh's current morph weights (one per expression). */
+    expressionWeights() {
+      return morphed.length ? Array.from(morphed[0].morphTargetInfluences) : [];
+    },
     get playing() { return playing; },
     setPlaying(on) { playing = on && clip !== null; },
     setTexture(on) {
