@@ -24,7 +24,7 @@ from api_schemas.jobs import JOB_OPTIONS, JobKind
 from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
 from tests.helpers.jobs import QUICK, submit
-from tests.servers import Api, wait_state
+from tests.servers import REAL, Api, wait_state
 
 pytestmark = pytest.mark.real
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -456,3 +456,34 @@ def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
             " return i && i.complete && i.naturalWidth > 0; }", arg=job["id"])
     finally:
         a.stop()
+
+
+def test_the_viewer_plays_a_faces_expressions(open_page, client):
+    """A parts job's head (the real face clip alone, a few frames): the viewer lists anny's
+    52 facial actions and its AnimationMixer plays their morph weights."""
+    face = REAL / "face_clip" / "short_hamilton_clip.mp4"
+    with open(face, "rb") as f:
+        r = client.post("/v1/jobs", files={"files": ("head.mp4", f)}, data={"options": json.dumps(
+            {"kind": "parts", "head_max_frames": 6, "texture_size": 512})})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"succeeded"}, 300)
+    p = open_page()
+    pg = p.page
+    pg.goto(f"/jobs/{job['id']}")
+    pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    assert pg.get_attribute("#viewer", "data-expressions") == "52"
+    assert "52 facial expressions" in pg.inner_text("#viewer-status")
+    names = pg.evaluate("() => document.querySelector('#viewer').viewer.expressions")
+    assert "jawOpen" in names and "eyeBlinkLeft" in names
+    weights = "() => document.querySelector('#viewer').viewer.expressionWeights()"
+    still = np.array(pg.evaluate(weights))
+    assert still.shape == (52,)
+    time.sleep(0.3)
+    assert np.array_equal(still, np.array(pg.evaluate(weights)))  # paused: no change
+    pg.click("#play")
+    moved = []
+    for _ in range(8):
+        time.sleep(0.25)
+        moved.append(float(np.abs(np.array(pg.evaluate(weights)) - still).max()))
+    assert max(moved) > 0.02, moved  # the mixer plays the morph-weight channel
+    p.shot("job-parts-head")

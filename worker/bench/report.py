@@ -4,8 +4,11 @@ A score dict holds any of these keys (missing ones print as "-"):
     case (str), method (str), p2s_mm (seed 000 Table 4.1: mean point-to-surface, mm, after
     height scaling + translation ICP), chamfer_mm, normal_consistency, mpjpe_mm and
     pa_mpjpe_mm (seed 002 Table 1: pelvis-relative MPJPE, mm), head_p2s_mm, head_chamfer_mm,
-    hands_p2s_mm, hands_chamfer_mm (seed 004 Table 1 gives head/hands/total P2S and CD in
-    cm: printed as cm), iou, psnr_db, runtime_s.
+    head_local_p2s_mm and head_video_p2s_mm (the head aligned on its own, in the body video
+    and in the head video, `worker.bench.parts`), hands_p2s_mm, hands_chamfer_mm (seed 004
+    Table 1 gives head/hands/total P2S and CD in
+    cm: printed as cm), landmark_px_720p (the parts job's FaceMesh landmark reprojection on
+    held-out head frames, px scaled to a 720-pixel-high frame), iou, psnr_db, runtime_s.
 """
 
 from __future__ import annotations
@@ -24,10 +27,13 @@ COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("PA-MPJPE mm", "pa_mpjpe_mm", 1.0, 1),
     ("Head P2S cm [004 T1]", "head_p2s_mm", 0.1, 2),
     ("Head CD cm", "head_chamfer_mm", 0.1, 2),
+    ("Head P2S cm, head aligned", "head_local_p2s_mm", 0.1, 2),
+    ("Head P2S cm, head video", "head_video_p2s_mm", 0.1, 2),
     ("Hands P2S cm", "hands_p2s_mm", 0.1, 2),
     ("Hands CD cm", "hands_chamfer_mm", 0.1, 2),
     ("Total P2S cm", "p2s_mm", 0.1, 2),
     ("Total CD cm", "chamfer_mm", 0.1, 2),
+    ("FaceMesh px @720p", "landmark_px_720p", 1.0, 2),
     ("IoU", "iou", 1.0, 3),
     ("PSNR dB", "psnr_db", 1.0, 2),
     ("Runtime s", "runtime_s", 1.0, 1),

@@ -462,6 +462,14 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             scores += method_means(rows, name)
             timings += [(f"{r['case']}/{r['method']}", r) for r in rows if "stages_s" in r]
             continue
+        if kind == "parts":  # the parts job and the monocular one on the same body video
+            from worker.bench.parts import run_parts_case
+
+            rows = run_parts_case(case_dir, info, out / name, settings)
+            failures += sum(r["method"].endswith("failed") for r in rows)
+            scores += rows
+            timings += [(f"{name}/{r['method']}", r) for r in rows if "stages_s" in r]
+            continue
         clip = info["clips"][0]
         if kind == "multiview":
             s = run_multiview(case_dir, clip, out / name / "full", settings, name)

@@ -3,6 +3,11 @@ phenotype (anny's average one for a head alone): per-frame head pose and 52 faci
 weights, one set of head shape offsets (`worker.fitting.head`). Every other found frame
 shapes the head; the rest are held out and scored.
 
+Identity: with a body video whose face FaceMesh finds (at least `MIN_BODY_FACE_PX` high),
+the face's shape is fitted on the body video alone as well, and the two shapes compared:
+the RMS distance between them over the face's vertices (``identity_mismatch_mm``); above
+`MISMATCH_WARN_MM` the job warns that the parts may show different people.
+
 Returns the state with ``head``; adds ``metrics["head_fit"]`` (landmark reprojection in
 pixels of the sampled frames and scaled to a 720-pixel-high frame).
 """
@@ -15,13 +20,15 @@ from dataclasses import replace
 import numpy as np
 
 from worker.context import JobContext
-from worker.fitting.head import fit_head, rest_body
+from worker.fitting.head import HeadFit, fit_head, rest_body
 from worker.fitting.monocular import camera_for
 from worker.stages.parts.state import PartsState
 from worker.stages.state import need
 
 REFERENCE_HEIGHT_PX = 720  # errors are also given as if the frames were this high
 ACTIVE = 0.2  # an action weight above this counts as used in a frame
+MIN_BODY_FACE_PX = 40.0  # smaller faces in the body video are not compared
+MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
@@ -63,4 +70,38 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
                                 for i in top},
         "wall_s": round(time.perf_counter() - t0, 3),
     }
+    if state.body is not None and state.body_face is not None:
+        ctx.metrics["head_fit"] |= identity_check(ctx, state, base.rest_vertices, base.faces,
+                                                  fit)
+    ctx.progress(1.0)
     return replace(state, head=fit)
+
+
+def identity_check(ctx: JobContext, state: PartsState, rest: np.ndarray, faces: np.ndarray,
+                   fit: HeadFit) -> dict:
+    """The face's shape fitted on the body video alone, against the head video's: the
+    ``identity_*`` metrics, and a warning when they differ (see the module docstring)."""
+    bf = need(state.body_face, "body video face")
+    frames = need(state.body, "body").frames
+    big = bf.found & (np.nan_to_num(bf.face_height_px()) >= MIN_BODY_FACE_PX)
+    out: dict = {"identity_body_frames_with_face": int(bf.found.sum()),
+                 "identity_body_face_px_median": float(np.nanmedian(bf.face_height_px()))
+                 if bf.found.any() else None}
+    if big.sum() < 2:
+        out["identity_mismatch_mm"] = None
+        out["identity_note"] = (f"not measured: the body video shows the face at under "
+                                f"{MIN_BODY_FACE_PX:.0f} px in all but {int(big.sum())} "
+                                "frames")
+        return out
+    track = replace(bf, found=big)
+    other = fit_head(track, camera_for(frames, state.options.focal_length_px), rest, faces,
+                     iters=(150, 1))
+    face = (fit.coverage > 0.5) & (other.coverage > 0.5)
+    d = np.linalg.norm(fit.offsets[face] - other.offsets[face], axis=1)
+    mm = float(np.sqrt((d ** 2).mean()) * 1000)
+    out |= {"identity_mismatch_mm": mm, "identity_body_frames_used": int(big.sum()),
+            "identity_warn_above_mm": MISMATCH_WARN_MM}
+    if mm > MISMATCH_WARN_MM:
+        ctx.warn(f"the head video's face and the body video's differ by {mm:.1f} mm RMS in "
+                 "shape: they may show different people (the head video's face is used)")
+    return out

@@ -3,8 +3,9 @@
 FaceMesh on a 2x crop (`worker.perception.face`); refuses a head video with no face
 (``no_face``).
 
-Returns the state with ``body.perception`` and ``face``; adds ``metrics["perception"]``
-(the body's) and ``metrics["face_perception"]``.
+With both videos the body video's face is looked for too (``body_face``), for the identity
+check of the head fit. Returns the state with ``body.perception``, ``face`` and
+``body_face``; adds ``metrics["perception"]`` (the body's) and ``metrics["face_perception"]``.
 """
 
 from __future__ import annotations
@@ -25,10 +26,14 @@ MIN_FACE_RATE = 0.5  # warn below this share of head frames with a face
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
     body = state.body
-    split = 0.7 if body is not None and state.head_frames is not None else 1.0
+    both = body is not None and state.head_frames is not None
+    split = 0.6 if both else 1.0
     if body is not None:
         body = body_perception.run(Share(ctx, 0.0, split), body)
-    face = None
+    face = body_face = None
+    if both:
+        body_face = detect_faces(body.frames.images, share(ctx, split, 0.7))
+        split = 0.7
     if state.head_frames is not None:
         frames = state.head_frames
         t0 = time.perf_counter()
@@ -54,4 +59,4 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
             ctx.warn(f"a face was found in only {hits} of {n} head frames; the others are "
                      "dropped")
     ctx.progress(1.0)
-    return replace(state, body=body, face=face)
+    return replace(state, body=body, face=face, body_face=body_face)

@@ -27,7 +27,8 @@ class PartsState:
     body: the body video's own monocular state (ingest, then perception ... frame
         refinement, run by the monocular stages); None without a body video.
     head_frames: the head video's sampled frames (ingest); face: its FaceMesh landmarks
-        (perception); head: the head fit (head fit).
+        (perception); body_face: the body video's own face landmarks, to check that both
+        videos show one person (perception); head: the head fit (head fit).
     avatar: the fused avatar (fusion), textured (texture); a head alone gives the head.
     head_avatar: the fused avatar moved through the head video (fusion), what the face's
         texture is baked from.
@@ -42,6 +43,7 @@ class PartsState:
     body: MonocularState | None = None
     head_frames: Frames | None = None
     face: FaceTrack | None = None
+    body_face: FaceTrack | None = None
     head: HeadFit | None = None
     avatar: Avatar | None = None
     head_avatar: Avatar | None = None
