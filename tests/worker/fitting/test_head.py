@@ -1,0 +1,60 @@
+"""The head fit on landmarks whose answer is known: anny's own face (a known phenotype,
+head pose and expression) projected through the landmark map recovers the pose and the
+expression, and the held-out frames reproject as well as the key frames."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from worker.body.expressions import action_deltas
+from worker.body.model import ANNY_TO_CAMERA
+from worker.fitting.head import fit_head, landmark_points, rest_body, spread
+from worker.perception.face import FaceTrack
+from worker.render.camera import Camera, intrinsics
+
+
+def _track(rest, faces, weights, rotations, cam, centre, distance=0.6) -> FaceTrack:
+    names, deltas = action_deltas()
+    T = len(weights)
+    lms = np.zeros((T, 478, 3), np.float32)
+    for t in range(T):
+        v = rest + np.einsum("k,kvc->vc", weights[t], deltas)
+        p = landmark_points(v, faces)
+        R = Rotation.from_euler("xyz", rotations[t], degrees=True).as_matrix()
+        # the face centre `distance` in front of the camera (anny's -Y faces it)
+        world = (p - centre) @ R.T + np.array([0.0, distance, 0.0])
+        xy, _ = cam.project(world)
+        lms[t, :, :2] = xy
+    return FaceTrack(lms, np.zeros((T, 4), np.float32), np.ones(T, bool),
+                     (cam.width, cam.height))
+
+
+def test_pose_and_expression_are_recovered():
+    cam = Camera(intrinsics(640, 480, fov_y_deg=40.0), ANNY_TO_CAMERA, np.zeros(3), 640, 480)
+    body = rest_body(cam)
+    names, _ = action_deltas()
+    jaw, smile = names.index("jawOpen"), names.index("mouthSmileLeft")
+    T = 6
+    w = np.zeros((T, len(names)), np.float32)
+    w[:, jaw] = np.linspace(0.0, 0.8, T)
+    w[3:, smile] = 0.6
+    rot = np.stack([np.zeros(T), np.linspace(-20, 20, T), np.zeros(T)], 1)
+    centre = landmark_points(body.rest_vertices, body.faces)[:468].mean(0)
+    track = _track(body.rest_vertices, body.faces, w, rot, cam, centre)
+    fit = fit_head(track, cam, body.rest_vertices, body.faces)
+    assert fit.error_px[fit.key].mean() < 0.6 and fit.held_out_error_px() < 0.8
+    assert np.abs(fit.weights[:, jaw] - w[:, jaw]).max() < 0.2
+    assert fit.weights[5, jaw] > fit.weights[0, jaw] + 0.4  # the mouth opens
+    assert fit.weights[4:, smile].mean() > fit.weights[:3, smile].mean() + 0.2
+    # the same face: hardly any shape offset (< 4 mm anywhere)
+    assert np.linalg.norm(fit.offsets, axis=1).max() < 0.004
+
+
+def test_spread_fades_to_zero_off_the_face():
+    centres = np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0]])
+    disp = np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.01]])
+    pts = np.array([[0.01, 0.0, 0.0], [0.0, 0.3, 0.0]])
+    off, cov = spread(pts, centres, disp)
+    assert cov[0] > 0.9 and cov[1] == 0.0
+    assert np.allclose(off[0], [0, 0, 0.01 * cov[0]], atol=1e-6) and np.allclose(off[1], 0)
