@@ -2,7 +2,8 @@
 upload with invalid_parts; a head video with no face fails with no_face; the real face clip
 (a man singing) with the real self-rotation GIF as the body gives one fused avatar whose
 .glb validates and carries anny's 52 facial actions as morph targets with an animation of
-their weights that moves; the face clip alone gives a head avatar with the same."""
+their weights that moves. (The face clip alone, a head avatar with the same, runs in
+tests/service/test_web.py, whose viewer plays it.)"""
 
 from __future__ import annotations
 
@@ -91,7 +92,8 @@ def _expressions(glb: Path) -> tuple[dict, np.ndarray, np.ndarray]:
     return mesh, weights, deltas
 
 
-def _check_face(glb: Path, metrics: dict) -> None:
+def check_face(glb: Path, metrics: dict) -> None:
+    """A parts job's .glb and metrics hold a face that moves (also the web test's head)."""
     if validate.available():
         assert validate.summary(validate.validate(glb))["errors"] == 0
     _, weights, jaw = _expressions(glb)
@@ -104,7 +106,7 @@ def _check_face(glb: Path, metrics: dict) -> None:
     assert metrics["face_perception"]["detection_rate"] > 0.5
 
 
-def _download(client, job_id: str, tmp_path: Path, names: tuple[str, ...]) -> dict:
+def download(client, job_id: str, tmp_path: Path, names: tuple[str, ...]) -> dict:
     arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job_id}/artifacts").json()["items"]}
     assert set(names) <= set(arts), sorted(arts)
     out = {}
@@ -119,11 +121,11 @@ def test_body_and_head_through_the_service(client, tmp_path):
     r = post(client, {"body.gif": SELF_ROTATION, "head.mp4": FACE_CLIP}, FAST)
     assert r.status_code == 202, r.text
     job = wait_state(client, r.json()["id"], {"succeeded"}, 600)
-    f = _download(client, job["id"], tmp_path, ("avatar.glb", "metrics.json", "turntable.png",
+    f = download(client, job["id"], tmp_path, ("avatar.glb", "metrics.json", "turntable.png",
                                                 "face_texture.png", "texture.png"))
     metrics = json.loads(f["metrics.json"].read_text())
     assert metrics["parts"]["body"] == "body.gif" and metrics["parts"]["head"] == "head.mp4"
-    _check_face(f["avatar.glb"], metrics)
+    check_face(f["avatar.glb"], metrics)
     fu = metrics["fusion"]
     assert fu["parts"] == ["body", "head"] and fu["seam_vertices"] > 50
     assert metrics["head_fit"]["phenotype_from"] == "body video"
@@ -134,16 +136,3 @@ def test_body_and_head_through_the_service(client, tmp_path):
     assert metrics["export"]["glb_vertices"] > 14000  # the whole body
     tt = cv2.imread(str(f["turntable.png"]))
     assert tt.shape[1] == 4 * (tt.shape[0] // 2)  # front, side, back and the face at 2x
-
-
-@pytest.mark.real
-def test_a_head_alone_gives_a_head_with_expressions(client, tmp_path):
-    r = post(client, {"head.mp4": FACE_CLIP}, FAST)
-    assert r.status_code == 202, r.text
-    job = wait_state(client, r.json()["id"], {"succeeded"}, 300)
-    f = _download(client, job["id"], tmp_path, ("avatar.glb", "metrics.json"))
-    metrics = json.loads(f["metrics.json"].read_text())
-    _check_face(f["avatar.glb"], metrics)
-    assert metrics["fusion"]["parts"] == ["head"]
-    assert 3000 < metrics["export"]["glb_vertices"] < 7000  # the head and neck only
-    assert set(metrics["parts"]["skipped"]) == {"body fit", "hand fit"}

@@ -24,7 +24,7 @@ from api_schemas.jobs import JOB_OPTIONS, JobKind
 from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
 from tests.helpers.jobs import QUICK, submit
-from tests.servers import REAL, Api, wait_state
+from tests.servers import Api, wait_state
 
 pytestmark = pytest.mark.real
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -458,15 +458,23 @@ def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
         a.stop()
 
 
-def test_the_viewer_plays_a_faces_expressions(open_page, client):
-    """A parts job's head (the real face clip alone, a few frames): the viewer lists anny's
-    52 facial actions and its AnimationMixer plays their morph weights."""
-    face = REAL / "face_clip" / "short_hamilton_clip.mp4"
-    with open(face, "rb") as f:
-        r = client.post("/v1/jobs", files={"files": ("head.mp4", f)}, data={"options": json.dumps(
-            {"kind": "parts", "head_max_frames": 6, "texture_size": 512})})
+def test_a_head_alone_and_the_viewer_plays_its_expressions(open_page, client, tmp_path):
+    """A parts job's head (the real face clip alone, a few frames) gives a head avatar with
+    a face that moves; the viewer lists anny's 52 facial actions and its AnimationMixer
+    plays their morph weights."""
+    from tests.service.test_parts import FACE_CLIP, FAST, check_face, download
+
+    with open(FACE_CLIP, "rb") as f:
+        r = client.post("/v1/jobs", files={"files": ("head.mp4", f)},
+                        data={"options": json.dumps(FAST)})
     assert r.status_code == 202, r.text
     job = wait_state(client, r.json()["id"], {"succeeded"}, 300)
+    got = download(client, job["id"], tmp_path, ("avatar.glb", "metrics.json"))
+    metrics = json.loads(got["metrics.json"].read_text())
+    check_face(got["avatar.glb"], metrics)
+    assert metrics["fusion"]["parts"] == ["head"]
+    assert 3000 < metrics["export"]["glb_vertices"] < 7000  # the head and neck only
+    assert set(metrics["parts"]["skipped"]) == {"body fit", "hand fit"}
     p = open_page()
     pg = p.page
     pg.goto(f"/jobs/{job['id']}")

@@ -14,13 +14,31 @@ face texels both saw, clipped to `GAIN_RANGE`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
-from worker.texture.bake import Bake, texel_map
+from worker.texture.bake import texel_map
 
 FULL_WEIGHT = 0.5  # summed view weight (cos^2 per view) at which the head bake takes over
 GAIN_RANGE = (0.5, 2.0)
+
+
+class Baked(Protocol):
+    """A bake in anny's UV layout: texture (S, S, 3) uint8 and weight (S, S) float32, the
+    summed view weights (a `worker.texture.bake.Bake`, a hand's texture patch, or the
+    body's texture so far with the body bake's weights)."""
+
+    texture: np.ndarray
+    weight: np.ndarray
+
+
+@dataclass(frozen=True)
+class Layer:
+    """A texture and the weights it was seen with (`Baked`)."""
+
+    texture: np.ndarray
+    weight: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -46,9 +64,9 @@ def texel_coverage(coverage: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     return out.reshape(size, size)
 
 
-def blend(body: Bake, head: Bake, coverage_tex: np.ndarray) -> TextureBlend:
-    """The body bake with the head bake blended in by face coverage and head view weight
-    (see the module docstring); both bakes of one size and UV layout."""
+def blend(body: Baked, head: Baked, coverage_tex: np.ndarray) -> TextureBlend:
+    """The body bake with a part's bake (the head's, a hand's) blended in by the part's
+    coverage and its view weight (see the module docstring); one size and UV layout."""
     share = (coverage_tex * np.clip(head.weight / FULL_WEIGHT, 0.0, 1.0)).astype(np.float32)
     b = body.texture.astype(np.float32)
     h = head.texture.astype(np.float32)
