@@ -34,6 +34,7 @@ class ErrorCode(StrEnum):
     image_too_small = "image_too_small"  # a photo under the shortest side a fit needs
     no_person = "no_person"
     person_not_in_view = "person_not_in_view"
+    no_hand = "no_hand"  # a hand video or photo in which no hand was found
     # multi-view captures
     invalid_calibration = "invalid_calibration"  # the calibration file cannot be read
     calibration_mismatch = "calibration_mismatch"  # views and calibrated cameras differ
@@ -68,6 +69,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.image_too_small: 422,
     ErrorCode.no_person: 422,
     ErrorCode.person_not_in_view: 422,
+    ErrorCode.no_hand: 422,
     ErrorCode.invalid_calibration: 422,
     ErrorCode.calibration_mismatch: 422,
     ErrorCode.frame_count_mismatch: 422,

@@ -100,18 +100,22 @@ def lbs_torch(rest_vertices: torch.Tensor, bone_weights: torch.Tensor,
 
 
 def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
-                vertex_ids: torch.Tensor) -> dict[str, torch.Tensor]:
+                vertex_ids: torch.Tensor, offsets: torch.Tensor | None = None,
+                ) -> dict[str, torch.Tensor]:
     """anny posed, skinning only some vertices (differentiable).
 
     pose_parameters: (T, B, 4, 4) anny's local pose parameters; phenotype: (6,) in 0..1;
-    vertex_ids: (S,) int64. Returns "vertices" (T, S, 3) metres of those vertices,
+    vertex_ids: (S,) int64; offsets: (S, 3) metres added to those vertices at rest before
+    skinning, or None. Returns "vertices" (T, S, 3) metres of those vertices,
     "bone_poses" (T, B, 4, 4), "rest_vertices" (1, V, 3) and "rest_bone_poses"."""
     m = model()
     _, pheno, local, face = m.get_tensor_inputs(pose_parameters, phenotype[None], None, None)
     rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(pheno, local, face))
     transforms, bone_poses = m.get_bone_transforms(pose_parameters, rest["rest_bone_poses"])
-    verts = lbs_torch(rest["rest_vertices"][0, vertex_ids],
-                      m.dense_vertex_bone_weights[vertex_ids], transforms)
+    rest_sub = rest["rest_vertices"][0, vertex_ids]
+    if offsets is not None:
+        rest_sub = rest_sub + offsets
+    verts = lbs_torch(rest_sub, m.dense_vertex_bone_weights[vertex_ids], transforms)
     return {"vertices": verts,
             "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
             "rest_bone_poses": rest["rest_bone_poses"]}
