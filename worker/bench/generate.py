@@ -330,14 +330,21 @@ def case_part_closeups(out: Path, p: Preset, seed: int, subjects: list[S.Subject
                        seed + 1, p.fps))
     for side in "LR":
         hand = _person(sub, Mo.hand_motion(rig, p.frames, side), seed)
-        j = hand.frames[0].joints
-        c = 0.5 * (j[rig.index[f"wrist.{side}"]] + j[rig.index[f"finger3-1.{side}"]])
-        cam = look_at_camera(c + [0.0, -0.45, 0.1], c, *p.closeup_size, fov_y_deg=30.0)
+        cam = hand_closeup_camera(hand.frames[0].joints, rig, side, p.closeup_size)
         clips.append(_clip(out, f"hand_{side}", f"gt/hand_{side}", [hand], {"cam": cam},
                            A.Lighting(), "wall", seed + 2, p.fps))
     return {"description": "part videos of one subject: body (T-pose turning), head "
                            "(turning, camera on the head), each hand (moving)",
             "subjects": [_subject_json(sub)], "clips": clips}
+
+
+def hand_closeup_camera(joints: np.ndarray, rig: Mo.Rig, side: str,
+                        size: tuple[int, int]) -> Camera:
+    """The hand clips' camera: 0.45 m in front of and 0.1 m above the hand's middle (wrist
+    to middle-finger knuckle) in frame 0's joints (J, 3) metres, 30 degrees field of view,
+    size (width, height) pixels."""
+    c = 0.5 * (joints[rig.index[f"wrist.{side}"]] + joints[rig.index[f"finger3-1.{side}"]])
+    return look_at_camera(c + [0.0, -0.45, 0.1], c, *size, fov_y_deg=30.0)
 
 
 def _turn(pose: np.ndarray, frames: int) -> np.ndarray:

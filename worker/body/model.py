@@ -101,16 +101,17 @@ def lbs_torch(rest_vertices: torch.Tensor, bone_weights: torch.Tensor,
 
 def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
                 vertex_ids: torch.Tensor, offsets: torch.Tensor | None = None,
-                ) -> dict[str, torch.Tensor]:
+                rest: dict[str, torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
     """anny posed, skinning only some vertices (differentiable).
 
     pose_parameters: (T, B, 4, 4) anny's local pose parameters; phenotype: (6,) in 0..1;
     vertex_ids: (S,) int64; offsets: (S, 3) metres added to those vertices at rest before
-    skinning, or None. Returns "vertices" (T, S, 3) metres of those vertices,
-    "bone_poses" (T, B, 4, 4), "rest_vertices" (1, V, 3) and "rest_bone_poses"."""
+    skinning, or None; rest: `rest_model(phenotype)` when the phenotype is not being
+    fitted (saves building it every call). Returns "vertices" (T, S, 3) metres of those
+    vertices, "bone_poses" (T, B, 4, 4), "rest_vertices" (1, V, 3) and "rest_bone_poses"."""
     m = model()
-    _, pheno, local, face = m.get_tensor_inputs(pose_parameters, phenotype[None], None, None)
-    rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(pheno, local, face))
+    if rest is None:
+        rest = rest_model(phenotype)
     transforms, bone_poses = m.get_bone_transforms(pose_parameters, rest["rest_bone_poses"])
     rest_sub = rest["rest_vertices"][0, vertex_ids]
     if offsets is not None:
@@ -119,6 +120,15 @@ def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
     return {"vertices": verts,
             "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
             "rest_bone_poses": rest["rest_bone_poses"]}
+
+
+def rest_model(phenotype: torch.Tensor) -> dict[str, torch.Tensor]:
+    """anny's rest model of a phenotype (6,) in 0..1 (differentiable): "rest_vertices"
+    (1, V, 3) metres and "rest_bone_poses" (1, B, 4, 4), as `pose_subset` skins them."""
+    m = model()
+    eye = torch.eye(4).repeat(1, len(m.bone_labels), 1, 1)
+    _, pheno, local, face = m.get_tensor_inputs(eye, phenotype[None], None, None)
+    return m.get_rest_model(m._get_phenotype_blendshape_coefficients(pheno, local, face))
 
 
 @dataclass(frozen=True)

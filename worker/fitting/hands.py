@@ -62,6 +62,7 @@ class FitConfig:
     iters: tuple[int, int, int, int] = (150, 250, 200, 200)
     lr: tuple[float, float, float, float] = (0.03, 0.02, 0.01, 0.002)
     kp2d: float = 1.0
+    kp2d_sil: float = 1.0  # the landmarks' weight once the silhouette joins (stages 2, 3)
     dir3d: float = 0.3
     sil: float = 0.5
     cover: float = 0.5
@@ -135,14 +136,19 @@ class HandFit:
 
 
 @functools.lru_cache(maxsize=2)
-def hand_region(side: str) -> tuple[np.ndarray, np.ndarray]:
-    """The full-body mesh's hand: (vertex ids (S,) int64 sorted, faces (F, 3) int64 of the
-    full mesh lying in the hand region)."""
+def hand_face_rows(side: str) -> np.ndarray:
+    """(F,) int64 indices of the full-body mesh's faces in the hand region (anny's face
+    segmentation "hand.L" / "hand.R")."""
     from anny.face_segmentation import get_face_segmentation_mask
 
-    m = body.model()
-    sel = get_face_segmentation_mask(m, [f"hand.{side}"]).cpu().numpy().astype(bool)
-    faces = m.faces.cpu().numpy().astype(np.int64)[sel]
+    sel = get_face_segmentation_mask(body.model(), [f"hand.{side}"]).cpu().numpy()
+    return np.flatnonzero(sel.astype(bool)).astype(np.int64)
+
+
+def hand_region(side: str) -> tuple[np.ndarray, np.ndarray]:
+    """The full-body mesh's hand: (vertex ids (S,) int64 sorted, faces (F, 3) int64 of the
+    full mesh lying in the hand region, in full-mesh vertex ids)."""
+    faces = body.model().faces.cpu().numpy().astype(np.int64)[hand_face_rows(side)]
     return np.unique(faces), faces
 
 
@@ -178,8 +184,9 @@ def _laplacian(faces: np.ndarray, ids: np.ndarray) -> torch.Tensor:
     A.data[:] = 1.0
     deg = np.asarray(A.sum(1)).ravel()
     L = (sp.diags(np.ones(len(ids))) - sp.diags(1.0 / np.maximum(deg, 1)) @ A).tocoo()
-    return torch.sparse_coo_tensor(np.stack([L.row, L.col]), L.data.astype(np.float32),
-                                   L.shape).coalesce()
+    idx = torch.tensor(np.stack([L.row, L.col]), dtype=torch.int64)
+    return torch.sparse_coo_tensor(idx, torch.tensor(L.data, dtype=torch.float32), L.shape,
+                                   check_invariants=True).coalesce()
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -247,6 +254,8 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
                             if not j.startswith("tip")])
     is_tip = torch.tensor([j.startswith("tip") for j in LANDMARK_JOINTS])
     lap = _laplacian(hand_faces, hand_ids)
+    with torch.no_grad():
+        rest_t = body.rest_model(pheno)
 
     # targets
     xy = torch.tensor(detection.landmarks[used], dtype=torch.float32)
@@ -257,6 +266,10 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     size_px = float(np.median([np.linalg.norm(x[9] - x[0]) + np.linalg.norm(x[17] - x[5])
                                for x in detection.landmarks[used]]))
     sigma = 0.1 * size_px
+    unit2 = (0.02 * size_px) ** 2  # px^2: the energies' unit, 2 % of the hand's size
+    lm_t = torch.tensor(detection.landmarks[used], dtype=torch.float32)
+    cut_o = lm_t[:, 0]
+    cut_n = torch.nn.functional.normalize(lm_t[:, 9] - lm_t[:, 0], dim=-1)
     s_sil = min(1.0, SIL_SIDE / max(w, h))
     dist = torch.tensor(np.stack([silhouette.outside_distance(silhouette.resize_mask(mk, s_sil))
                                   for mk in masks]))
@@ -285,7 +298,7 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
         P = torch.eye(4).repeat(T, len(labels), 1, 1)
         P[:, finger_b, :3, :3] = roma.rotvec_to_rotmat(rv)
         full_off = torch.zeros(len(ids), 3).index_put((hand_pos,), off)
-        out = body.pose_subset(P, pheno, ids_t, full_off)
+        out = body.pose_subset(P, pheno, ids_t, full_off, rest_t)
         bp = out["bone_poses"]
         wr = bp[:, wrist_b, :3, 3]
         kp = torch.empty(T, 21, 3)
@@ -302,12 +315,12 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     def energy(stage: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         verts, kp, _ = forward()
         uv, _ = cam.project_torch(kp)
-        e2d = gmof(((uv - xy) ** 2).sum(-1), sigma).mean() / sigma**2
+        e2d = gmof(((uv - xy) ** 2).sum(-1), sigma).mean() / unit2
         kc = kp @ R_cam.T
         d_fit = kc[:, bones[:, 1]] - kc[:, bones[:, 0]]
         e3d = (1 - torch.nn.functional.cosine_similarity(d_fit, d_mp, dim=-1)).mean()
         terms = {"kp2d": e2d, "dir3d": e3d}
-        total = config.kp2d * e2d + config.dir3d * e3d
+        total = (config.kp2d if stage < 2 else config.kp2d_sil) * e2d + config.dir3d * e3d
         if stage >= 1:
             eprior = (rv**2).sum(-1).mean()
             esmooth = ((rv[1:] - rv[:-1]) ** 2).sum(-1).mean() if T > 1 else rv.sum() * 0
@@ -315,13 +328,11 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
             total = total + config.finger_prior * eprior + config.smooth * esmooth
         if stage >= 2:
             pv, _ = cam.project_torch(verts)
-            pv = pv * s_sil
             with torch.no_grad():
-                beyond = torch.tensor(np.stack([
-                    beyond_wrist(p / s_sil, x) for p, x in
-                    zip(pv.numpy(), detection.landmarks[used], strict=True)]))
+                beyond = ((pv - cut_o[:, None]) * cut_n[:, None]).sum(-1) > 0
+            pv = pv * s_sil
             d = silhouette.sample(dist, pv)
-            norm = (0.02 * size_px * s_sil) ** 2
+            norm = unit2 * s_sil**2
             esil = (beyond * d**2).sum() / beyond.sum().clamp(min=1) / norm
             with torch.no_grad():
                 far = torch.where(beyond[..., None], pv, torch.full_like(pv, 1e6))
