@@ -104,12 +104,16 @@ class SyntheticHand:
 
     side: "L" / "R"; images: T (H, W, 3) uint8 RGB; camera: the true camera; naked:
     (T, V, 3) float64 metres, the true naked body per frame in that camera's frame;
-    phenotype: (6,) the subject's."""
+    joints: (T, J, 3) float64 metres, the true bone heads in that frame; bone_poses:
+    (T, J, 4, 4) float64, the true bones' transforms in that frame; phenotype: (6,) the
+    subject's."""
 
     side: str
     images: list[np.ndarray]
     camera: Camera
     naked: np.ndarray
+    joints: np.ndarray
+    bone_poses: np.ndarray
     phenotype: np.ndarray
 
 
@@ -135,16 +139,21 @@ def curl_fingers(poses: np.ndarray, rig: Rig, side: str, degrees: float) -> None
 
 
 def render_hand_clip(frames: int = 4, side: str = "R", curl_deg: float = 0.0,
-                     size: tuple[int, int] = (256, 256), seed: int = 0) -> SyntheticHand:
+                     size: tuple[int, int] = (256, 256), seed: int = 0,
+                     subject: int = 0) -> SyntheticHand:
     """Render a hand close-up as `worker.bench.generate`'s part close-ups case does (its
-    first subject, `hand_motion`, `hand_closeup_camera`, a wall), optionally with the
-    fingers curled by curl_deg per joint (the case's own hands are straight)."""
+    first subject unless `subject` picks another of `default_subjects`, `hand_motion`,
+    `hand_closeup_camera`, a wall), optionally with the fingers curled by curl_deg per
+    joint (the case's own hands are straight)."""
+    import torch
+
     from worker.bench import appearance as A
     from worker.bench import generate as G
     from worker.bench import motion as Mo
     from worker.bench import subjects as S
+    from worker.body import model as body
 
-    sub = S.default_subjects(seed)[0]
+    sub = S.default_subjects(seed)[subject]
     rig = G._rig_with_heads(sub)
     poses = Mo.hand_motion(rig, frames, side)
     if curl_deg:
@@ -155,7 +164,16 @@ def render_hand_clip(frames: int = 4, side: str = "R", curl_deg: float = 0.0,
     images = [G._render([person], t, cam, bg, A.Lighting(), seed * 1000 + t)[0]
               for t in range(frames)]
     naked = np.stack([cam.to_camera(person.frames[t].naked) for t in range(frames)])
-    return SyntheticHand(side, images, cam, naked, np.asarray(sub.phenotype, np.float64))
+    joints = np.stack([cam.to_camera(person.frames[t].joints) for t in range(frames)])
+    with torch.no_grad():
+        bp = body.model()(pose_parameters=torch.tensor(poses, dtype=torch.float32),
+                          phenotype_kwargs=torch.tensor(sub.phenotype, dtype=torch.float32)[
+                              None].expand(frames, -1))["bone_poses"].double().numpy()
+    bp[..., :3, 3] += person.frames[0].joints[0] - bp[0, 0, :3, 3]  # `_person`'s lift
+    to_cam = np.eye(4)
+    to_cam[:3, :3], to_cam[:3, 3] = cam.R, cam.t
+    return SyntheticHand(side, images, cam, naked, joints, to_cam @ bp,
+                         np.asarray(sub.phenotype, np.float64))
 
 
 def score_synthetic(clip: SyntheticHand, with_phenotype: bool = True,
@@ -240,6 +258,53 @@ def hands_table(clips: Sequence[dict[str, Any]], photos: Sequence[dict[str, Any]
                 r.get("reprojection_px", "-"), r.get("mask_iou", "-"), r.get("seconds", "-")]
                for r in photos])
     return a + "\n" + b
+
+
+def calibrate_landmarks(subjects: Sequence[int] = (1, 2, 3),
+                        curls: Sequence[float] = (0.0, 30.0, 55.0), frames: int = 12
+                        ) -> np.ndarray:
+    """Where MediaPipe puts its 21 landmarks on anny's right hand: per landmark an offset
+    (21, 3) metres, anny rest-pose axes, from the point `worker.fitting.hands` ties it to
+    (its bone's head, or the finger's tip vertex), moving with that bone.
+
+    Measured on rendered hand clips of the given `default_subjects` (not subject 0, the
+    bench case's) with the fingers curled by each of `curls`: with the true bones known,
+    the offsets minimising the landmarks' reprojection error (px^2, least squares)."""
+    import torch
+
+    from worker.fitting.hands import landmark_anchors
+
+    rows = []
+    for sub in subjects:
+        for curl in curls:
+            clip = render_hand_clip(frames, "R", curl, subject=sub)
+            try:
+                det = detect_hand(clip.images, "R")
+            except DoppelError:
+                continue
+            bones, anchors, rest_bp = landmark_anchors("R", clip.phenotype)
+            used = np.flatnonzero(det.found)
+            rel = clip.bone_poses[used][:, bones] @ np.linalg.inv(rest_bp[bones])
+            rows.append((rel, anchors, det.landmarks[used], clip.camera.K))
+    delta = torch.zeros(21, 3, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([delta], max_iter=200, line_search_fn="strong_wolfe")
+    data = [(torch.tensor(r), torch.tensor(a), torch.tensor(x, dtype=torch.float64),
+             torch.tensor(K)) for r, a, x, K in rows]
+
+    def loss() -> torch.Tensor:
+        opt.zero_grad()
+        total = 0.0
+        for rel, anchors, xy, K in data:
+            q = anchors + delta
+            p = torch.einsum("tkij,kj->tki", rel[..., :3, :3], q) + rel[..., :3, 3]
+            uv = (p @ K.T)[..., :2] / p[..., 2:3]
+            total = total + ((uv - xy) ** 2).sum(-1).mean()
+        total = total / len(data) + 1e5 * (delta**2).sum(-1).mean()  # 10 px^2 per cm
+        total.backward()
+        return total
+
+    opt.step(loss)
+    return delta.detach().numpy()
 
 
 CURL_DEG = 30.0  # finger bend per joint of the curled variant (the case's hands are straight)

@@ -49,6 +49,33 @@ FINGERS = tuple(f"finger{f}-{k}" for f in range(1, 6) for k in range(1, 4))
 LANDMARK_JOINTS = ("wrist",) + tuple(
     j for f in range(1, 6) for j in (f"finger{f}-1", f"finger{f}-2", f"finger{f}-3",
                                      f"tip{f}"))
+# Where MediaPipe puts each landmark relative to its anchor on anny's right hand (mm, rest
+# axes; mirrored in x for the left): `worker.bench.hands.calibrate_landmarks` on rendered
+# clips of default subjects 1-3, fingers straight and curled 30 and 55 degrees. Bone heads
+# lie inside the finger, MediaPipe's joints nearer its surface; the thumb's CMC sits 15 mm
+# further out than anny's thumb root.
+LANDMARK_OFFSETS_M = 0.001 * np.array([
+    [-7.2, -6.9, -9.0],
+    [14.5, -2.0, -6.1],
+    [1.7, -8.0, -5.2],
+    [-1.6, 2.0, -2.8],
+    [-2.8, 7.5, 2.6],
+    [3.6, 4.7, -2.4],
+    [2.4, -1.4, -4.0],
+    [2.3, -1.4, -3.3],
+    [-1.2, 5.3, 3.9],
+    [6.0, 1.7, -4.2],
+    [3.9, -3.3, -2.6],
+    [4.6, -1.7, -2.6],
+    [5.0, 3.6, 3.7],
+    [6.0, 0.3, -6.8],
+    [3.9, -5.5, -5.0],
+    [4.2, -4.6, -4.0],
+    [6.7, 0.3, 4.7],
+    [5.2, -3.5, -5.4],
+    [2.0, -7.5, -4.2],
+    [1.4, -8.3, -2.2],
+    [2.1, -6.1, 4.9]])
 WRIST_RING_M = 0.05  # forearm vertices within this of the wrist join the fit (silhouette)
 SIL_SIDE = 384  # pixels: the longer side the silhouette maps are kept at
 BOUNDARY_POINTS = 200  # mask boundary samples per frame
@@ -173,6 +200,37 @@ def _tip_vertices(side: str, rest_v: np.ndarray, heads: dict[str, np.ndarray]) -
     return out
 
 
+def landmark_anchors(side: str, phenotype: np.ndarray, offsets: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What each MediaPipe landmark is tied to on the phenotype's body: (bones (21,) int64,
+    the bone it moves with; anchors (21, 3) float64 metres in the rest pose: the bone's
+    head, or for a fingertip its tip vertex, plus `LANDMARK_OFFSETS_M` when offsets;
+    rest_bone_poses (B, 4, 4) float64). A landmark in a pose is then
+    bone_poses[b] @ inv(rest_bone_poses[b]) @ anchor."""
+    m = body.model()
+    labels = list(m.bone_labels)
+    with torch.no_grad():
+        rest = body.rest_model(torch.tensor(phenotype, dtype=torch.float32))
+    rv = rest["rest_vertices"][0].double().numpy()
+    rbp = rest["rest_bone_poses"][0].double().numpy()
+    heads = {n.split(".")[0]: rbp[labels.index(n), :3, 3] for n in labels
+             if n.endswith(f".{side}")}
+    tips = _tip_vertices(side, rv, heads)
+    bones, anchors = [], []
+    for j in LANDMARK_JOINTS:
+        if j.startswith("tip"):
+            bones.append(labels.index(f"finger{j[3]}-3.{side}"))
+            anchors.append(rv[tips[int(j[3]) - 1]])
+        else:
+            bones.append(labels.index(f"{j}.{side}"))
+            anchors.append(heads[j])
+    anchors = np.array(anchors)
+    if offsets:
+        anchors = anchors + LANDMARK_OFFSETS_M * ([1.0, 1.0, 1.0] if side == "R"
+                                                  else [-1.0, 1.0, 1.0])
+    return np.array(bones, np.int64), anchors, rbp
+
+
 def _laplacian(faces: np.ndarray, ids: np.ndarray) -> torch.Tensor:
     """Uniform graph Laplacian (S, S) of the mesh restricted to vertices ids, sparse."""
     pos = {int(v): i for i, v in enumerate(ids)}
@@ -240,6 +298,10 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     heads = {n.split(".")[0]: bp0[labels.index(n), :3, 3] for n in labels
              if n.endswith(f".{side}")}
     tips = _tip_vertices(side, rest_v, heads)
+    lm_bones, anchors, rest_bp = landmark_anchors(side, pheno.numpy(), offsets=True)
+    lm_rel_rest = torch.tensor(np.linalg.inv(rest_bp[lm_bones]), dtype=torch.float32)
+    anchors_t = torch.tensor(anchors, dtype=torch.float32)
+    lm_bones_t = torch.tensor(lm_bones)
     hand_ids, hand_faces = hand_region(side)
     wrist_rest = heads["wrist"]
     ring = np.flatnonzero(np.linalg.norm(rest_v - wrist_rest, axis=1) < WRIST_RING_M)
@@ -247,12 +309,8 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     in_hand = np.isin(ids, hand_ids)
     ids_t = torch.tensor(ids)
     hand_pos = torch.tensor(np.flatnonzero(in_hand))
-    tip_pos = torch.tensor(np.searchsorted(ids, tips))
     wrist_b = labels.index(f"wrist.{side}")
     finger_b = [labels.index(f"{n}.{side}") for n in FINGERS]
-    joint_b = torch.tensor([labels.index(f"{j}.{side}") for j in LANDMARK_JOINTS
-                            if not j.startswith("tip")])
-    is_tip = torch.tensor([j.startswith("tip") for j in LANDMARK_JOINTS])
     lap = _laplacian(hand_faces, hand_ids)
     with torch.no_grad():
         rest_t = body.rest_model(pheno)
@@ -301,9 +359,8 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
         out = body.pose_subset(P, pheno, ids_t, full_off, rest_t)
         bp = out["bone_poses"]
         wr = bp[:, wrist_b, :3, 3]
-        kp = torch.empty(T, 21, 3)
-        kp[:, ~is_tip] = bp[:, joint_b, :3, 3]
-        kp[:, is_tip] = out["vertices"][:, tip_pos]
+        rel = bp[:, lm_bones_t] @ lm_rel_rest  # (T, 21, 4, 4)
+        kp = torch.einsum("tkij,kj->tki", rel[..., :3, :3], anchors_t) + rel[..., :3, 3]
         R = roma.rotvec_to_rotmat(hrv)
         s = torch.exp(log_s)
 
