@@ -16,6 +16,7 @@ errors. Chamfer: the symmetric mean of the two meshes' area-sample distances (mm
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -181,12 +182,23 @@ def score_synthetic(clip: SyntheticHand, with_phenotype: bool = True,
                     ) -> dict[str, Any]:
     """Detect, fit and score a `SyntheticHand` (the row `score_hand_clip` gives)."""
     return _fit_row(name, clip.images, clip.side, clip.phenotype if with_phenotype else None,
-                    lambda used: clip.naked[used], config)
+                    lambda used: clip.naked[used], config, clip.phenotype)
+
+
+def hand_length_m(phenotype: np.ndarray) -> float:
+    """The phenotype's right hand, metres: wrist to middle fingertip plus index to little
+    knuckle (the landmarks' anchors; `worker.perception.hands.hand_size_px`'s measure)."""
+    from worker.fitting.hands import landmark_anchors
+
+    a = landmark_anchors("R", phenotype)[1]
+    return float(np.linalg.norm(a[12] - a[0]) + np.linalg.norm(a[17] - a[5]))
 
 
 def _fit_row(name: str, frames: list[np.ndarray], side: str, phenotype: np.ndarray | None,
              truth: Callable[[np.ndarray], Sequence[np.ndarray]],
-             config: FitConfig | None) -> dict[str, Any]:
+             config: FitConfig | None, true_phenotype: np.ndarray) -> dict[str, Any]:
+    """Detect, fit and score; "scale_true" is the scale that would be right (the true
+    hand's size over the fitted phenotype's)."""
     t0 = time.perf_counter()
     det = detect_hand(frames, side)
     t1 = time.perf_counter()
@@ -196,6 +208,7 @@ def _fit_row(name: str, frames: list[np.ndarray], side: str, phenotype: np.ndarr
            "reprojection_px": float(fit.reprojection_px.mean()),
            "reprojection_max_px": float(fit.reprojection_px.max()),
            "mask_iou": float(fit.mask_iou.mean()), "scale": fit.scale,
+           "scale_true": hand_length_m(true_phenotype) / hand_length_m(fit.phenotype),
            "detect_s": t1 - t0, "fit_s": t2 - t1}
     return row | hand_surface_scores(fit, truth(fit.frames))
 
@@ -211,8 +224,11 @@ def score_hand_clip(case_dir: str | Path, clip: dict, phenotype: np.ndarray | No
     case_dir = Path(case_dir)
     frames = read_video(case_dir / clip["inputs"][0])
     truth = GroundTruth.load(case_dir, clip)
+    info = json.loads((case_dir / "case.json").read_text())
+    subject = next(s for s in info["subjects"] if s["name"] == clip["people"][0])
     return _fit_row(clip["name"], frames, clip["name"].split("_")[-1], phenotype,
-                    lambda used: [truth.mesh(int(t), naked=True)[0] for t in used], config)
+                    lambda used: [truth.mesh(int(t), naked=True)[0] for t in used], config,
+                    np.asarray(subject["phenotype"], np.float64))
 
 
 def score_hand_photos(paths: Sequence[str | Path], config: FitConfig | None = None
@@ -245,10 +261,11 @@ def hands_table(clips: Sequence[dict[str, Any]], photos: Sequence[dict[str, Any]
     real photos."""
     from worker.bench.suite import table
 
-    a = table(["clip", "found", "reproj px", "max px", "mask IoU", "scale", "P2S mm",
+    a = table(["clip", "found", "reproj px", "max px", "mask IoU", "scale", "true", "P2S mm",
                "P2S transl. mm", "CD mm", "rest hand P2S mm", "fit s"],
               [[r["clip"], f"{r['detection_rate']:.2f}", r["reprojection_px"],
-                r["reprojection_max_px"], r["mask_iou"], r["scale"], r["hands_p2s_mm"],
+                r["reprojection_max_px"], r["mask_iou"], r["scale"], r["scale_true"],
+                r["hands_p2s_mm"],
                 r["hands_p2s_translation_only_mm"], r["hands_chamfer_mm"],
                 r["rest_hand_p2s_mm"], r["fit_s"]] for r in clips])
     a += (f"\nseed 004 hands P2S {SEED_004_HANDS_P2S_MM:.1f} mm; "
@@ -315,8 +332,6 @@ def run_hands_bench(case_dir: str | Path, with_phenotype: bool = True) -> str:
     """Score both hand clips of a part close-ups case (with the subject's true phenotype
     when with_phenotype, as a body fit would pass it; else none) and the real hamer
     photos found beside the checkout; returns `hands_table`'s text."""
-    import json
-
     from doppel.footage import find_real
 
     case_dir = Path(case_dir)

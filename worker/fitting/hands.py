@@ -15,13 +15,15 @@ hand's size relative to the body's hand of that phenotype) and one set of rest-p
 
 Monocular images fix a hand's size only together with its distance. So with a body
 phenotype given the scale stays 1 (the body's hand); without one it comes from MediaPipe's
-metric world landmarks (a learned size, good to ~10 %).
+metric world landmarks (a size MediaPipe learned; `worker.bench.hands` measures it).
 
 Energy (Adam, staged as `worker.fitting.optimise.run_adam` runs it): 2D landmarks
-(Geman-McClure), MediaPipe's 3D bone directions, the hand silhouette both ways (model
-vertices outside the mask by their distance to it; the mask's boundary covered by the
-model's vertices), a small prior and temporal smoothness on the finger rotations; the
-offsets add a Laplacian smoothness and a size penalty.
+(Geman-McClure; each landmark tied to a calibrated anchor on its bone,
+`LANDMARK_OFFSETS_M`, since MediaPipe's joints are not anny's bone heads), MediaPipe's 3D
+bone directions, the hand silhouette both ways (model vertices outside the mask by their
+distance to it; the mask's boundary covered by the model's vertices), a small prior and
+temporal smoothness on the finger rotations; the offsets add a Laplacian smoothness and a
+size penalty.
 
 World and camera: anny's axes (metres, Z up); `camera` maps them to pixels. Without one,
 the monocular job's default camera (`worker.fitting.monocular.camera_for`) is used.
@@ -127,8 +129,7 @@ class HandFit:
         with the hand mask.
     masks: (T, H, W) uint8 the hand masks fitted to (1 on the hand, cut at the wrist).
     camera: the camera the fit projects with. energy: each stage's last energy terms.
-    texture / texture_weight: (S_tex, S_tex, 3) uint8 RGB and (S_tex, S_tex) float32, the
-        hand's pixels baked into anny's UV layout (`bake_hand_texture`), or None.
+    The texture patch is `worker.texture.hand.bake_hand_texture(fit, frames)`.
     """
 
     side: str
@@ -149,8 +150,6 @@ class HandFit:
     masks: np.ndarray
     camera: Camera
     energy: list[dict[str, float]]
-    texture: np.ndarray | None = None
-    texture_weight: np.ndarray | None = None
 
     def pose_parameters(self, t: int) -> np.ndarray:
         """(B, 4, 4) float32 anny pose parameters of the whole body with frame t's fingers
@@ -277,7 +276,8 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     (default: `default_camera`); phenotype: (6,) body phenotype in 0..1 (default 0.5 each,
     the scale then from MediaPipe's metric landmarks); masks: (N, H, W) hand masks (default
     `worker.perception.hands.hand_masks`). Photos of one hand may be in different poses:
-    every frame has its own fingers and placement. Returns a `HandFit`."""
+    every frame has its own fingers and placement; photos of different sizes take one call
+    each. Returns a `HandFit`."""
     torch.manual_seed(0)
     side = detection.side
     used = np.flatnonzero(detection.found)
