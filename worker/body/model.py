@@ -116,7 +116,9 @@ def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
     rest_sub = rest["rest_vertices"][0, vertex_ids]
     if offsets is not None:
         rest_sub = rest_sub + offsets
-    verts = lbs_torch(rest_sub, m.dense_vertex_bone_weights[vertex_ids], transforms)
+    weights = m.dense_vertex_bone_weights[vertex_ids]
+    bones = torch.nonzero(weights.abs().sum(0)).flatten()  # the bones moving these vertices
+    verts = lbs_torch(rest_sub, weights[:, bones], transforms[:, bones])
     return {"vertices": verts,
             "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
             "rest_bone_poses": rest["rest_bone_poses"]}

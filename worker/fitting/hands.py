@@ -391,10 +391,11 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
             d = silhouette.sample(dist, pv)
             norm = unit2 * s_sil**2
             esil = (beyond * d**2).sum() / beyond.sum().clamp(min=1) / norm
+            cand, ok = pv[:, ::2], beyond[:, ::2]  # every second vertex, as the body fit
             with torch.no_grad():
-                far = torch.where(beyond[..., None], pv, torch.full_like(pv, 1e6))
+                far = torch.where(ok[..., None], cand, torch.full_like(cand, 1e6))
                 nn = torch.cdist(bnd, far).argmin(-1)
-            near = (torch.gather(pv, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
+            near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
             ecov = (bnd_ok * gmof(near**2, 0.1 * size_px * s_sil)).sum() / \
                 bnd_ok.sum().clamp(min=1) / norm
             terms |= {"sil": esil, "cover": ecov}
