@@ -13,9 +13,10 @@ metres the hand's rotation and wrist position in the camera's world. One `scale`
 hand's size relative to the body's hand of that phenotype) and one set of rest-pose
 `offsets` on the hand region's vertices hold for all frames.
 
-Monocular images fix a hand's size only together with its distance. So with a body
-phenotype given the scale stays 1 (the body's hand); without one it comes from MediaPipe's
-metric world landmarks (a size MediaPipe learned; `worker.bench.hands` measures it).
+Monocular images fix a hand's size only together with its distance, so the scale stays 1:
+the hand of the body phenotype given (or of the mean phenotype). With
+`FitConfig.scale_from_landmarks` it comes from MediaPipe's metric world landmarks instead,
+a size MediaPipe learned, which on the bench's hands came out 10 to 38 % too large.
 
 Energy (Adam, staged as `worker.fitting.optimise.run_adam` runs it): 2D landmarks
 (Geman-McClure; each landmark tied to a calibrated anchor on its bone,
@@ -100,6 +101,10 @@ class FitConfig:
     offset_laplacian: float = 200.0
     offset_size: float = 20.0
     offsets: bool = True
+    # the scale from MediaPipe's world landmarks (when no phenotype is given); off: on the
+    # bench's four hand clips it gave 0.98-1.23 where 0.89 was right (P2S 5-12 mm against
+    # 3.2 mm for the mean phenotype's own hand)
+    scale_from_landmarks: bool = False
 
 
 CONFIG = FitConfig()
@@ -273,8 +278,8 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
 
     frames: N (H, W, 3) uint8 RGB images (a hand video's frames or photos, all one size);
     detection: `worker.perception.hands.detect_hand` on them; camera: the frames' camera
-    (default: `default_camera`); phenotype: (6,) body phenotype in 0..1 (default 0.5 each,
-    the scale then from MediaPipe's metric landmarks); masks: (N, H, W) hand masks (default
+    (default: `default_camera`); phenotype: (6,) body phenotype in 0..1 (default 0.5 each);
+    masks: (N, H, W) hand masks (default
     `worker.perception.hands.hand_masks`). Photos of one hand may be in different poses:
     every frame has its own fingers and placement; photos of different sizes take one call
     each. Returns a `HandFit`."""
@@ -337,7 +342,7 @@ def fit_hand(frames: Sequence[np.ndarray], detection: HandDetection,
     kp_rest = np.stack([heads[j] if not j.startswith("tip") else rest_v[tips[int(j[3]) - 1]]
                         for j in LANDMARK_JOINTS])
     scale0 = 1.0
-    if not given:
+    if not given and config.scale_from_landmarks:
         mp_len = np.nanmedian(np.linalg.norm(d_mp.numpy(), axis=-1), axis=0)
         rest_len = np.linalg.norm(kp_rest[list(b for _, b in BONES[:20])]
                                   - kp_rest[list(a for a, _ in BONES[:20])], axis=1)
