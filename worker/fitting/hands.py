@@ -28,6 +28,15 @@ size penalty.
 
 World and camera: anny's axes (metres, Z up); `camera` maps them to pixels. Without one,
 the monocular job's default camera (`worker.fitting.monocular.camera_for`) is used.
+
+Use (a hand video; photos: `detect_hand(images, static=True)`, one call per photo size):
+
+    det = detect_hand(frames.images, side="R")       # raises no_hand
+    fit = fit_hand(frames.images, det, phenotype=body_avatar.phenotype)
+    patch = worker.texture.hand.bake_hand_texture(fit, frames.images, size=1024)
+    # into the body: the fingers' pose parameters fit.finger_rotations[t] (fit.bone_labels),
+    # the rest hand's vertices fit.vertex_ids moved by fit.offsets (scaled about the wrist
+    # by fit.scale), patch.texture where patch.weight > 0
 """
 
 from __future__ import annotations
