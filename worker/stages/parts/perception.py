@@ -1,11 +1,13 @@
 """Perception: the body video's landmarks and masks as the monocular job finds them
 (`worker.stages.monocular.perception`), and the head video's face: FaceDetection then
 FaceMesh on a 2x crop (`worker.perception.face`); refuses a head video with no face
-(``no_face``).
+(``no_face``); each hand close-up's MediaPipe Hands landmarks (`worker.perception.hands`,
+the side its role says; ``no_hand`` when no frame shows it).
 
 With both videos the body video's face is looked for too (``body_face``), for the identity
 check of the head fit. Returns the state with ``body.perception``, ``face`` and
-``body_face``; adds ``metrics["perception"]`` (the body's) and ``metrics["face_perception"]``.
+``body_face``, each hand's ``detection``; adds ``metrics["perception"]`` (the body's),
+``metrics["face_perception"]`` and ``metrics["hand_perception"]``.
 """
 
 from __future__ import annotations
@@ -18,10 +20,11 @@ import numpy as np
 from api_schemas.errors import DoppelError, ErrorCode
 from worker.context import JobContext
 from worker.perception.face import detect_faces
+from worker.perception.hands import detect_hand
 from worker.stages.monocular import perception as body_perception
 from worker.stages.parts.state import PartsState, Share, share
 
-MIN_FACE_RATE = 0.5  # warn below this share of head frames with a face
+MIN_FOUND_RATE = 0.5  # warn below this share of frames with the face or the hand
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
@@ -55,8 +58,19 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
                               f"{state.roles.head if state.roles else ''}".rstrip(),
                               "film the head close up, face towards the camera for part of "
                               "the video, in good light")
-        if face.detection_rate < MIN_FACE_RATE:
+        if face.detection_rate < MIN_FOUND_RATE:
             ctx.warn(f"a face was found in only {hits} of {n} head frames; the others are "
                      "dropped")
+    hands = {}
+    for side, hand in state.hands.items():
+        frames = hand["frames"]
+        det = detect_hand(frames.images, side=side[0].upper(), static=hand["photo"])
+        ctx.metrics.setdefault("hand_perception", {})[side] = {
+            "file": hand["file"], "frames": len(det.found),
+            "frames_with_hand": int(det.found.sum()), "detection_rate": det.detection_rate}
+        if det.detection_rate < MIN_FOUND_RATE:
+            ctx.warn(f"the {side} hand was found in only {int(det.found.sum())} of "
+                     f"{len(det.found)} frames of {hand['file']}")
+        hands[side] = hand | {"detection": det}
     ctx.progress(1.0)
-    return replace(state, body=body, face=face, body_face=body_face)
+    return replace(state, body=body, face=face, body_face=body_face, hands=hands or state.hands)

@@ -1,7 +1,8 @@
 """Texture stage: the body video's bake (as the monocular job's texture stage), the head
 video's bake of the face (`worker.texture.bake` on the avatar moved through the head video,
 the face-oval masks as its silhouettes) and the two blended (`worker.fusion.texture`); a
-head alone keeps its own bake.
+head alone keeps its own bake. Each hand's texture patch (`worker.texture.hand`) is blended
+in the same way over its wrist seam.
 
 Returns the state with the avatar's ``texture``; publishes ``texture.png`` (and
 ``face_texture.png``, the head video's bake before blending); adds ``metrics["texture"]``
@@ -20,12 +21,13 @@ import numpy as np
 from worker.body.avatar import Avatar
 from worker.context import JobContext
 from worker.export.preview import write_png
-from worker.fusion.texture import blend, texel_coverage
+from worker.fusion.texture import Layer, blend, texel_coverage
 from worker.render.raster import rasterize
 from worker.stages.monocular.texture import MAX_VIEWS
 from worker.stages.parts.state import PartsState
 from worker.stages.state import need
 from worker.texture.bake import bake_texture
+from worker.texture.hand import bake_hand_texture
 
 MASK_GROW_PX = 0.04  # the face-oval masks grown by this share of the face's height
 
@@ -96,6 +98,18 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
         info["face_pixels_head_video"] = face_pixels(moved, face_tris)
     else:
         texture = need(body_bake, "body bake").texture
+    for side, hand in sorted(state.hands.items()):  # each hand's patch over the wrist seam
+        base = need(body_bake, "body bake")
+        patch = bake_hand_texture(hand["fit"], hand["frames"].images, size=size)
+        cov = texel_coverage(hand["seam"], avatar.faces, avatar.uv, avatar.face_uv, size)
+        mixed = blend(Layer(texture, base.weight), patch, cov)
+        texture = mixed.texture
+        info.setdefault("hands", {})[side] = {
+            "colour_gain": [round(float(g), 4) for g in mixed.gain],
+            "hand_texels": mixed.face_texels,
+            "patch_texels_seen_share": round(float(patch.seen_share), 4),
+            "share_of_hand_texels": round(float(mixed.share[cov > 0.5].mean()), 4)
+            if mixed.face_texels else 0.0}
     avatar = replace(avatar, texture=texture)
     path = write_png(ctx.workdir / "texture.png", texture)
     ctx.publish("texture.png", path, "image/png")
