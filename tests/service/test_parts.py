@@ -1,5 +1,6 @@
 """The parts job through the service: a role missing, given twice or unnamed is refused at
-upload with invalid_parts; a head video with no face fails with no_face; the real face clip
+upload with invalid_parts; a head video with no face fails with no_face, a hand photo with
+no hand with no_hand; the real face clip
 (a man singing) with the real self-rotation GIF as the body gives one fused avatar whose
 .glb validates and carries anny's 52 facial actions as morph targets with an animation of
 their weights that moves. (The face clip alone, a head avatar with the same, runs in
@@ -68,6 +69,16 @@ def test_a_head_video_without_a_face_fails_with_no_face(client, tmp_path):
     assert r.status_code == 202, r.text
     job = wait_state(client, r.json()["id"], {"failed"}, 120)
     assert job["error"]["code"] == "no_face" and "head video" in job["error"]["message"]
+
+
+def test_a_hand_photo_without_a_hand_fails_with_no_hand(client, tmp_path):
+    photo = tmp_path / "hand_left.png"
+    cv2.imwrite(str(photo), np.random.default_rng(1).integers(0, 255, (320, 320, 3), np.uint8))
+    r = post(client, {"body.gif": SELF_ROTATION, "hand_left.png": photo},
+             FAST | {"until": "perception"})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"failed"}, 120)
+    assert job["error"]["code"] == "no_hand" and "left hand" in job["error"]["message"]
 
 
 def _expressions(glb: Path) -> tuple[dict, np.ndarray, np.ndarray]:

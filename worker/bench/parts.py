@@ -108,20 +108,21 @@ def _run(label: str, options: Any, inputs: list[Path], settings: Settings, out: 
 
 def run_parts_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                    texture_size: int = 512) -> list[dict[str, Any]]:
-    """The parts job (body + head close-ups; the hand close-ups too once hands are built)
-    and the monocular job on the body video, scored; plus seed 004's row. Returns the
-    rows (mm, s)."""
+    """The parts job (the body video with the head and hand close-ups) and the monocular
+    job on the body video, scored; plus seed 004's row. Returns the rows (mm, s)."""
     name = info.get("case", case_dir.name)
     clips = {c["name"]: c for c in info["clips"]}
     truth = GroundTruth.load(case_dir, clips["body"])
     body = case_dir / clips["body"]["inputs"][0]
     head = case_dir / clips["head"]["inputs"][0]
+    hands = [case_dir / clips[f"hand_{s}"]["inputs"][0] for s in "LR"
+             if f"hand_{s}" in clips]
     frames = int(clips["body"]["frames"])
     rows: list[dict[str, Any]] = []
     runs = (
-        ("parts", "parts: body + head", PartsOptions(max_frames=frames,
-                                            head_max_frames=int(clips["head"]["frames"]),
-                                            texture_size=texture_size), [body, head]),
+        ("parts", "parts: body + head + hands", PartsOptions(
+            max_frames=frames, head_max_frames=int(clips["head"]["frames"]),
+            hand_max_frames=frames, texture_size=texture_size), [body, head, *hands]),
         ("monocular", "monocular (body video)", MonocularOptions(max_frames=frames,
                                                     texture_size=texture_size), [body]),
     )

@@ -22,6 +22,7 @@ import numpy as np
 from worker.context import JobContext
 from worker.fitting.head import HeadFit, fit_head, rest_body
 from worker.fitting.monocular import camera_for
+from worker.perception.face import FACE_OVAL
 from worker.stages.parts.state import PartsState
 from worker.stages.state import need
 
@@ -47,6 +48,9 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
     k = REFERENCE_HEIGHT_PX / frames.size[1]
     per_frame = fit.error_px.mean(1)
     held = fit.held_out_error_px()
+    # without the face oval's 36 contour points, which slide over the cheek as the head turns
+    rest = np.setdiff1d(np.arange(fit.error_px.shape[1]), FACE_OVAL)
+    inner = float(fit.error_px[~fit.key][:, rest].mean()) if (~fit.key).any() else None
     used = fit.weights > ACTIVE
     top = np.argsort(-fit.weights.mean(0))[:8]
     mag = np.linalg.norm(fit.offsets, axis=1)
@@ -58,6 +62,7 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
         "landmark_error_px_key": float(fit.error_px[fit.key].mean()),
         "landmark_error_px_held_out": held,
         "landmark_error_px_held_out_at_720p": None if held is None else held * k,
+        "landmark_error_px_held_out_inner": inner,
         "landmark_error_px_per_frame": [round(float(x), 3) for x in per_frame],
         "frame_height_px": frames.size[1],
         "phenotype_from": "body video" if state.body is not None else "anny average",
