@@ -12,7 +12,9 @@ head's own shape is also scored with the head aligned on its own (translation IC
 head part's vertices after the body's alignment, ``head_local_p2s_mm``), in the body
 video's frames and, for the parts run, in the head video's held-out frames
 (``head_video_p2s_mm``: the avatar moved through the head video, as the face texture is
-baked). The parts run also gives the head fit's FaceMesh landmark reprojection on its
+baked), and the hands in their own videos the way `worker.bench.hands` scores a hand fit
+(each fitted frame rigidly aligned on the true hand, ``hands_video_p2s_mm``, mean of the
+two hands). The parts run also gives the head fit's FaceMesh landmark reprojection on its
 held-out head frames, scaled to a 720-pixel-high frame (``landmark_px_720p``).
 """
 
@@ -39,7 +41,8 @@ from worker.pipeline import run_pipeline
 from worker.stages.state import need
 
 SEED_004 = {"case": "part_closeups", "method": "seed 004 Table 1 (TotalSelfScan)",
-            "head_p2s_mm": 5.9, "hands_p2s_mm": 5.5, "p2s_mm": 18.4}
+            "head_p2s_mm": 5.9, "hands_p2s_mm": 5.5, "p2s_mm": 18.4, "head_chamfer_mm": 8.2,
+            "hands_chamfer_mm": 5.2, "chamfer_mm": 18.9}
 SURFACE_FRAMES = 4  # body frames scored per run
 
 
@@ -146,6 +149,18 @@ def run_parts_case(case_dir: Path, info: dict, out: Path, settings: Settings,
             row["head_video_p2s_mm"] = head_video_p2s(
                 moved, GroundTruth.load(case_dir, clips["head"]), held[:SURFACE_FRAMES],
                 lab == PART_INDEX["head"])
+        fits = {side: h["fit"] for side, h in getattr(state, "hands", {}).items()
+                if h.get("fit") is not None}
+        if fits:
+            from worker.bench.hands import hand_surface_scores
+
+            per = []
+            for side, fit in fits.items():
+                truth_h = GroundTruth.load(case_dir, clips[f"hand_{side[0].upper()}"])
+                idx = state.hands[side]["frames"].indices[fit.frames]
+                per.append(hand_surface_scores(fit, [truth_h.mesh(int(i), naked=True)[0]
+                                                     for i in idx])["hands_p2s_mm"])
+            row["hands_video_p2s_mm"] = float(np.mean(per))
         if hf:
             row["landmark_px_720p"] = hf["landmark_error_px_held_out_at_720p"]
             row["landmark_px"] = hf["landmark_error_px_held_out"]

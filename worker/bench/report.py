@@ -5,7 +5,8 @@ A score dict holds any of these keys (missing ones print as "-"):
     height scaling + translation ICP), chamfer_mm, normal_consistency, mpjpe_mm and
     pa_mpjpe_mm (seed 002 Table 1: pelvis-relative MPJPE, mm), head_p2s_mm, head_chamfer_mm,
     head_local_p2s_mm and head_video_p2s_mm (the head aligned on its own, in the body video
-    and in the head video, `worker.bench.parts`), hands_p2s_mm, hands_chamfer_mm (seed 004
+    and in the head video, `worker.bench.parts`), hands_video_p2s_mm (each hand rigidly
+    aligned in its own video), hands_p2s_mm, hands_chamfer_mm (seed 004
     Table 1 gives head/hands/total P2S and CD in
     cm: printed as cm), landmark_px_720p (the parts job's FaceMesh landmark reprojection on
     held-out head frames, px scaled to a 720-pixel-high frame), iou, psnr_db, runtime_s.
@@ -30,6 +31,7 @@ COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("Head P2S cm, head aligned", "head_local_p2s_mm", 0.1, 2),
     ("Head P2S cm, head video", "head_video_p2s_mm", 0.1, 2),
     ("Hands P2S cm", "hands_p2s_mm", 0.1, 2),
+    ("Hands P2S cm, hand video", "hands_video_p2s_mm", 0.1, 2),
     ("Hands CD cm", "hands_chamfer_mm", 0.1, 2),
     ("Total P2S cm", "p2s_mm", 0.1, 2),
     ("Total CD cm", "chamfer_mm", 0.1, 2),
