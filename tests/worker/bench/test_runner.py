@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from api_schemas.kinds import AVAILABLE_KINDS
+from api_schemas.kinds import AVAILABLE_KINDS, JobKind
 from doppel.settings import Settings
 from worker.bench import metrics as M
 from worker.bench import subjects as S
@@ -189,7 +189,6 @@ def test_spread():
 
 
 def test_every_generated_case_maps_to_a_job_kind(case):
-    from api_schemas.jobs import JobKind
 
     _, info, _ = case
     assert case_kind(info) == "monocular"
@@ -202,9 +201,13 @@ def test_every_generated_case_maps_to_a_job_kind(case):
     assert case_kind({"case": "x", "clips": [{"inputs": ["input/a.png"]}]}) == "image"
 
 
-def test_unsupported_kinds_get_rows_and_no_run(tmp_path, capsys):
+def test_unsupported_kinds_get_rows_and_no_run(tmp_path, capsys, monkeypatch):
+    import worker.bench.suite as suite
+
+    # every case's kind is built now: take one away to see the bench skip it
+    monkeypatch.setattr(suite, "AVAILABLE_KINDS", AVAILABLE_KINDS - {JobKind.parts})
     cases = tmp_path / "cases"
-    unsupported = [c for c in CASES if case_kind({"case": c}) not in AVAILABLE_KINDS]
+    unsupported = [c for c in CASES if case_kind({"case": c}) not in suite.AVAILABLE_KINDS]
     assert unsupported
     for c in unsupported:
         (cases / c).mkdir(parents=True)
