@@ -75,7 +75,8 @@ def detect_hand(frames: Sequence[np.ndarray], side: str | None = None,
         count as lost); None keeps the most confident hand of each frame, then only those
         of the majority side.
     static: photos (each frame on its own, MediaPipe's static mode) rather than a video
-        (palm detection once, then tracking).
+        (palm detection once, then tracking; the frames the tracker lost are then looked
+        at on their own).
     Raises `DoppelError(no_hand)` when no frame shows a hand (of the asked side)."""
     if side not in (None, "L", "R"):
         raise ValueError(f"side must be 'L', 'R' or None, not {side!r}")
@@ -88,17 +89,22 @@ def detect_hand(frames: Sequence[np.ndarray], side: str | None = None,
     world = np.full((n, NUM_LANDMARKS, 3), np.nan, np.float32)
     score = np.zeros(n, np.float32)
     sides = np.full(n, "", dtype="<U1")
-    with mp.solutions.hands.Hands(static_image_mode=static, max_num_hands=2,
-                                  model_complexity=1, min_detection_confidence=MIN_SCORE,
-                                  min_tracking_confidence=MIN_SCORE) as hands:
-        for i, img in enumerate(frames):
-            hits = _hands(hands, np.ascontiguousarray(img))
-            if side is not None:
-                hits = [h for h in hits if h[3] == side]
-            if not hits:
-                continue
-            pts, d, wl, sd, s, _ = max(hits, key=lambda h: h[4])
-            lm[i], depth[i], world[i], score[i], sides[i] = pts, d, wl, s, sd
+    # a video is tracked; the frames the tracker lost are looked at again on their own
+    for mode in (True,) if static else (False, True):
+        todo = [i for i in range(n) if sides[i] == ""]
+        if not todo:
+            break
+        with mp.solutions.hands.Hands(static_image_mode=mode, max_num_hands=2,
+                                      model_complexity=1, min_detection_confidence=MIN_SCORE,
+                                      min_tracking_confidence=MIN_SCORE) as hands:
+            for i in todo:
+                hits = _hands(hands, np.ascontiguousarray(frames[i]))
+                if side is not None:
+                    hits = [h for h in hits if h[3] == side]
+                if not hits:
+                    continue
+                pts, d, wl, sd, s, _ = max(hits, key=lambda h: h[4])
+                lm[i], depth[i], world[i], score[i], sides[i] = pts, d, wl, s, sd
     found = sides != ""
     if not found.any():
         which = {"L": "left ", "R": "right "}.get(side or "", "")
