@@ -166,6 +166,7 @@ def run_parts_case(case_dir: Path, info: dict, out: Path, settings: Settings,
             row["landmark_px"] = hf["landmark_error_px_held_out"]
             row["head_frame_height_px"] = hf["frame_height_px"]
         row["stages_s"] = {k: s["wall_s"] for k, s in ctx.metrics["stages"].items()}
+        row["peak_rss_mb"] = max(s["peak_rss_mb"] for s in ctx.metrics["stages"].values())
         row["warnings"] = list(ctx.warnings)
         rows.append(row)
     rows.append(dict(SEED_004, kind="reference"))
