@@ -10,7 +10,9 @@ offsets o, one displacement per landmark spread over the face by a Gaussian kern
 (`SHAPE_SIGMA_M`), the same for every frame. Each frame moves the head rigidly (rotation
 about the face's centre, translation); the camera is the video's (`camera_for`).
 
-Energy: Geman-McClure reprojection of the landmarks in percent of the face's height;
+Energy: Geman-McClure reprojection of the landmarks in percent of the face's height, over
+the landmarks whose surface faces the camera in the current pose (FaceMesh also places
+the far side of a turned face, a guess rather than a view);
 L1 on the action weights (most actions are off most of the time) and their change between
 frames; L2 on the shape displacements; the rotation's change between frames. Poses start
 from OpenCV's PnP on the neutral face. The shape is fitted on the key frames (every other
@@ -40,11 +42,14 @@ from worker.body.expressions import action_deltas
 from worker.fitting.optimise import gmof
 from worker.perception.face import FaceTrack
 from worker.render.camera import Camera
+from worker.render.raster import vertex_normals
 
 MAP_PATH = Path(__file__).with_name("facemesh_anny.npz")
 FIT_LANDMARKS = 468  # the face's own landmarks (the iris points are not used)
 SHAPE_SIGMA_M = 0.015  # Gaussian reach of a landmark's shape displacement, metres
 SHAPE_FLOOR = 0.05  # kernel mass below which a vertex gets no shape offset (back of head)
+FACING_MIN = 0.1  # cosine between the surface and the view ray below which a landmark is
+# hidden: the fit leaves it out (softly, over 0.05)
 
 
 @dataclass(frozen=True)
@@ -78,6 +83,8 @@ class HeadFit:
         to 0 over ~2 sigma outside it): the blend weight of the fusion.
     error_px: (T, 468) float32 landmark reprojection errors, pixels of the sampled frames.
     camera: the video's camera.
+    visible: (T, 468) bool, the landmarks whose surface faces the camera in the fitted pose
+        (FaceMesh also places the hidden side of a turned face: a guess, not a view).
     """
 
     used: np.ndarray
@@ -89,10 +96,15 @@ class HeadFit:
     coverage: np.ndarray
     error_px: np.ndarray
     camera: Camera
+    visible: np.ndarray | None = None
 
-    def held_out_error_px(self) -> float | None:
-        """Mean landmark reprojection over the held-out frames (None without any)."""
+    def held_out_error_px(self, visible_only: bool = True) -> float | None:
+        """Mean landmark reprojection over the held-out frames (None without any), over
+        the landmarks whose surface faces the camera in the fit (all when visible_only is
+        False or no visibility is known)."""
         e = self.error_px[~self.key]
+        if visible_only and self.visible is not None:
+            e = e[self.visible[~self.key]]
         return float(e.mean()) if e.size else None
 
 
@@ -179,6 +191,8 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     Kmat = torch.tensor(_kernel(P, P), dtype=torch.float32)
     Knorm = Kmat / Kmat.sum(1, keepdim=True)
     Pt = torch.tensor(P, dtype=torch.float32)
+    Nt = torch.tensor(landmark_points(vertex_normals(np.asarray(rest_vertices, np.float64),
+                                                     faces), faces)[:L], dtype=torch.float32)
     Dt = torch.tensor(D, dtype=torch.float32)
     ctr = torch.tensor(centre, dtype=torch.float32)
     Ct = torch.tensor(C, dtype=torch.float32)
@@ -192,7 +206,8 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     disp_cm = torch.nn.Parameter(torch.zeros(L, 3))
     frames_now = {"sel": torch.tensor(np.flatnonzero(key))}
 
-    def project(sel: torch.Tensor) -> torch.Tensor:
+    def place(sel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(pixels (S, L, 2), visibility weight (S, L) in 0..1, no gradient)."""
         w = torch.sigmoid(act[sel])  # (S, 52)
         o = Knorm @ disp_cm / 100.0  # (L, 3)
         X = Pt[None] + torch.einsum("sa,ald->sld", w, Dt) + o[None]
@@ -200,12 +215,20 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
         Xw = torch.einsum("sij,slj->sli", R, X - ctr) + ctr + tr[sel][:, None]
         Xc = Xw @ Ct.T + ctt
         uvw = Xc @ Kt.T
-        return uvw[..., :2] / uvw[..., 2:3].clamp(min=1e-3)
+        with torch.no_grad():  # the surface at the landmark faces the camera, or not
+            nc = torch.einsum("sij,lj->sli", R, Nt) @ Ct.T
+            facing = -(nc * Xc).sum(-1) / Xc.norm(dim=-1).clamp(min=1e-6)
+            vis = torch.sigmoid((facing - FACING_MIN) / 0.05)
+        return uvw[..., :2] / uvw[..., 2:3].clamp(min=1e-3), vis
+
+    def project(sel: torch.Tensor) -> torch.Tensor:
+        return place(sel)[0]
 
     def energy(stage: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         sel = frames_now["sel"]
-        r = (project(sel) - obs_t[sel]) * scale[sel][..., None]
-        e_rep = gmof((r ** 2).sum(-1), 3.0).mean()
+        xy, vis = place(sel)
+        r = (xy - obs_t[sel]) * scale[sel][..., None]
+        e_rep = (gmof((r ** 2).sum(-1), 3.0) * vis).sum() / vis.sum().clamp(min=1.0)
         w = torch.sigmoid(act[sel])
         e_l1 = w.mean()
         e_dt = ((w[1:] - w[:-1]) ** 2).mean() if len(sel) > 1 else w.sum() * 0
@@ -238,7 +261,8 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     frames_now["sel"] = torch.arange(T)
     adam(1, iters[1], [(rv, 0.003), (tr, 0.001), (act, 0.1)])
     with torch.no_grad():
-        pred = project(torch.arange(T)).numpy()
+        pred, vis = place(torch.arange(T))
+        pred, visible = pred.numpy(), vis.numpy() > 0.5
         disp = (Knorm @ disp_cm / 100.0).numpy()
         R = roma.rotvec_to_rotmat(rv).numpy().astype(np.float64)
         tw = tr.numpy().astype(np.float64)
@@ -249,7 +273,7 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     world[:, :3, 3] = centre + tw - np.einsum("tij,j->ti", R, centre)
     offsets, coverage = spread(np.asarray(rest_vertices, np.float64), P, disp)
     return HeadFit(used.astype(np.int64), key, world, w, tuple(names), offsets, coverage,
-                   err, camera)
+                   err, camera, visible)
 
 
 def head_avatar(base: Avatar, fit: HeadFit, frame_indices: np.ndarray, fps: float) -> Avatar:

@@ -9,7 +9,8 @@ the RMS distance between them over the face's vertices (``identity_mismatch_mm``
 `MISMATCH_WARN_MM` the job warns that the parts may show different people.
 
 Returns the state with ``head``; adds ``metrics["head_fit"]`` (landmark reprojection in
-pixels of the sampled frames and scaled to a 720-pixel-high frame).
+pixels of the sampled frames and scaled to a 720-pixel-high frame, over the landmarks
+whose surface faces the camera in the fitted pose).
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
         "key_frames": int(fit.key.sum()),
         "held_out_frames": int((~fit.key).sum()),
         "landmarks": int(fit.error_px.shape[1]),
-        "landmark_error_px_key": float(fit.error_px[fit.key].mean()),
+        "landmark_error_px_key": float(fit.error_px[fit.key][fit.visible[fit.key]].mean()),
+        "landmarks_visible_share": float(fit.visible.mean()),
         "landmark_error_px_held_out": held,
         "landmark_error_px_held_out_at_720p": None if held is None else held * k,
         "landmark_error_px_held_out_inner": inner,
