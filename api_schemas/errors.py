@@ -35,11 +35,15 @@ class ErrorCode(StrEnum):
     image_too_small = "image_too_small"  # a photo under the shortest side a fit needs
     no_person = "no_person"
     person_not_in_view = "person_not_in_view"
+    no_hand = "no_hand"  # a hand video or photo in which no hand was found
     # multi-view captures
     invalid_calibration = "invalid_calibration"  # the calibration file cannot be read
     calibration_mismatch = "calibration_mismatch"  # views and calibrated cameras differ
     frame_count_mismatch = "frame_count_mismatch"  # the views are not the same length
     inconsistent_calibration = "inconsistent_calibration"  # numbers that cannot be right
+    # part close-ups (parts jobs)
+    invalid_parts = "invalid_parts"  # a part's video missing, given twice, or a file unnamed
+    no_face = "no_face"  # no face found in the head video
     # running
     cancelled = "cancelled"
     worker_lost = "worker_lost"
@@ -70,10 +74,13 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.image_too_small: 422,
     ErrorCode.no_person: 422,
     ErrorCode.person_not_in_view: 422,
+    ErrorCode.no_hand: 422,
     ErrorCode.invalid_calibration: 422,
     ErrorCode.calibration_mismatch: 422,
     ErrorCode.frame_count_mismatch: 422,
     ErrorCode.inconsistent_calibration: 422,
+    ErrorCode.invalid_parts: 422,
+    ErrorCode.no_face: 422,
     ErrorCode.cancelled: 409,
     ErrorCode.worker_lost: 500,
     ErrorCode.timeout: 500,

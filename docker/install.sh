@@ -46,6 +46,8 @@ anny-cache)
     : "${ANNY_CACHE_DIR:?set ANNY_CACHE_DIR}"
     # the default rig, and the mixamo rig the `skeleton: "mixamo"` export re-rigs onto
     "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs'); anny.Anny(rig='mixamo', skinning_method='lbs')"
+    # the parts job's facial actions (worker.body.expressions): a cache of its own
+    "$PYTHON" -c "import anny; anny.Anny(skinning_method='lbs', facial_actions='all')"
     chmod -R a+rX "$ANNY_CACHE_DIR"
     ;;
 *)

@@ -652,3 +652,42 @@ def test_s3_store_artifacts_with_a_key(open_page, root, s3_api, s3_env, clips):
             " return i && i.complete && i.naturalWidth > 0; }", arg=job["id"])
     finally:
         a.stop()
+
+
+def test_a_head_alone_and_the_viewer_plays_its_expressions(open_page, client, tmp_path):
+    """A parts job's head (the real face clip alone, a few frames) gives a head avatar with
+    a face that moves; the viewer lists anny's 52 facial actions and its AnimationMixer
+    plays their morph weights."""
+    from tests.service.test_parts import FACE_CLIP, FAST, check_face, download
+
+    with open(FACE_CLIP, "rb") as f:
+        r = client.post("/v1/jobs", files={"files": ("head.mp4", f)},
+                        data={"options": json.dumps(FAST)})
+    assert r.status_code == 202, r.text
+    job = wait_state(client, r.json()["id"], {"succeeded"}, 300)
+    got = download(client, job["id"], tmp_path, ("avatar.glb", "metrics.json"))
+    metrics = json.loads(got["metrics.json"].read_text())
+    check_face(got["avatar.glb"], metrics)
+    assert metrics["fusion"]["parts"] == ["head"]
+    assert 3000 < metrics["export"]["glb_vertices"] < 7000  # the head and neck only
+    assert set(metrics["parts"]["skipped"]) == {"body fit", "hand fit"}
+    p = open_page()
+    pg = p.page
+    pg.goto(f"/jobs/{job['id']}")
+    pg.wait_for_selector("#viewer[data-state=ready]", timeout=60_000)
+    assert pg.get_attribute("#viewer", "data-expressions") == "52"
+    assert "52 facial expressions" in pg.inner_text("#viewer-status")
+    names = pg.evaluate("() => document.querySelector('#viewer').viewer.expressions")
+    assert "jawOpen" in names and "eyeBlinkLeft" in names
+    weights = "() => document.querySelector('#viewer').viewer.expressionWeights()"
+    still = np.array(pg.evaluate(weights))
+    assert still.shape == (52,)
+    time.sleep(0.3)
+    assert np.array_equal(still, np.array(pg.evaluate(weights)))  # paused: no change
+    pg.click("#play")
+    moved = []
+    for _ in range(8):
+        time.sleep(0.25)
+        moved.append(float(np.abs(np.array(pg.evaluate(weights)) - still).max()))
+    assert max(moved) > 0.02, moved  # the mixer plays the morph-weight channel
+    p.shot("job-parts-head")

@@ -12,6 +12,7 @@ Returns the state with ``frames`` (`doppel.media.Frames`).
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
@@ -39,7 +40,7 @@ def run(ctx: JobContext, state: S) -> S:
         ctx.progress(0.1)
         frames = media.read_stills(ctx.inputs, state.options.max_frames,
                                    ctx.settings.max_frame_side)
-        media_type, label = "photos", f"{len(ctx.inputs)} photos"
+        info = check_frames(ctx, frames, "photos", f"{len(ctx.inputs)} photos")
     else:
         if len(ctx.inputs) != 1:
             raise DoppelError(
@@ -48,17 +49,35 @@ def run(ctx: JobContext, state: S) -> S:
                 "upload a single video (or one zip of frames)"
                 + (", or 6 or more photos around the person" if takes_stills else ""),
             )
-        path, media_type = ctx.inputs[0], types[0]
-        label = path.name
-        if media_type not in media.VIDEO_OR_FRAMES:
-            raise DoppelError(ErrorCode.unsupported_media,
-                              f"{path.name} is {media_type}, not a video",
-                              "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
-        ctx.progress(0.1)
-        frames = media.read_frames(path, media_type, state.options.max_frames,
-                                   ctx.settings.max_frame_side, fps_hint=fps or 30.0)
-        if media_type in media.ARCHIVE_TYPES and fps is None and takes_stills:
-            frames = replace(frames, stills=True, fps=1.0, source_fps=1.0)
+        frames, info = read_video(ctx, ctx.inputs[0], state.options.max_frames, fps=fps,
+                                  zip_is_stills=takes_stills)
+    ctx.metrics["input"] = info
+    return replace(state, frames=frames)
+
+
+def read_video(ctx: JobContext, path: Path, max_frames: int, fps: float | None = None,
+               zip_is_stills: bool = False) -> tuple[media.Frames, dict]:
+    """Probe, decode and sample one video (`max_frames` frames) and refuse what cannot work
+    (not a video, undecodable, too short, too blurred); returns (the frames, the
+    ``metrics["input"]`` section). fps: the frame rate of a zip of frames (else 30); a zip
+    without it is photos around the person when `zip_is_stills`. Also the parts job's
+    reader of each of its videos."""
+    media_type = media.probe(path)
+    if media_type not in media.VIDEO_OR_FRAMES:
+        raise DoppelError(ErrorCode.unsupported_media, f"{path.name} is {media_type}, not a video",
+                          "upload MP4, MOV, WebM, AVI, animated GIF or a zip of frames")
+    ctx.progress(0.1)
+    frames = media.read_frames(path, media_type, max_frames, ctx.settings.max_frame_side,
+                               fps_hint=fps or 30.0)
+    if media_type in media.ARCHIVE_TYPES and fps is None and zip_is_stills:
+        frames = replace(frames, stills=True, fps=1.0, source_fps=1.0)
+    return frames, check_frames(ctx, frames, media_type, path.name)
+
+
+def check_frames(ctx: JobContext, frames: media.Frames, media_type: str, label: str) -> dict:
+    """Refuse frames that cannot work (none decoded, too few photos, too short, too
+    blurred), warn of blurred ones; returns the ``metrics["input"]`` section. label: what
+    the upload is called in the messages (a file name, "8 photos")."""
     if not frames.images:
         raise DoppelError(ErrorCode.undecodable_media, f"{label} has no decodable frame")
     duration = frames.total / frames.source_fps
@@ -89,7 +108,7 @@ def run(ctx: JobContext, state: S) -> S:
     blurred = int((sharp < ctx.settings.blur_threshold).sum())
     if blurred:
         ctx.warn(f"{blurred} of {len(sharp)} frames are blurred")
-    ctx.metrics["input"] = {
+    return {
         "media_type": media_type,
         "frames_total": frames.total,
         "frames_sampled": len(frames.images),
@@ -102,4 +121,3 @@ def run(ctx: JobContext, state: S) -> S:
         "median_sharpness": float(np.median(sharp)),
         "blurred_frames": blurred,
     }
-    return replace(state, frames=frames)
