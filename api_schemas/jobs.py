@@ -163,32 +163,39 @@ class MultiviewOptions(_Formats, _Options):
 
 
 class PartsOptions(_Options):
-    """A body video plus close-ups of the head and hands, fused into one avatar."""
+    """A body video plus close-ups of the head and hands, made into one avatar."""
 
     kind: Literal["parts"] = "parts"
     body: str | None = Field(None, description="File name of the body video.")
     head: str | None = Field(None, description="File name of the head video.")
-    hands: list[str] = Field(default_factory=list, description="File names of hand videos.")
-    max_frames: int = Field(120, ge=4, le=1000, description="Frames sampled from the body "
-                            "video.")
-    head_max_frames: int = Field(60, ge=2, le=1000, description="Frames sampled from the "
-                                 "head video (every other one shapes the head, the rest are "
-                                 "held out and scored).")
-    hand_max_frames: int = Field(30, ge=1, le=1000, description="Frames sampled from each "
-                                 "hand video.")
+    hands: list[str] = Field(default_factory=list, description="File names of the hand "
+                             "videos or photos.")
+    max_frames: int = Field(120, ge=4, le=1000, description="How many frames of the body "
+                            "video to use (more: slower, steadier).")
+    head_max_frames: int = Field(60, ge=2, le=1000, description="How many frames of the head "
+                                 "video to use (every other one shapes the head, the rest "
+                                 "check it).")
+    hand_max_frames: int = Field(30, ge=1, le=1000, description="How many frames of each "
+                                 "hand video to use.")
     focal_length_px: float | None = Field(
-        None, gt=0, description="Body camera focal length in pixels, if known."
+        None, gt=0, description="The body camera's focal length in pixels, if you know it "
+        "(else it is estimated)."
     )
     head_focal_length_px: float | None = Field(
-        None, gt=0, description="Head camera focal length in pixels, if known."
+        None, gt=0, description="The head camera's focal length in pixels, if you know it."
     )
-    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Baked texture side, px.")
-    consensus_shape: bool = Field(True, description="Grow the body's clothed shape D (else "
-                                  "the naked fitted body is the base).")
-    frame_refinement: bool = Field(True, description="Refine each body frame's surface on "
-                                   "top of D.")
-    until: str | None = Field(None, description='Stop after this stage (e.g. "head fit"); '
-                              "all stages when empty.")
+    texture_size: Literal[512, 1024, 2048] = Field(1024, description="Texture image size, "
+                                                   "pixels per side.")
+    consensus_shape: bool = Field(True, description="Shape the clothes and hair onto the "
+                                  "body from the body video's outlines (off: the bare body "
+                                  "shape is the base).")
+    frame_refinement: bool = Field(True, description="Fit the surface to every body frame's "
+                                   "outline too, for the per-frame meshes (slower).")
+    formats: list[ExportFormat] = _formats_field()
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
+    solver: Literal["learned", "classical"] = _solver_field()
+    until: str | None = Field(None, description='Stop after this step (e.g. "head fit"); '
+                              "all steps when empty.")
 
 
 class MultiPersonOptions(_Options):

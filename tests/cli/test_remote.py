@@ -65,7 +65,7 @@ def test_submit_exit_codes(api, worker, clips, tmp_path):
 @pytest.fixture(scope="module")
 def keyed_api(root, redis_server):
     """An API whose keyring holds one key (no worker: nothing here needs one)."""
-    env = stack_env(root, "remote-keys", redis_server.url.rsplit("/", 1)[0] + "/7")
+    env = stack_env(root, "remote-keys", redis_server.url.rsplit("/", 1)[0] + "/11")
     made = subprocess.run([sys.executable, "-m", "cli", "keys", "create", "--name", "remote"],
                           env={**os.environ, **env}, cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
