@@ -11,10 +11,11 @@ facing +Z, metres) with the ``VRMC_vrm`` extension (specVersion 1.0):
 - ``lookAt``: the eyes' midpoint relative to the head (anny's eye bones at the avatar's
   phenotype), type "bone" when the rig has eye bones, else "expression"; VRM's usual
   range maps (90 degrees in, 10 degrees of eye turn out).
-- ``expressions``: empty unless given. The hook: `vrm_glb(..., expressions=...)` takes VRM
-  expression objects by preset name (``{"happy": {"morphTargetBinds": [{"node": 0,
-  "index": k, "weight": 1.0}]}, ...}``, node 0 being the mesh node) once the mesh carries
-  facial morph targets (the parts job's face work).
+- ``expressions``: for an avatar with facial actions (a parts job's face: morph targets
+  named as anny's ARKit-style actions), VRM's presets made of them (`VRM_PRESETS`: ``aa``
+  from ``jawOpen``, ``blink`` from both ``eyeBlink*``, ``happy`` from the smiles, ...) and
+  every action as a custom expression of its own name; empty for an avatar without.
+  `vrm_glb(..., expressions=...)` takes other preset objects instead.
 
 Rest pose: anny's A-pose, not the T-pose VRM 1.0 asks for; three-vrm and VRM tools read
 the rest pose as it is (its normalised humanoid takes the bind pose's orientations), but
@@ -103,6 +104,49 @@ def _eyes_from_head(avatar: Avatar) -> np.ndarray:
     return eyes - heads[labels.index("head")]
 
 
+# VRM 1.0's preset expressions made of anny's facial actions (ARKit's names): action ->
+# weight. The visemes follow the usual ARKit-to-VRM recipes (an open jaw for "aa", the lips
+# pushed forward for "ou", stretched for "ee"); "neutral" and the look presets are left out
+# (the rest face is neutral, the eyes turn by bone).
+VRM_PRESETS: dict[str, dict[str, float]] = {
+    "aa": {"jawOpen": 1.0},
+    "ih": {"mouthSmileLeft": 0.5, "mouthSmileRight": 0.5, "jawOpen": 0.2},
+    "ou": {"mouthPucker": 1.0, "jawOpen": 0.2},
+    "ee": {"mouthStretchLeft": 1.0, "mouthStretchRight": 1.0},
+    "oh": {"mouthFunnel": 1.0, "jawOpen": 0.4},
+    "happy": {"mouthSmileLeft": 1.0, "mouthSmileRight": 1.0, "cheekSquintLeft": 0.5,
+              "cheekSquintRight": 0.5},
+    "angry": {"browDownLeft": 1.0, "browDownRight": 1.0, "mouthPressLeft": 0.5,
+              "mouthPressRight": 0.5, "noseSneerLeft": 0.4, "noseSneerRight": 0.4},
+    "sad": {"mouthFrownLeft": 1.0, "mouthFrownRight": 1.0, "browInnerUp": 0.7},
+    "relaxed": {"mouthSmileLeft": 0.4, "mouthSmileRight": 0.4, "eyeSquintLeft": 0.3,
+                "eyeSquintRight": 0.3},
+    "surprised": {"browInnerUp": 1.0, "browOuterUpLeft": 1.0, "browOuterUpRight": 1.0,
+                  "eyeWideLeft": 1.0, "eyeWideRight": 1.0, "jawOpen": 0.4},
+    "blink": {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0},
+    "blinkLeft": {"eyeBlinkLeft": 1.0},
+    "blinkRight": {"eyeBlinkRight": 1.0},
+}
+
+
+def face_expressions(names: list[str], mesh_node: int) -> dict[str, dict]:
+    """VRM ``expressions`` ({"preset": ..., "custom": ...}) over a mesh node whose morph
+    target k is the facial action names[k]: the presets of `VRM_PRESETS` whose actions
+    the mesh has (each bind at its weight), and every action as a custom expression."""
+    index = {n: k for k, n in enumerate(names)}
+
+    def expression(binds: dict[str, float]) -> dict:
+        return {"morphTargetBinds": [{"node": mesh_node, "index": index[n], "weight": w}
+                                     for n, w in binds.items()],
+                "isBinary": False, "overrideBlink": "none", "overrideLookAt": "none",
+                "overrideMouth": "none"}
+
+    preset = {p: expression({n: w for n, w in b.items() if n in index})
+              for p, b in VRM_PRESETS.items() if any(n in index for n in b)}
+    custom = {n: expression({n: 1.0}) for n in names}  # no action is named as a preset
+    return {"preset": preset, "custom": custom}
+
+
 def vrmc_vrm(avatar: Avatar, joint_nodes: list[int], name: str = "Doppel avatar",
              version: str = "1", expressions: dict[str, dict] | None = None) -> dict:
     """The ``VRMC_vrm`` extension object for an avatar whose joint j is node
@@ -128,8 +172,18 @@ def vrmc_vrm(avatar: Avatar, joint_nodes: list[int], name: str = "Doppel avatar"
             "rangeMapHorizontalInner": rng, "rangeMapHorizontalOuter": rng,
             "rangeMapVerticalDown": rng, "rangeMapVerticalUp": rng,
         },
-        "expressions": {"preset": dict(expressions or {}), "custom": {}},
+        "expressions": _expressions(avatar, joint_nodes, expressions),
     }
+
+
+def _expressions(avatar: Avatar, joint_nodes: list[int],
+                 given: dict[str, dict] | None) -> dict:
+    if given is not None:
+        return {"preset": dict(given), "custom": {}}
+    if avatar.expressions is None:
+        return {"preset": {}, "custom": {}}
+    # `gltf.add_avatar` writes the mesh node just before the joints
+    return face_expressions(list(avatar.expressions.names), joint_nodes[0] - 1)
 
 
 def vrm_glb(avatar: Avatar, name: str = "Doppel avatar", version: str = "1",

@@ -46,3 +46,38 @@ def test_morph_targets_and_their_animation(tmp_path):
     assert np.allclose(accessor(g, blob, smp.input).ravel(), [0.0, 0.1, 0.2])
     assert np.allclose(accessor(g, blob, smp.output).reshape(3, 2), weights)
     assert [a.name for a in g.animations] == ["capture", "expressions"]
+
+
+def test_the_vrm_carries_the_face_as_vrm_expressions(tmp_path):
+    """avatar.vrm of an avatar with facial actions: VRM's presets made of them (aa from
+    jawOpen, blink from both eyes' blinks), the other actions as custom expressions, every
+    bind on the mesh node's morph target of that name; the validator finds no error."""
+    from worker.export import vrm
+
+    av = synthetic_avatar(frames=2)
+    V = len(av.rest_vertices)
+    names = ("jawOpen", "eyeBlinkLeft", "eyeBlinkRight", "tongueOut")
+    deltas = np.zeros((len(names), V, 3), np.float32)
+    for k in range(len(names)):
+        deltas[k, 10 * k:10 * k + 10, 2] = 0.01
+    weights = np.zeros((2, len(names)), np.float32)
+    av = replace(av, expressions=Expressions(names, deltas, weights, 10.0))
+    path = vrm.write_vrm(av, tmp_path / "a.vrm")
+    g, _ = load(path)
+    ext = g.extensions["VRMC_vrm"]["expressions"]
+    mesh_node = next(i for i, n in enumerate(g.nodes) if n.mesh == 0)
+    targets = g.meshes[0].extras.targetNames
+
+    def binds(e: dict) -> dict[str, float]:
+        assert all(b["node"] == mesh_node for b in e["morphTargetBinds"])
+        return {targets[b["index"]]: b["weight"] for b in e["morphTargetBinds"]}
+
+    assert binds(ext["preset"]["aa"]) == {"jawOpen": 1.0}
+    assert binds(ext["preset"]["blink"]) == {"eyeBlinkLeft": 1.0, "eyeBlinkRight": 1.0}
+    assert binds(ext["preset"]["blinkLeft"]) == {"eyeBlinkLeft": 1.0}
+    assert "happy" not in ext["preset"]  # no smile among these actions
+    assert set(ext["custom"]) == set(names)  # each action on its own too
+    assert binds(ext["custom"]["tongueOut"]) == {"tongueOut": 1.0}
+    if validate.available():
+        rep = validate.summary(validate.validate(path))
+        assert rep["errors"] == 0, rep
