@@ -13,7 +13,6 @@ and the same for the rest pose and for held-out frames with 10 degrees of noise 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 from worker.body.motion_prior import asfamc
 from worker.body.motion_prior.gmm import WEIGHTS_PATH, PoseGMM
 from worker.body.motion_prior.retarget import motions, retarget
+from worker.training import write_report
 
 DATA = Path(__file__).resolve().parents[4] / "shared" / "data" / "motion" / "cmu_asfamc"
 HELD_OUT = ("01_14", "02_10", "03_04")
@@ -105,9 +105,7 @@ def main(argv: list[str] | None = None) -> int:
               "frames_held_out": int(len(test)), "fps": 120 / a.step,
               "components": a.components, "dims": int(train.shape[1]), "em_iters": a.iters,
               "covariance_floor_rad2": REG} | evaluate(gmm, train, test)
-    report["wall_s"] = round(time.perf_counter() - t0, 1)
-    a.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report, indent=1))
+    write_report(a.out, report, t0)
     return 0
 
 

@@ -16,7 +16,6 @@ torso).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from worker.body.motion_prior.retarget import motions, retarget
 from worker.body.motion_prior.train import DATA, HELD_OUT
 from worker.fitting.learned_start import model as M
 from worker.fitting.learned_start.synth import Batch, make_batch, pose_keypoints
+from worker.training import write_report
 
 
 def load_poses(data: Path, step: int, names: tuple[str, ...] | None = None,
@@ -132,9 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {"motions_held_out": list(HELD_OUT), "samples": a.samples, "test": a.test,
               "steps": a.steps, "frame_step": a.step, "hidden": M.HIDDEN,
               "seed": a.seed} | evaluate(te, start)
-    report["wall_s"] = round(time.perf_counter() - t0, 1)
-    a.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report, indent=1))
+    write_report(a.out, report, t0)
     return 0
 
 

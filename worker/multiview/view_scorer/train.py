@@ -11,7 +11,6 @@ RANSAC + scorer on test cases drawn with another seed).
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ from worker.multiview import triangulation
 from worker.multiview.view_scorer import model as M
 from worker.multiview.view_scorer.features import NUM_FEATURES, features
 from worker.multiview.view_scorer.synth import Case, make_case, random_keypoints
+from worker.training import write_report
 
 HIDDEN = 32
 SCORED = np.array([j for j in range(23) if j not in (19, 20)])  # small toes: no detection
@@ -98,9 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {"train_cases": a.train, "test_cases": a.test, "seed": a.seed,
               "samples": int(len(y)), "good_share": round(float(y.mean()), 4),
               "hidden": HIDDEN, "features": NUM_FEATURES} | evaluate(te, scorer)
-    report["wall_s"] = round(time.perf_counter() - t0, 1)
-    a.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report, indent=1))
+    write_report(a.out, report, t0)
     return 0
 
 
