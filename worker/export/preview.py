@@ -192,6 +192,9 @@ def render_textured(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
 
 FACE_ZOOM = 2.0  # the face panel's magnification over the turntable's views
+# an action moves the face's vertices by millimetres; anny's actions also move the rest
+# of the body by float noise (below 1e-5 m), which must not pull the panel's centre down
+FACE_MOVE_M = 1e-4
 
 
 def turntable(avatar: Avatar, height: int = 768) -> np.ndarray:
@@ -201,17 +204,28 @@ def turntable(avatar: Avatar, height: int = 768) -> np.ndarray:
     `FACE_ZOOM` times the others' scale, (height, 4 * (height // 2), 3)."""
     v = avatar.clothed_rest
     cams = turntable_cameras(v, height)
-    if avatar.expressions is not None:
-        moved = np.abs(avatar.expressions.deltas).max(axis=(0, 2)) > 0
-        if moved.any():
-            front = cams[0]
-            centre = v[moved].mean(0).astype(np.float64)
-            dist = np.linalg.norm(front.center - v.mean(0)) / FACE_ZOOM
-            cams.append(look_at_camera(centre + dist * np.array([0.0, -1.0, 0.0]), centre,
-                                       front.width, front.height, 30.0))
+    face = face_camera(avatar, cams[0])
+    if face is not None:
+        cams.append(face)
     views = [render_textured(v, avatar.faces, avatar.uv, avatar.face_uv, avatar.texture, c)
              for c in cams]
     return np.concatenate(views, axis=1)
+
+
+def face_camera(avatar: Avatar, front: Camera) -> Camera | None:
+    """The turntable's face view: from the front, aimed at the vertices the facial actions
+    move (by over `FACE_MOVE_M`), `FACE_ZOOM` times nearer than the `front` view; None for
+    an avatar without expressions."""
+    if avatar.expressions is None:
+        return None
+    v = avatar.clothed_rest
+    moved = np.abs(avatar.expressions.deltas).max(axis=(0, 2)) > FACE_MOVE_M
+    if not moved.any():
+        return None
+    centre = v[moved].mean(0).astype(np.float64)
+    dist = np.linalg.norm(front.center - v.mean(0)) / FACE_ZOOM
+    return look_at_camera(centre + dist * np.array([0.0, -1.0, 0.0]), centre,
+                          front.width, front.height, 30.0)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:

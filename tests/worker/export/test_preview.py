@@ -9,7 +9,9 @@ import numpy as np
 
 from tests.helpers.avatars import synthetic_avatar
 from tests.helpers.textures import render_frames
+from worker.body.expressions import Expressions
 from worker.export.preview import (
+    face_camera,
     overlay_frames,
     overlay_video,
     turntable,
@@ -82,3 +84,25 @@ def test_turntable_shows_the_textured_body_front_side_back(tmp_path):
     assert np.abs(px[:, 0] - px[:, 1]).max() <= 1
     path = write_png(tmp_path / "t.png", img)
     np.testing.assert_array_equal(cv2.imread(str(path))[..., ::-1], img)
+
+
+def test_the_face_view_aims_at_the_face_not_at_the_float_noise_elsewhere():
+    """A parts avatar's face panel: centred on the vertices its facial actions move, though
+    anny's actions also move every other vertex by float noise (as a real job's do)."""
+    av = synthetic_avatar()
+    v = av.clothed_rest
+    V = len(v)
+    rng = np.random.default_rng(0)
+    deltas = rng.normal(0, 1e-6, (2, V, 3)).astype(np.float32)  # noise on the whole body
+    top = v[:, 2] > np.quantile(v[:, 2], 0.9)  # the "face": the top tenth
+    deltas[:, top, 1] -= 0.004
+    av = dataclasses.replace(av, expressions=Expressions(("jawOpen", "eyeBlinkLeft"), deltas,
+                                                         np.zeros((1, 2), np.float32), 1.0))
+    front = turntable_cameras(v, 384)[0]
+    cam = face_camera(av, front)
+    pix, _ = cam.project(v[top].mean(0))
+    assert np.allclose(pix, [(cam.width - 1) / 2, (cam.height - 1) / 2], atol=2.0)
+    # nearer than the front view by the zoom
+    d_front = np.linalg.norm(front.center - v.mean(0))
+    assert abs(np.linalg.norm(cam.center - v[top].mean(0)) - d_front / 2) < 1e-6
+    assert face_camera(dataclasses.replace(av, expressions=None), front) is None
