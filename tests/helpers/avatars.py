@@ -8,7 +8,7 @@ import functools
 import numpy as np
 import torch
 
-from worker.body.avatar import Avatar
+from worker.body.avatar import Avatar, naked_avatar
 from worker.body.parts import PART_INDEX, bone_parts
 from worker.render.camera import Camera, look_at_camera
 from worker.render.raster import rasterize, vertex_normals
@@ -28,19 +28,8 @@ def anny_avatar(poses: np.ndarray, camera: Camera | None, fps: float,
     with torch.no_grad():
         out = m(pose_parameters=P, phenotype_kwargs=dict(zip(m.phenotype_labels, ph.T,
                                                              strict=True)))
-    rest = out["rest_vertices"][0].numpy().astype(np.float32)
-    return Avatar(
-        rest_vertices=rest, offsets=np.zeros_like(rest), faces=m.faces.numpy().astype(np.int64),
-        uv=m.texture_coordinates.numpy().astype(np.float32),
-        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
-        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
-        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
-        bone_labels=list(m.bone_labels), bone_parents=np.asarray(m.bone_parents, np.int64),
-        rest_bone_poses=out["rest_bone_poses"][0].numpy().astype(np.float64),
-        bone_poses=out["bone_poses"].numpy().astype(np.float64), camera=camera,
-        frame_indices=np.arange(T, dtype=np.int64) * frame_step,
-        sample_indices=np.arange(T, dtype=np.int64), fps=fps,
-        phenotype=np.full(6, 0.5, np.float32))
+    return naked_avatar(m, out, camera, np.arange(T) * frame_step, np.arange(T), fps,
+                        np.full(6, 0.5, np.float32))
 
 
 @functools.lru_cache(maxsize=2)

@@ -97,3 +97,26 @@ class Avatar:
             out.append(lbs(rest, self.skin_indices, self.skin_weights, self.bone_poses[i],
                            self.rest_bone_poses))
         return out[0] if t is not None else np.stack(out)
+
+
+def naked_avatar(m, out: dict, camera: Camera | None, frame_indices: np.ndarray,
+                 sample_indices: np.ndarray, fps: float, phenotype: np.ndarray) -> Avatar:
+    """The naked anny body of one forward pass as an `Avatar` (offsets zero, no texture).
+
+    m: the anny model that ran; out: its output ("rest_vertices" (1, V, 3) metres,
+    "rest_bone_poses" (1, B, 4, 4), "bone_poses" (T, B, 4, 4)); frame_indices,
+    sample_indices: (T,) the video frame and the sampled frame of each pose; phenotype:
+    (6,) in 0..1, the one the pass used."""
+    rest = out["rest_vertices"][0].detach().numpy().astype(np.float32)
+    return Avatar(
+        rest_vertices=rest, offsets=np.zeros_like(rest), faces=m.faces.numpy().astype(np.int64),
+        uv=m.texture_coordinates.numpy().astype(np.float32),
+        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
+        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
+        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
+        bone_labels=list(m.bone_labels), bone_parents=np.asarray(m.bone_parents, np.int64),
+        rest_bone_poses=out["rest_bone_poses"][0].detach().double().numpy(),
+        bone_poses=out["bone_poses"].detach().double().numpy(), camera=camera,
+        frame_indices=np.asarray(frame_indices, np.int64),
+        sample_indices=np.asarray(sample_indices, np.int64), fps=float(fps),
+        phenotype=np.asarray(phenotype, np.float32))

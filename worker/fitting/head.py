@@ -37,7 +37,7 @@ import numpy as np
 import roma
 import torch
 
-from worker.body.avatar import Avatar
+from worker.body.avatar import Avatar, naked_avatar
 from worker.body.expressions import action_deltas
 from worker.fitting.optimise import gmof
 from worker.perception.face import FaceTrack
@@ -301,15 +301,6 @@ def rest_body(camera: Camera, phenotype: np.ndarray | None = None) -> Avatar:
                                                                           np.float32)
     with torch.no_grad():
         out = m(phenotype_kwargs=torch.tensor(ph)[None])
-    rest = out["rest_vertices"][0].numpy().astype(np.float32)
-    rbp = out["rest_bone_poses"][0].double().numpy()
-    return Avatar(
-        rest_vertices=rest, offsets=np.zeros_like(rest), faces=m.faces.numpy().astype(np.int64),
-        uv=m.texture_coordinates.numpy().astype(np.float32),
-        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
-        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
-        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
-        bone_labels=list(m.bone_labels), bone_parents=np.asarray(m.bone_parents, np.int64),
-        rest_bone_poses=rbp, bone_poses=rbp[None].copy(), camera=camera,
-        frame_indices=np.zeros(1, np.int64), sample_indices=np.zeros(1, np.int64), fps=1.0,
-        phenotype=ph)
+    av = naked_avatar(m, out, camera, np.zeros(1), np.zeros(1), 1.0, ph)
+    # the rest pose itself as the one frame (anny's zero pose is not its rest pose)
+    return replace(av, bone_poses=av.rest_bone_poses[None].copy())

@@ -9,7 +9,7 @@ import torch
 
 from doppel.media import Frames
 from worker.body import model as body
-from worker.body.avatar import Avatar
+from worker.body.avatar import Avatar, naked_avatar
 from worker.render.camera import Camera
 
 
@@ -51,21 +51,5 @@ def to_avatar(model: BodyModel, frames: Frames, used: np.ndarray, cam: Camera) -
     m = model.m
     with torch.no_grad():
         out = model()
-    return Avatar(
-        rest_vertices=out["rest_vertices"][0].numpy().astype(np.float32),
-        offsets=np.zeros_like(out["rest_vertices"][0].numpy(), dtype=np.float32),
-        faces=m.faces.numpy().astype(np.int64),
-        uv=m.texture_coordinates.numpy().astype(np.float32),
-        face_uv=m.face_texture_coordinate_indices.numpy().astype(np.int64),
-        skin_indices=m.vertex_bone_indices.numpy().astype(np.int64),
-        skin_weights=m.vertex_bone_weights.numpy().astype(np.float32),
-        bone_labels=list(m.bone_labels),
-        bone_parents=np.asarray(m.bone_parents, np.int64),
-        rest_bone_poses=out["rest_bone_poses"][0].double().numpy(),
-        bone_poses=out["bone_poses"].double().numpy(),
-        camera=cam,
-        frame_indices=frames.indices[used].astype(np.int64),
-        sample_indices=np.asarray(used, np.int64),
-        fps=float(frames.fps),
-        phenotype=model.phenotype().detach().numpy().astype(np.float32),
-    )
+    return naked_avatar(m, out, cam, frames.indices[used], used, frames.fps,
+                        model.phenotype().detach().numpy())
