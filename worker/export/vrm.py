@@ -17,9 +17,11 @@ facing +Z, metres) with the ``VRMC_vrm`` extension (specVersion 1.0):
   every action as a custom expression of its own name; empty for an avatar without.
   `vrm_glb(..., expressions=...)` takes other preset objects instead.
 
-Rest pose: anny's A-pose, not the T-pose VRM 1.0 asks for; three-vrm and VRM tools read
-the rest pose as it is (its normalised humanoid takes the bind pose's orientations), but
-a VTuber app's T-pose calibration would see the arms 45 degrees down.
+Rest pose: VRM 1.0's T-pose (`worker.body.tpose.t_posed`: arms, hands and fingers along
+X, palms down, legs straight, feet ahead, soles at Y = 0), the mesh baked there and the
+inverse bind matrices with it; the "capture" animation keeps the captured bone poses, so
+it plays the captured surface again (but where skins blend across bones that turned at
+rest: `worker.body.tpose`). The .glb and FBX keep anny's A-pose rest.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import torch
 
 from worker.body.avatar import Avatar
 from worker.body.mixamo import PREFIX
+from worker.body.tpose import t_posed
 from worker.export import gltf
 
 LICENSE_URL = "https://vrm.dev/licenses/1.0/"
@@ -188,14 +191,15 @@ def _expressions(avatar: Avatar, joint_nodes: list[int],
 
 def vrm_glb(avatar: Avatar, name: str = "Doppel avatar", version: str = "1",
             expressions: dict[str, dict] | None = None) -> bytes:
-    """The avatar as VRM 1.0 (.vrm, a .glb) bytes."""
+    """The avatar as VRM 1.0 (.vrm, a .glb) bytes, at rest in the T-pose."""
+    rested = t_posed(avatar, human_bones(list(avatar.bone_labels)))
 
     def extend(b: gltf.GlbBuilder, joint_nodes: list[int]) -> None:
         b.doc["extensionsUsed"] = [*b.doc.get("extensionsUsed", []), "VRMC_vrm"]
         b.doc.setdefault("extensions", {})["VRMC_vrm"] = vrmc_vrm(
-            avatar, joint_nodes, name, version, expressions)
+            rested, joint_nodes, name, version, expressions)
 
-    return gltf.avatar_glb(avatar, "avatar", extend=extend)
+    return gltf.avatar_glb(rested, "avatar", extend=extend)
 
 
 def write_vrm(avatar: Avatar, path: str | Path, **kwargs) -> Path:

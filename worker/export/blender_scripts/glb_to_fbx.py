@@ -83,12 +83,12 @@ def free_bones(scene, arm, first: int, last: int) -> None:
     for n in names:
         pb = arm.pose.bones[n]
         pb.rotation_mode = "QUATERNION"
-        for path, values in zip(("location", "rotation_quaternion", "scale"), keys[n]):
+        for path, values in zip(("location", "rotation_quaternion", "scale"), keys[n], strict=True):
             for i in range(len(values[0])):
                 curve = action.fcurves.new(f'pose.bones["{n}"].{path}', index=i,
                                            action_group=n)
                 curve.keyframe_points.add(len(values))
-                co = [c for f, v in zip(frames, values) for c in (f, v[i])]
+                co = [c for f, v in zip(frames, values, strict=True) for c in (f, v[i])]
                 curve.keyframe_points.foreach_set("co", co)
                 for key in curve.keyframe_points:
                     key.interpolation = "LINEAR"
