@@ -73,6 +73,13 @@ class _Options(BaseModel):
 ExportFormat = Literal["glb", "fbx", "bvh", "vrm"]
 EXPORT_FILES: dict[str, str] = {"glb": "avatar.glb", "fbx": "avatar.fbx", "bvh": "motion.bvh",
                                 "vrm": "avatar.vrm"}  # the file each format is published as
+
+
+def person_files(k: int) -> dict[str, str]:
+    """The file each format is published as for person k of a multi_person job."""
+    return {f: f"person_{k}.{f}" for f in EXPORT_FILES}
+
+
 _FORMATS_HELP = ('Avatar files to make besides the rest: "glb" (avatar.glb, always made: '
                  'the viewer shows it), "fbx" (avatar.fbx for Blender, Unity, Unreal, Maya), '
                  '"bvh" (motion.bvh, the captured motion alone), "vrm" (avatar.vrm, VRM 1.0 '
@@ -198,7 +205,7 @@ class PartsOptions(_Options):
                               "all steps when empty.")
 
 
-class MultiPersonOptions(_Options):
+class MultiPersonOptions(_Formats, _Options):
     """One video with several people in it: an avatar of each."""
 
     kind: Literal["multi_person"] = "multi_person"
@@ -215,10 +222,14 @@ class MultiPersonOptions(_Options):
     consensus_shape: bool = Field(True, description="Shape each person's clothes and hair "
                                   "onto their body (off: the bare body shapes are the "
                                   "result).")
-    formats: list[Literal["glb"]] = Field(
-        default_factory=lambda: ["glb"], min_length=1, max_length=1,
-        description='Only "glb" for several people (person_<k>.glb and scene.glb); the '
-        "other formats are made for one avatar (monocular, multiview and image jobs).")
+    formats: list[ExportFormat] = Field(
+        default_factory=lambda: ["glb"], min_length=1, max_length=4,
+        description='Files to make of each person besides the rest: "glb" '
+        "(person_<k>.glb, always made, and scene.glb with everybody), \"fbx\" "
+        "(person_<k>.fbx for Blender, Unity, Unreal, Maya), \"bvh\" (person_<k>.bvh, the "
+        "person's captured motion alone), \"vrm\" (person_<k>.vrm, VRM 1.0 for VTuber "
+        "apps).")
+    skeleton: Literal["anny", "mixamo"] = _skeleton_field()
     solver: Literal["learned", "classical"] = _solver_field()
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "everyone's landmarks and outlines only); all steps when empty.")

@@ -24,7 +24,7 @@ from tests.helpers.glb import (
 from tests.helpers.jobs import submit
 from tests.helpers.mixamo import MIXAMO_PARENTS, mixamo_parents
 from tests.servers import ROOT, wait_state
-from worker.export import blender, validate
+from worker.export import blender, gltf, validate
 from worker.export.bvh import BVH_UNITS_PER_METRE
 from worker.export.gltf import points_to_gltf
 
@@ -131,19 +131,60 @@ def test_bvh_replays_the_fitted_joints(job):
     assert worst < 1e-3, worst
 
 
-def test_mixamo_skeleton_replays_the_capture(job):
-    """The captured motion on Mixamo's skeleton (re-rigged from what the job wrote) lands on
-    the default rig's surface."""
+@pytest.fixture(scope="module")
+def mixamo(job):
+    """The job's avatar (rebuilt from its avatar.glb and body.json) and its Mixamo re-rig."""
     from worker.body.mixamo import to_mixamo
 
     _, _, out = job
     av = avatar_from_export(out / "avatar.glb", out / "body.json")
-    mx = to_mixamo(av)
+    return av, to_mixamo(av)
+
+
+def test_mixamo_skeleton_replays_the_capture(mixamo):
+    """The captured motion on Mixamo's skeleton (re-rigged from what the job wrote) lands on
+    the default rig's surface."""
+    av, mx = mixamo
     assert mixamo_parents(mx.bone_labels, mx.bone_parents.tolist()) == MIXAMO_PARENTS
     gap = np.linalg.norm(mx.posed() - av.posed(), axis=-1) * 1e3
     # measured 1.16 mm mean, p95 4.6 mm
     assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (gap.mean(),
                                                               np.percentile(gap, 95))
+
+
+@pytest.mark.skipif(not blender.available(), reason="Blender missing (scripts/setup.sh)")
+def test_blender_replays_the_mixamo_fbx(job, mixamo, tmp_path):
+    """The Mixamo-skeleton FBX the worker writes (`blender.glb_to_fbx` of the re-rig's
+    .glb), read back by Blender's own FBX importer with its default options: no bone
+    joined to its parent (a joined bone drops its location keys), the skin's replay as
+    our glTF skinning of the same .glb, and on the default rig's surface and frames.glb
+    within millimetres."""
+    _, _, out = job
+    av, mx = mixamo
+    T = mx.num_frames
+    glb = gltf.write_avatar_glb(mx, tmp_path / "mixamo.glb")
+    fbx = blender.glb_to_fbx(glb, tmp_path / "mixamo.fbx", mx.fps)
+    rb_path = tmp_path / "readback.npz"
+    blender.run_script(READBACK, [rb_path, mx.fps, T, ",".join(map(str, range(T))), fbx])
+    rb = np.load(rb_path)
+    assert list(rb["0_bones"]) == mx.bone_labels and not rb["0_connected"].any()
+    g, blob = load(glb)
+    prim = g.meshes[0].primitives[0]
+    fg, fblob = load(out / "frames.glb")
+    frame_meshes = [n.mesh for n in fg.nodes if n.mesh is not None]
+    default = points_to_gltf(av.posed().reshape(-1, 3)).reshape(T, -1, 3)
+    for t in range(T):
+        posed = rb["0_posed"][t]
+        ours = skin_cpu(g, blob, prim, 0, world_matrices(g, animated_locals(g, blob, 0, t)))
+        assert np.linalg.norm(posed - ours, axis=1).max() < 1e-4, t  # measured 0.001 mm
+        gap = np.linalg.norm(posed - default[t], axis=1) * 1e3
+        ref = accessor(fg, fblob, fg.meshes[frame_meshes[t]].primitives[0].attributes
+                       .POSITION)
+        fgap = np.linalg.norm(posed - ref, axis=1) * 1e3
+        # measured (4 frames) vs the default rig 1.16 mm mean, p95 4.6; vs frames.glb
+        # (its refinement too) 1.28 mean, p95 5.2; as Blender joined bones: 13 mm, 124 max
+        assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (t, gap.mean())
+        assert fgap.mean() < 3.5 and np.percentile(fgap, 95) < 12.0, (t, fgap.mean())
 
 
 VRM_PAGE = """<!doctype html><html><head><script type="importmap">
@@ -155,32 +196,79 @@ import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { VRMLoaderPlugin } from "@pixiv/three-vrm";
 const loader = new GLTFLoader();
 loader.register((parser) => new VRMLoaderPlugin(parser));
-loader.load("/avatar.vrm", (gltf) => {
+const plain = new GLTFLoader();
+
+// world vertices of the scene's skinned mesh (three's skinning: JOINTS_0 / WEIGHTS_0)
+function skinned(scene) {
+  scene.updateMatrixWorld(true);
+  let mesh = null;
+  scene.traverse((o) => { if (o.isSkinnedMesh && !mesh) mesh = o; });
+  const v = new THREE.Vector3(), out = [];
+  for (let i = 0; i < mesh.geometry.attributes.position.count; i++) {
+    mesh.getVertexPosition(i, v);
+    v.applyMatrix4(mesh.matrixWorld);
+    out.push(v.x, v.y, v.z);
+  }
+  return out;
+}
+
+// the "capture" clip at each of its keys
+function replay(gltf, frames, fps) {
+  const mixer = new THREE.AnimationMixer(gltf.scene);
+  mixer.clipAction(gltf.animations.find((a) => a.name === "capture")).play();
+  return Array.from({length: frames}, (_, k) => {
+    mixer.setTime(k / fps);
+    return skinned(gltf.scene);
+  });
+}
+
+const params = new URLSearchParams(location.search);
+const frames = Number(params.get("frames")), fps = Number(params.get("fps"));
+const files = [loader.loadAsync("/avatar.vrm"), plain.loadAsync("/avatar.glb")];
+Promise.all(files).then(([gltf, glb]) => {
   const vrm = gltf.userData.vrm;
   const names = Object.keys(vrm.humanoid.humanBones);
   const found = names.filter((n) => vrm.humanoid.getRawBoneNode(n));
   const normalized = names.filter((n) => vrm.humanoid.getNormalizedBoneNode(n));
+  gltf.scene.updateMatrixWorld(true);
+  const rest = {};  // every humanoid bone's world position at rest
+  for (const n of found) {
+    rest[n] = vrm.humanoid.getRawBoneNode(n).getWorldPosition(new THREE.Vector3()).toArray();
+  }
+  const restSurface = skinned(gltf.scene);
   window.result = {meta: vrm.meta.metaVersion, license: vrm.meta.licenseUrl,
                    bones: names, found, normalized, three: THREE.REVISION,
                    lookAt: !!vrm.lookAt, expressions: vrm.expressionManager
-                     ? vrm.expressionManager.expressions.length : -1};
-}, undefined, (e) => { window.result = {error: String(e)}; });
+                     ? vrm.expressionManager.expressions.length : -1,
+                   rest, restMinY: Math.min(...restSurface.filter((_, i) => i % 3 === 1)),
+                   vrmFrames: replay(gltf, frames, fps), glbFrames: replay(glb, frames, fps)};
+}).catch((e) => { window.result = {error: String(e)}; });
 </script></head><body></body></html>"""
+
+
+def _elevation_deg(rest: dict, a: str, b: str) -> tuple[float, float]:
+    """(degrees above the horizontal, degrees off the X axis) of bone a -> bone b at rest."""
+    d = np.asarray(rest[b]) - np.asarray(rest[a])
+    d /= np.linalg.norm(d)
+    return float(np.degrees(np.arcsin(d[1]))), float(np.degrees(np.arccos(abs(d[0]))))
 
 
 def test_three_vrm_loads_the_vrm(job):
     """@pixiv/three-vrm (npm) in the web tests' real Chromium finds VRM 1.0, its licence
-    and every humanoid bone."""
+    and every humanoid bone; at rest the avatar stands in VRM's T-pose (arms along X,
+    soles at Y = 0), and the capture played by three.js moves the .vrm's surface as it
+    moves avatar.glb's (A-pose rest)."""
     from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
 
     if not CHROMIUM.exists() or not THREE_VRM.is_dir():
         pytest.skip("Chromium or tools/vrm missing (scripts/setup.sh)")
     _, _, out = job
-    files = {"/avatar.vrm": out / "avatar.vrm"}
+    body = json.loads((out / "body.json").read_text())
+    files = {"/avatar.vrm": out / "avatar.vrm", "/avatar.glb": out / "avatar.glb"}
 
     def serve(route) -> None:
         path = route.request.url.split("//", 1)[1].split("/", 1)[1]
-        path = "/" + path
+        path = "/" + path.split("?", 1)[0]
         if path == "/":
             return route.fulfill(body=VRM_PAGE, content_type="text/html")
         if path in files:
@@ -199,18 +287,36 @@ def test_three_vrm_loads_the_vrm(job):
             errors: list[str] = []
             page.on("pageerror", lambda e: errors.append(str(e)))
             page.route("http://vrm.test/**", serve)
-            page.goto("http://vrm.test/")
-            page.wait_for_function("window.result !== undefined", timeout=60_000)
+            page.goto(f"http://vrm.test/?frames={body['frames']}&fps={body['fps']}")
+            page.wait_for_function("window.result !== undefined", timeout=120_000)
             res = page.evaluate("window.result")
         finally:
             browser.close()
-    assert "error" not in res and not errors, (res, errors)
+    assert "error" not in res and not errors, (res.get("error"), errors)
     assert res["meta"] == "1" and res["license"] == "https://vrm.dev/licenses/1.0/"
     from worker.export.vrm import ANNY_BONES, REQUIRED
 
     assert set(res["found"]) == set(res["bones"]) == set(ANNY_BONES) >= set(REQUIRED)
     assert set(res["normalized"]) == set(res["bones"])  # its normalised rig is built
     assert res["lookAt"] and res["expressions"] == 0
+
+    rest = res["rest"]
+    for side in ("left", "right"):
+        for a, b in (("UpperArm", "LowerArm"), ("LowerArm", "Hand"),
+                     ("Hand", "MiddleProximal")):
+            up, off_x = _elevation_deg(rest, side + a, side + b)
+            assert abs(up) < 0.5 and off_x < 0.5, (side, a, up, off_x)  # measured 0.00
+        up, _ = _elevation_deg(rest, side + "UpperLeg", side + "LowerLeg")
+        assert up < -89.5, (side, up)
+    assert np.sign(rest["leftHand"][0]) == 1 and np.sign(rest["rightHand"][0]) == -1
+    assert abs(res["restMinY"]) < 1e-4  # grounded
+    vrm_frames, glb_frames = (np.asarray(res[k]).reshape(int(body["frames"]), -1, 3)
+                              for k in ("vrmFrames", "glbFrames"))
+    gap = np.linalg.norm(vrm_frames - glb_frames, axis=-1) * 1e3
+    # skins blend across bones that turned at rest (armpits, elbows, knuckles): measured
+    # on a synthetic bending body 0.38 mm mean, p95 2.2
+    assert gap.mean() < 1.0 and np.percentile(gap, 95) < 5.0, (
+        gap.mean(), np.percentile(gap, 95), gap.max())
 
 
 def test_job_page_offers_every_format(job, api):
@@ -240,12 +346,52 @@ def test_job_page_offers_every_format(job, api):
     assert "VRM 1.0" in notes["avatar.vrm"]
 
 
+def check_person_files(folder: Path, k: int, body: dict) -> None:
+    """A multi_person job's files of person k (person_<k>.glb, .fbx, .bvh, .vrm in
+    `folder`; body: the person's record in people.json) read back by the tools of this
+    module: the PyPI BVH parser against the fitted joints, Blender's FBX importer against
+    our skinning of person_<k>.glb, the Khronos validator and VRMC_vrm's humanoid."""
+    from tests.worker.export.test_formats import bvh, bvh_joint_positions
+    from worker.export.vrm import ANNY_BONES
+
+    labels = body["bones"]["labels"]
+    poses = np.asarray(body["bone_poses"]["value"])
+    T = len(poses)
+    mocap = bvh.Bvh((folder / f"person_{k}.bvh").read_text())
+    assert mocap.get_joints_names() == labels and mocap.nframes == T
+    for t in range(T):
+        pos = bvh_joint_positions(mocap, t)
+        got = np.array([pos[n] for n in labels]) / BVH_UNITS_PER_METRE
+        assert np.linalg.norm(got - points_to_gltf(poses[t, :, :3, 3]), axis=1).max() < 1e-3
+
+    glb = folder / f"person_{k}.glb"
+    if blender.available():
+        rb_path = folder / f"readback_{k}.npz"
+        blender.run_script(READBACK, [rb_path, body["fps"], T, ",".join(map(str, range(T))),
+                                      folder / f"person_{k}.fbx"])
+        rb = np.load(rb_path)
+        assert list(rb["0_bones"]) == labels and not rb["0_connected"].any()
+        g, blob = load(glb)
+        prim = g.meshes[0].primitives[0]
+        for t in range(T):
+            ours = skin_cpu(g, blob, prim, 0, world_matrices(g, animated_locals(g, blob, 0,
+                                                                                t)))
+            assert np.linalg.norm(rb["0_posed"][t] - ours, axis=1).max() < 1e-4, (k, t)
+
+    vrm_path = folder / f"person_{k}.vrm"
+    g, _ = load(vrm_path)
+    bones = g.extensions["VRMC_vrm"]["humanoid"]["humanBones"]
+    assert {b: g.nodes[v["node"]]["name"] for b, v in bones.items()} == ANNY_BONES
+    if validate.available():
+        assert validate.summary(validate.validate(vrm_path))["errors"] == 0
+
+
 @pytest.mark.parametrize("options, field", [
     ({"kind": "monocular", "formats": ["obj"]}, "options.formats.0"),
     ({"kind": "monocular", "formats": ["fbx", "fbx"]}, "options.formats"),
     ({"kind": "monocular", "formats": []}, "options.formats"),
     ({"kind": "image", "skeleton": "smpl"}, "options.skeleton"),
-    ({"kind": "multi_person", "formats": ["glb", "fbx"]}, "options.formats"),
+    ({"kind": "multi_person", "skeleton": "smpl"}, "options.skeleton"),
 ])
 def test_formats_that_cannot_be_made_are_refused(client, clips, options, field):
     r = submit(client, clips["real"], options=options)

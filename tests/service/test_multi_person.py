@@ -17,14 +17,15 @@ from worker.export import validate
 pytestmark = pytest.mark.real
 
 CLIP = REAL / "clips_3dpw" / "multi_person_demo.mp4"
-OPTIONS = {"kind": "multi_person", "max_frames": 8, "texture_size": 512}
+OPTIONS = {"kind": "multi_person", "max_frames": 8, "texture_size": 512,
+           "formats": ["glb", "fbx", "bvh", "vrm"]}
 # Measured on this 2-core machine with OPTIONS (`doppel run`, README's multi_person job):
 # held-out IoU per person 0.896 and 0.891; soles 7.7 and -8.3 mm from the shared floor
 # (62 and -46 mm before the slide); 8 of 8 frames found for both.
 FLOORS = {"iou_held_out": 0.85, "sole_to_floor_mm": 40.0}
 ARTIFACTS = {"person_0.glb", "person_1.glb", "scene.glb", "people.json", "overlay.mp4",
              "texture_0.png", "texture_1.png", "metrics.json", "keypoints.json",
-             "preview.png"}
+             "preview.png"} | {f"person_{k}.{f}" for k in (0, 1) for f in ("fbx", "bvh", "vrm")}
 
 
 def test_two_people_through_the_service(client, tmp_path):
@@ -34,7 +35,8 @@ def test_two_people_through_the_service(client, tmp_path):
     arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
     assert ARTIFACTS <= set(arts), sorted(arts)
     files = {}
-    for name in ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json"):
+    for name in ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json", "people.json",
+                 "person_0.fbx", "person_0.bvh", "person_0.vrm"):
         files[name] = tmp_path / name
         files[name].write_bytes(client.get(arts[name]["url"]).content)
     metrics = json.loads(files["metrics.json"].read_text())
@@ -52,6 +54,12 @@ def test_two_people_through_the_service(client, tmp_path):
     assert len(scene.skins) == 2 and len(scene.animations) == 1
     one, _ = load(files["person_0.glb"])
     assert len(one.meshes) == 1 and len(one.skins) == 1
+    # each person's FBX, BVH and VRM (issue 20), read back by Blender, a BVH parser and the
+    # validator
+    from tests.service.test_formats import check_person_files
+
+    people = json.loads(files["people.json"].read_text())["people"]
+    check_person_files(tmp_path, 0, people[0])
 
     # one floor: nobody's soles far off it after the slide
     for p in metrics["body_fit"]["per_person"]:

@@ -101,11 +101,7 @@ def run(ctx: JobContext, state: S) -> S:
 
     formats = list(getattr(state.options, "formats", ["glb"]))
     skeleton = getattr(state.options, "skeleton", "anny")
-    rigged = avatar
-    if skeleton == "mixamo":
-        t0 = time.perf_counter()
-        rigged = to_mixamo(avatar)
-        out.walls["mixamo"] = round(time.perf_counter() - t0, 3)
+    rigged = rig(out, avatar, skeleton)
     # photos around a person are no sequence: the avatar gets no animation, its rest pose
     glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(rigged, wd / "avatar.glb",
                                                             animate=not frames.stills),
@@ -153,26 +149,42 @@ def run(ctx: JobContext, state: S) -> S:
     return state
 
 
+def rig(out: Publisher, avatar: Avatar, skeleton: str) -> Avatar:
+    """The avatar on the skeleton asked for (``"mixamo"``: re-rigged, its wall time added
+    to ``out.walls["mixamo"]``; ``"anny"``: as it is)."""
+    if skeleton != "mixamo":
+        return avatar
+    t0 = time.perf_counter()
+    rigged = to_mixamo(avatar)
+    out.walls["mixamo"] = round(out.walls.get("mixamo", 0.0) + time.perf_counter() - t0, 3)
+    return rigged
+
+
 def extra_formats(ctx: JobContext, out: Publisher, avatar: Avatar, glb: Path,
-                  formats: list[str]) -> dict[str, Path]:
-    """Write and publish the formats asked for besides avatar.glb (already written at
-    `glb` from the same `avatar`); returns the glTF-based ones to validate."""
+                  formats: list[str], names: dict[str, str] | None = None,
+                  done: float = 0.98) -> dict[str, Path]:
+    """Write and publish the formats asked for besides the .glb (already written at `glb`
+    from the same `avatar`), each under names[format] (default `EXPORT_FILES`: avatar.fbx,
+    motion.bvh, avatar.vrm), reporting the stage `done` (0..1) after each; returns the
+    glTF-based ones to validate."""
+    names = EXPORT_FILES if names is None else names
     wd = ctx.workdir
     checked: dict[str, Path] = {}
     if "fbx" in formats:
         s = ctx.settings
+        name = names["fbx"]
         if blender.available(s.blender):
-            out.timed("avatar.fbx", lambda: blender.glb_to_fbx(
-                glb, wd / "avatar.fbx", avatar.fps, s.blender, s.blender_timeout_s),
-                "application/octet-stream", 0.96)
+            out.timed(name, lambda: blender.glb_to_fbx(
+                glb, wd / name, avatar.fps, s.blender, s.blender_timeout_s),
+                "application/octet-stream", done)
         else:
-            ctx.warn("avatar.fbx was not made: Blender is not installed on this worker "
+            ctx.warn(f"{name} was not made: Blender is not installed on this worker "
                      "(apt-get install blender python3-numpy)")
     if "bvh" in formats:
-        out.timed("motion.bvh", lambda: bvh.write_bvh(avatar, wd / "motion.bvh"),
-                  "text/plain", 0.97)
+        out.timed(names["bvh"], lambda: bvh.write_bvh(avatar, wd / names["bvh"]),
+                  "text/plain", done)
     if "vrm" in formats:
-        checked["avatar.vrm"] = out.timed(
-            "avatar.vrm", lambda: vrm.write_vrm(avatar, wd / "avatar.vrm"),
-            "model/gltf-binary", 0.98)
+        checked[names["vrm"]] = out.timed(
+            names["vrm"], lambda: vrm.write_vrm(avatar, wd / names["vrm"]),
+            "model/gltf-binary", done)
     return checked

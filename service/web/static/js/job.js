@@ -108,13 +108,25 @@ function fmtNumber(v) {
   return Number.isInteger(v) ? String(v) : String(+v.toPrecision(4));
 }
 
-// the avatar's formats (job option `formats`), shown first with the tools that open them
+// the avatar's formats (job option `formats`), shown first with the tools that open them:
+// one person's avatar.glb, avatar.fbx, motion.bvh, avatar.vrm; a multi_person job's
+// person_<k>.glb, .fbx, .bvh, .vrm for each person k (and scene.glb with everybody)
 const FORMATS = {
-  "avatar.glb": "glTF 2.0: Blender, three.js, Babylon.js, Godot, Windows 3D Viewer",
-  "avatar.fbx": "FBX: Blender, Unity, Unreal Engine, Maya, 3ds Max, MotionBuilder",
-  "motion.bvh": "BVH motion: Blender, MotionBuilder, Maya, Cascadeur",
-  "avatar.vrm": "VRM 1.0: VSeeFace, VRoid Hub, Warudo, three-vrm, UniVRM (Unity)",
+  glb: "glTF 2.0: Blender, three.js, Babylon.js, Godot, Windows 3D Viewer",
+  fbx: "FBX: Blender, Unity, Unreal Engine, Maya, 3ds Max, MotionBuilder",
+  bvh: "BVH motion: Blender, MotionBuilder, Maya, Cascadeur",
+  vrm: "VRM 1.0: VSeeFace, VRoid Hub, Warudo, three-vrm, UniVRM (Unity)",
 };
+const FORMAT_FILE = /^(?:avatar\.(glb|fbx|vrm)|motion\.(bvh)|scene\.(glb)|person_(\d+)\.(glb|fbx|bvh|vrm))$/;
+
+/** The format of an avatar file and its sort key (person, then format), or null. */
+function formatOf(name) {
+  const m = FORMAT_FILE.exec(name);
+  if (!m) return null;
+  const ext = m[1] || m[2] || m[3] || m[5];
+  const person = m[4] === undefined ? (m[3] ? 1e6 : -1) : Number(m[4]);
+  return { ext, order: person * 10 + Object.keys(FORMATS).indexOf(ext) };
+}
 
 function downloadButton(a) {
   const status = el("span", { class: "small", role: "status" });
@@ -133,8 +145,9 @@ function downloadButton(a) {
       }
     },
   }, `Download ${a.name}`);
-  const note = FORMATS[a.name]
-    ? el("span", { class: "small format-note", dataset: { format: a.name } }, ` ${FORMATS[a.name]}.`)
+  const format = formatOf(a.name);
+  const note = format
+    ? el("span", { class: "small format-note", dataset: { format: a.name } }, ` ${FORMATS[format.ext]}.`)
     : "";
   return el("li", {}, button, el("span", { class: "small" }, ` ${a.media_type}, ${fmtBytes(a.size)}`),
             note, status);
@@ -149,7 +162,7 @@ async function showResult(job) {
     $("per-view").tBodies[0].replaceChildren(...perViewRows(job.metrics.per_view));
     $("per-view-card").hidden = false;
   }
-  const first = (a) => (a.name in FORMATS ? Object.keys(FORMATS).indexOf(a.name) : 99);
+  const first = (a) => (formatOf(a.name) ? formatOf(a.name).order : 1e9);
   $("downloads").replaceChildren(...[...arts].sort((a, b) => first(a) - first(b)).map(downloadButton));
   const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
   if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
