@@ -85,13 +85,13 @@ def test_every_format_on_the_mixamo_skeleton(tmp_path):
                            .POSITION)
             gap = np.linalg.norm(rb[f"{i}_free_posed"][t] - ref, axis=1) * 1e3
             assert gap.mean() < 4.0, (i, t, gap.mean())  # mixamo skin + refinement: 3.1 mm
-            # as Blender imports it: the .glb exactly; the FBX with its connected bones
-            # (the importer joins a bone to a parent pointing at it, and a joined bone
-            # ignores its location keys: the re-solved joints' stretch is lost, measured
-            # up to 22 mm)
-            gap = np.linalg.norm(rb[f"{i}_posed"][t] - want, axis=1) * 1e3
-            assert gap.max() < (1e-1 if i else 30.0), (i, t, gap.max())
-    assert not rb["1_connected"].any() and rb["0_connected"].any()
+            # as Blender imports it, with its default options, both exactly: no bone is
+            # joined to its parent (a joined bone ignores its location keys, and the
+            # re-solved joints' stretch was lost, up to 22 mm, before glb_to_fbx tilted
+            # the bones)
+            gap = np.linalg.norm(rb[f"{i}_posed"][t] - want, axis=1)
+            assert gap.max() < 1e-4, (i, t, gap.max())
+    assert not rb["1_connected"].any() and not rb["0_connected"].any()
 
 
 def test_fbx_without_blender_is_a_warning(tmp_path):
@@ -101,3 +101,35 @@ def test_fbx_without_blender_is_a_warning(tmp_path):
     assert ctx.metrics["export"]["formats"] == ["glb"]
     assert any("Blender is not installed" in w for w in rec.warnings)
     json.dumps(ctx.metrics)  # the metrics stay JSON
+
+
+def test_multi_person_files_of_every_format(tmp_path):
+    """A multi_person job's export: each person's person_<k>.fbx, .bvh and .vrm (on
+    Mixamo's skeleton, as person_<k>.glb), scene.glb on anny's."""
+    from api_schemas.jobs import MultiPersonOptions
+    from worker.stages.multi_person import export as people_export
+    from worker.stages.multi_person.state import MultiPersonState
+
+    av = dataclasses.replace(bending_avatar(), texture=known_texture(256))
+    two = (av, dataclasses.replace(av, bone_poses=av.bone_poses.copy()))
+    n = av.num_frames
+    frames = Frames(list(np.zeros((n, 384, 256, 3), np.uint8)), av.frame_indices, av.fps, 30.0,
+                    (256, 384), 1.0, 3 * n)
+    options = MultiPersonOptions(formats=["glb", "bvh", "vrm"], skeleton="mixamo")
+    rec = Recorder()
+    ctx = JobContext("job", options, [], tmp_path, Settings(), rec, plan=[("export", 1.0)])
+    ctx.begin_stage(0)
+    people_export.run(ctx, MultiPersonState(options, frames=frames, avatars=two))
+    names = {f"person_{k}.{f}" for k in (0, 1) for f in ("glb", "bvh", "vrm")}
+    assert names | {"scene.glb", "people.json"} <= set(rec.artifacts), sorted(rec.artifacts)
+    assert "person_0.fbx" not in rec.artifacts  # not asked for
+    e = ctx.metrics["export"]
+    assert e["formats"] == ["glb", "bvh", "vrm"] and e["skeleton"] == "mixamo"
+    files = {n: p for n, (p, _) in rec.artifacts.items()}
+    assert files["person_1.bvh"].read_text().count("JOINT mixamorig:") == 51
+    g, _ = load(files["person_0.vrm"])
+    assert g.nodes[g.skins[0].joints[0]].name == "mixamorig:Hips"
+    scene, _ = load(files["scene.glb"])
+    assert scene.nodes[scene.skins[0].joints[0]].name == "root"
+    if e["validation"]:
+        assert all(v["errors"] == 0 for v in e["validation"].values()), e["validation"]
