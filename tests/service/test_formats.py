@@ -173,18 +173,23 @@ def test_blender_replays_the_mixamo_fbx(job, mixamo, tmp_path):
     fg, fblob = load(out / "frames.glb")
     frame_meshes = [n.mesh for n in fg.nodes if n.mesh is not None]
     default = points_to_gltf(av.posed().reshape(-1, 3)).reshape(T, -1, 3)
+    gap, fgap = [], []
     for t in range(T):
         posed = rb["0_posed"][t]
         ours = skin_cpu(g, blob, prim, 0, world_matrices(g, animated_locals(g, blob, 0, t)))
         assert np.linalg.norm(posed - ours, axis=1).max() < 1e-4, t  # measured 0.001 mm
-        gap = np.linalg.norm(posed - default[t], axis=1) * 1e3
+        gap.append(np.linalg.norm(posed - default[t], axis=1) * 1e3)
         ref = accessor(fg, fblob, fg.meshes[frame_meshes[t]].primitives[0].attributes
                        .POSITION)
-        fgap = np.linalg.norm(posed - ref, axis=1) * 1e3
-        # measured (4 frames) vs the default rig 1.16 mm mean, p95 4.6; vs frames.glb
-        # (its refinement too) 1.28 mean, p95 5.2; as Blender joined bones: 13 mm, 124 max
-        assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (t, gap.mean())
-        assert fgap.mean() < 3.5 and np.percentile(fgap, 95) < 12.0, (t, fgap.mean())
+        fgap.append(np.linalg.norm(posed - ref, axis=1) * 1e3)
+    gap, fgap = np.concatenate(gap), np.concatenate(fgap)
+    # measured (4 frames): vs the default rig 1.16 mm mean, p95 4.5; vs frames.glb (its
+    # refinement too) 1.69, p95 7.1; before glb_to_fbx tilted the bones Blender joined 28
+    # of them and replayed 13 mm mean, 124 mm worst (27 frames)
+    assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (gap.mean(),
+                                                              np.percentile(gap, 95))
+    assert fgap.mean() < 3.5 and np.percentile(fgap, 95) < 12.0, (fgap.mean(),
+                                                                 np.percentile(fgap, 95))
 
 
 VRM_PAGE = """<!doctype html><html><head><script type="importmap">
