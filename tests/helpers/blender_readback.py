@@ -1,6 +1,6 @@
 """Blender script for the tests (run by `worker.export.blender.run_script`): imports each
-file given (.glb, .vrm or .fbx) into an empty scene whose frame rate is FPS and writes
-what Blender made of it to OUT.npz, prefixed "<i>_" for the i-th file.
+file given (.glb, .vrm, .fbx; a .bvh: see `read_bvh`) into an empty scene whose frame rate
+is FPS and writes what Blender made of it to OUT.npz, prefixed "<i>_" for the i-th file.
 
 Usage: blender -b --python blender_readback.py -- OUT.npz FPS COUNT FRAMES FILE...
 FRAMES: comma-separated capture frame indices k (of COUNT, keyed uniformly) to pose the
@@ -16,6 +16,7 @@ Per file: "bones" (names), "parents" (index, -1 root), "groups" (vertex group na
 the scene's after the import.
 """
 
+import builtins
 import sys
 
 import numpy
@@ -44,7 +45,36 @@ def world_vertices(obj, depsgraph):
     return to_gltf(co)
 
 
+def read_bvh(path, frames, out, prefix):
+    """A .bvh by Blender's BVH importer (default options: frames from 1, Y up): bone
+    names, "connected", and "heads" (len(FRAMES), B, 3) every bone's head at capture frame
+    k (Blender frame 1 + k) in glTF's axes, the file's units."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    # Debian's Blender 3.4 runs Python 3.11, and its BVH importer opens the file with mode
+    # "rU" (gone in 3.11): open it as "r", the same for a text file
+    real_open = builtins.open
+    builtins.open = lambda f, mode="r", *a, **k: real_open(f, mode.replace("U", ""), *a, **k)
+    try:
+        bpy.ops.import_anim.bvh(filepath=path)
+    finally:
+        builtins.open = real_open
+    arm = next(o for o in scene.objects if o.type == "ARMATURE")
+    names = [b.name for b in arm.data.bones]
+    out[prefix + "bones"] = np.array(names)
+    out[prefix + "connected"] = np.array([b.use_connect for b in arm.data.bones])
+    m = np.array(arm.matrix_world)
+    heads = []
+    for k in frames:
+        scene.frame_set(1 + int(k))
+        h = np.array([arm.pose.bones[n].head for n in names])
+        heads.append(to_gltf(h @ m[:3, :3].T + m[:3, 3]))
+    out[prefix + "heads"] = np.stack(heads)
+
+
 def read(path, fps, count, frames, out, prefix):
+    if path.endswith(".bvh"):
+        return read_bvh(path, frames, out, prefix)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.render.fps = max(1, round(fps))

@@ -1,7 +1,8 @@
 """Every export format from one real job (the self-rotation clip, 4 frames, 512 px texture),
-read back by real tools: Blender imports avatar.glb (issue 19, item 6) and avatar.fbx,
-the PyPI BVH parser reads motion.bvh, @pixiv/three-vrm loads avatar.vrm in the real
-browser; numbers against the job's own frames.glb and body.json. And the options' refusals.
+read back by real tools: Blender imports avatar.glb (issue 19, item 6), avatar.fbx,
+motion.bvh and the Mixamo re-rig's FBX, the PyPI BVH parser reads motion.bvh,
+@pixiv/three-vrm loads avatar.vrm in the real browser; numbers against the job's own
+frames.glb and body.json. And the options' refusals.
 """
 
 from __future__ import annotations
@@ -129,6 +130,26 @@ def test_bvh_replays_the_fitted_joints(job):
         worst = max(worst, float(np.linalg.norm(got - points_to_gltf(poses[t, :, :3, 3]),
                                                 axis=1).max()))
     assert worst < 1e-3, worst
+
+
+@pytest.mark.skipif(not blender.available(), reason="Blender missing (scripts/setup.sh)")
+def test_blender_replays_the_bvh(job):
+    """Blender's BVH importer (default options) reads motion.bvh: at each frame its bones'
+    heads are the fitted joints of body.json (measured 0.0006 mm mean, 0.0011 mm worst)."""
+    _, _, out = job
+    body = json.loads((out / "body.json").read_text())
+    T = int(body["frames"])
+    rb_path = out / "bvh_readback.npz"
+    blender.run_script(READBACK, [rb_path, body["fps"], T, ",".join(map(str, range(T))),
+                                  out / "motion.bvh"])
+    rb = np.load(rb_path)
+    labels = body["bones"]["labels"]
+    names = list(rb["0_bones"])
+    assert sorted(names) == sorted(labels)
+    got = rb["0_heads"][:, [names.index(n) for n in labels]] / BVH_UNITS_PER_METRE
+    poses = np.asarray(body["bone_poses"]["value"])
+    want = points_to_gltf(poses[..., :3, 3].reshape(-1, 3)).reshape(got.shape)
+    assert np.linalg.norm(got - want, axis=-1).max() < 1e-3
 
 
 @pytest.fixture(scope="module")
