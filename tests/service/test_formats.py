@@ -162,15 +162,21 @@ def mixamo(job):
     return av, to_mixamo(av)
 
 
-def test_mixamo_skeleton_replays_the_capture(mixamo):
+def test_mixamo_skeleton_replays_the_capture(mixamo, tmp_path):
     """The captured motion on Mixamo's skeleton (re-rigged from what the job wrote) lands on
-    the default rig's surface."""
+    the default rig's surface; its .glb and .vrm pass the Khronos validator."""
+    from worker.export import vrm
+
     av, mx = mixamo
     assert mixamo_parents(mx.bone_labels, mx.bone_parents.tolist()) == MIXAMO_PARENTS
     gap = np.linalg.norm(mx.posed() - av.posed(), axis=-1) * 1e3
     # measured 1.16 mm mean, p95 4.6 mm
     assert gap.mean() < 2.5 and np.percentile(gap, 95) < 8.0, (gap.mean(),
                                                               np.percentile(gap, 95))
+    if validate.available():
+        for path in (gltf.write_avatar_glb(mx, tmp_path / "mixamo.glb"),
+                     vrm.write_vrm(mx, tmp_path / "mixamo.vrm")):
+            assert validate.summary(validate.validate(path))["errors"] == 0, path.name
 
 
 @pytest.mark.skipif(not blender.available(), reason="Blender missing (scripts/setup.sh)")
