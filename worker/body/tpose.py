@@ -14,7 +14,8 @@ is turned joint by joint, in anny's world (metres, Z up, facing -Y, the model's 
 - each leg's segments (upper leg -> lower leg -> foot) turned straight down, each foot
   then about the vertical so its toes' bases are straight ahead;
 - the shoulders, spine and head as anny has them; the whole body moved up or down so its
-  lowest vertex is on the ground (Z = 0; the captured motion keeps its own world).
+  soles (the lowest vertex the feet move) are on the ground, Z = 0 (a parts job's head
+  alone has no feet and stays where it is; the captured motion keeps its own world).
 
 The mesh is baked at that rest by the avatar's own skin (linear blend skinning of the
 clothed rest, the offsets, a face's expression deltas and per-frame refinements turned by
@@ -114,6 +115,20 @@ def t_pose_rest(rest: np.ndarray, parents: np.ndarray,
     return poses
 
 
+def _ground(clothed: np.ndarray, avatar: Avatar, bones: dict[str, int]) -> float:
+    """Height (anny Z, metres) of the soles: the lowest of the vertices the feet (and the
+    toes) move most; 0 (no shift) for a mesh without feet (a parts job's head alone)."""
+    below = _subtrees(np.asarray(avatar.bone_parents, np.int64))
+    feet = np.zeros(len(below), bool)
+    for side in ("left", "right"):
+        if f"{side}Foot" in bones:
+            feet |= below[bones[f"{side}Foot"]]
+    top = np.asarray(avatar.skin_indices)[
+        np.arange(len(clothed)), np.argmax(np.asarray(avatar.skin_weights), 1)]
+    on_feet = feet[top]
+    return float(clothed[on_feet, 2].min()) if on_feet.any() else 0.0
+
+
 def t_posed(avatar: Avatar, bones: dict[str, int]) -> Avatar:
     """The avatar with the T-pose as its rest (mesh baked there, rest bone poses the
     T-pose's, grounded); bone_poses unchanged. bones: VRM humanoid bone -> bone index."""
@@ -130,7 +145,7 @@ def t_posed(avatar: Avatar, bones: dict[str, int]) -> Avatar:
 
     verts = lbs(np.asarray(avatar.rest_vertices, np.float64), idx, w, tpose, rest)
     offsets = turned(np.asarray(avatar.offsets, np.float64))
-    ground = float((verts + offsets)[:, 2].min())
+    ground = _ground(verts + offsets, avatar, bones)
     verts = verts - np.float32([0.0, 0.0, ground])
     tpose[:, 2, 3] -= ground
     ex = avatar.expressions

@@ -4,6 +4,8 @@ grounded, the bones rigid, and the captured motion still playing the captured su
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -68,3 +70,17 @@ def test_t_pose_rest(rigs, skeleton):
     idx, w = av.skin_indices, av.skin_weights
     alike = ((np.abs(turn[idx] - turn[idx[:, :1]]).max((2, 3)) < 1e-9) | (w == 0)).all(1)
     assert alike.mean() > 0.35 and gap[:, alike].max() < 1e-3, (alike.mean(), gap.max())
+
+
+def test_a_head_alone_is_not_grounded(rigs):
+    """A mesh without feet (a parts job's head alone: only the head's vertices) keeps its
+    height: the soles it lacks cannot be put on the ground."""
+    av = rigs["anny"]
+    bones = human_bones(list(av.bone_labels))
+    head = np.flatnonzero(av.skin_indices[:, 0] == bones["head"])
+    alone = dataclasses.replace(
+        av, rest_vertices=av.rest_vertices[head], offsets=av.offsets[head],
+        skin_indices=av.skin_indices[head], skin_weights=av.skin_weights[head],
+        frame_offsets=None, faces=np.zeros((0, 3), np.int64))
+    tp = t_posed(alone, bones)
+    np.testing.assert_allclose(tp.clothed_rest, alone.clothed_rest, atol=1e-6)
