@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
-from worker.render.raster import rasterize, vertex_normals
+from worker.render.raster import coverage, vertex_normals
 
 
 @functools.lru_cache(maxsize=1)
@@ -136,9 +136,9 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
     rest = base_rest.astype(np.float64) + d[:, None] * normals
     posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
     dirs = lbs_directions(normals, av, t)
-    frags = rasterize(posed, av.faces, av.camera)
-    rendered = frags.mask
-    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera, frags)
+    fid = coverage(posed, av.faces, av.camera, closed=True)
+    rendered = fid >= 0
+    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera, fid)
     tgt = silhouette.misaligned(rendered, mask, stride)
     k, y = silhouette.correspondences(src, tgt)
     keep = np.linalg.norm(src[k] - y, axis=1) < max_px

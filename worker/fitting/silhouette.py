@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
 from worker.render.camera import Camera
-from worker.render.raster import Fragments, rasterize
+from worker.render.raster import Fragments, coverage
 
 
 def outside_distance(mask: np.ndarray) -> np.ndarray:
@@ -51,34 +51,38 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.ndarray:
-    """(H, W) bool silhouette of the mesh."""
-    return rasterize(vertices, faces, camera).mask
+def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
+                closed: bool = False) -> np.ndarray:
+    """(H, W) bool silhouette of the mesh (closed: see `raster.coverage`)."""
+    return coverage(vertices, faces, camera, closed) >= 0
 
 
-def mesh_iou(vertices: np.ndarray, faces: np.ndarray, camera: Camera, mask: np.ndarray
-             ) -> float:
+def mesh_iou(vertices: np.ndarray, faces: np.ndarray, camera: Camera, mask: np.ndarray,
+             closed: bool = False) -> float:
     """IoU of the mesh's silhouette seen by `camera` with the (H, W) person mask.
-    vertices: (V, 3) metres, world."""
-    return iou(render_mask(vertices, faces, camera), mask)
+    vertices: (V, 3) metres, world; closed: see `raster.coverage`."""
+    return iou(render_mask(vertices, faces, camera, closed), mask)
 
 
 def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
-                      frags: Fragments | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      frags: Fragments | np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Vertices on the rendered silhouette's boundary.
 
     Returns (vertex ids (S,), their projections (S, 2) px): for every boundary pixel of
-    the rendered mask, the corner of the covering triangle that projects closest to it.
-    frags: the mesh already rasterized with `camera` (saves rendering it again).
+    the rendered mask, the corner of a covering triangle that projects closest to it.
+    frags: the mesh already rendered with `camera`: its `Fragments` or the (H, W) triangle
+    ids of `raster.coverage` (saves rendering it again).
     """
     if frags is None:
-        frags = rasterize(vertices, faces, camera)
-    m = frags.mask.astype(np.uint8)
+        frags = coverage(vertices, faces, camera)
+    face_id = frags.face_id if isinstance(frags, Fragments) else frags
+    m = (face_id >= 0).astype(np.uint8)
     edge = m - cv2.erode(m, np.ones((3, 3), np.uint8))
     ys, xs = np.nonzero(edge)
     if len(xs) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
-    tri = faces[frags.face_id[ys, xs]]  # (P, 3)
+    tri = faces[face_id[ys, xs]]  # (P, 3)
     xy, _ = camera.project(vertices)
     corners = xy[tri]  # (P, 3, 2)
     d = ((corners - np.stack([xs, ys], 1)[:, None]) ** 2).sum(-1)

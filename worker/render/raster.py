@@ -77,34 +77,19 @@ def _inside(e: np.ndarray, orient: np.ndarray, tie: np.ndarray) -> np.ndarray:
     return np.all((e > 0) | ((e == 0) & tie), axis=1)
 
 
-def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
-              cull_backfaces: bool = False, near: float = 1e-3) -> Fragments:
-    """Rasterize a triangle mesh into per-pixel depth, triangle id and barycentrics.
-
-    vertices: (V, 3) world coordinates, metres. faces: (F, 3) integer vertex indices.
-    camera: the viewing `Camera` (image size taken from it). cull_backfaces: keep only
-    triangles whose right-hand-rule normal points towards the camera.
-    near: minimum z-depth in metres a triangle's corners must have to be drawn.
-    """
+def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfaces: bool,
+           near: float) -> dict | None:
+    """The drawn triangles `tri` (N,) (ids into faces) with their edge data and pixel
+    bounding boxes, indexed 0..N-1 (None when nothing is drawn)."""
     H, W = camera.height, camera.width
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     xy, z = camera.project(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
-    depth_buf = np.full(H * W, np.inf, dtype=np.float32)
-    fid_buf = np.full(H * W, -1, dtype=np.int32)
     if len(faces) == 0:
-        return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W),
-                         np.zeros((H, W, 3), np.float32))
-
+        return None
     ok_v = (z > near) & np.all(np.isfinite(xy), axis=1)
     xy = np.where(ok_v[:, None], xy, 0.0)
-    ax, ay, dx, dy, sign, area2 = _edge_setup(xy, faces)
-    orient = np.sign(area2)
-    # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
-    # triangles on either side of a shared edge never both own a centre lying on it).
-    ndx, ndy = dx * sign * orient[:, None], dy * sign * orient[:, None]
-    tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
-
     fxy = xy[faces]  # (F, 3, 2)
+    area2 = (fxy[:, 1, 0] - fxy[:, 0, 0]) * (fxy[:, 2, 1] - fxy[:, 0, 1]) - (
+        fxy[:, 1, 1] - fxy[:, 0, 1]) * (fxy[:, 2, 0] - fxy[:, 0, 0])
     xmin = np.ceil(fxy[..., 0].min(1)).clip(0, W)
     xmax = np.floor(fxy[..., 0].max(1)).clip(-1, W - 1)
     ymin = np.ceil(fxy[..., 1].min(1)).clip(0, H)
@@ -117,54 +102,105 @@ def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
         # <=> negative area2 in (col, row) coordinates.
         keep &= area2 < 0
     tri = np.nonzero(keep)[0]
-    counts = bw[tri] * bh[tri]
-    xmin_i = xmin.astype(np.int64)
-    ymin_i = ymin.astype(np.int64)
-    zf = z.astype(np.float64)
+    ax, ay, dx, dy, sign, area2 = _edge_setup(xy, faces[tri])
+    orient = np.sign(area2)
+    # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
+    # triangles on either side of a shared edge never both own a centre lying on it).
+    ndx, ndy = dx * sign * orient[:, None], dy * sign * orient[:, None]
+    tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
+    bw, bh = bw[tri], bh[tri]
+    return {"z": z.astype(np.float64), "ax": ax, "ay": ay, "dx": dx, "dy": dy,
+            "sign": sign, "orient": orient, "tie": tie, "tri": tri, "bw": bw,
+            "counts": bw * bh, "xmin": xmin[tri].astype(np.int64),
+            "ymin": ymin[tri].astype(np.int64)}
 
-    key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
+
+def _covered(s: dict):
+    """Yield, chunk by chunk, the covered (triangle, pixel) pairs: local triangle ids
+    (N,) (into s["tri"]), pixel columns and rows (N,) and the edge values (N, 3)."""
+    counts, cum = s["counts"], np.cumsum(s["counts"])
     start = 0
-    cum = np.cumsum(counts)
-    while start < len(tri):
+    while start < len(counts):
         base = cum[start - 1] if start > 0 else 0
         stop = int(np.searchsorted(cum, base + _MAX_PAIRS, side="right"))
         stop = max(stop, start + 1)
-        t_chunk = tri[start:stop]
         c_chunk = counts[start:stop]
         n = int(c_chunk.sum())
-        rep = np.repeat(np.arange(len(t_chunk)), c_chunk)
+        f = start + np.repeat(np.arange(stop - start), c_chunk)
         first = np.repeat(np.cumsum(c_chunk) - c_chunk, c_chunk)
         off = np.arange(n, dtype=np.int64) - first
-        f = t_chunk[rep]
-        w_f = bw[f]
-        px = xmin_i[f] + off % w_f
-        py = ymin_i[f] + off // w_f
+        w_f = s["bw"][f]
+        px = s["xmin"][f] + off % w_f
+        py = s["ymin"][f] + off // w_f
         e = _edge_values(px.astype(np.float64), py.astype(np.float64),
-                         ax[f], ay[f], dx[f], dy[f], sign[f])
-        inside = _inside(e, orient[f], tie[f])
-        f, px, py, e = f[inside], px[inside], py[inside], e[inside]
+                         s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
+        inside = _inside(e, s["orient"][f], s["tie"][f])
+        yield f[inside], px[inside], py[inside], e[inside]
+        start = stop
+
+
+def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
+              cull_backfaces: bool = False, near: float = 1e-3) -> Fragments:
+    """Rasterize a triangle mesh into per-pixel depth, triangle id and barycentrics.
+
+    vertices: (V, 3) world coordinates, metres. faces: (F, 3) integer vertex indices.
+    camera: the viewing `Camera` (image size taken from it). cull_backfaces: keep only
+    triangles whose right-hand-rule normal points towards the camera.
+    near: minimum z-depth in metres a triangle's corners must have to be drawn.
+    """
+    H, W = camera.height, camera.width
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    depth_buf = np.full(H * W, np.inf, dtype=np.float32)
+    fid_buf = np.full(H * W, -1, dtype=np.int32)
+    s = _setup(vertices, faces, camera, cull_backfaces, near)
+    if s is None:
+        return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W),
+                         np.zeros((H, W, 3), np.float32))
+    zf = s["z"]
+    tf = faces[s["tri"]]
+    key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
+    for f, px, py, e in _covered(s):
         b = e / e.sum(1, keepdims=True)
-        inv_z = (b / zf[faces[f]]).sum(1)
+        inv_z = (b / zf[tf[f]]).sum(1)
         d = (1.0 / inv_z).astype(np.float32)
         key = (d.view(np.int32).astype(np.int64) << 32) | f.astype(np.int64)
         np.minimum.at(key_buf, py * W + px, key)
-        start = stop
 
     hit = key_buf != np.iinfo(np.int64).max
-    fid_buf[hit] = (key_buf[hit] & 0xFFFFFFFF).astype(np.int32)
+    local = (key_buf[hit] & 0xFFFFFFFF).astype(np.int64)
+    fid_buf[hit] = s["tri"][local].astype(np.int32)
     depth_buf[hit] = (key_buf[hit] >> 32).astype(np.int32).view(np.float32)
 
     bary = np.zeros((H * W, 3), dtype=np.float32)
     idx = np.nonzero(hit)[0]
     if len(idx):
-        f = fid_buf[idx].astype(np.int64)
+        f = local
         py, px = np.divmod(idx, W)
         e = _edge_values(px.astype(np.float64), py.astype(np.float64),
-                         ax[f], ay[f], dx[f], dy[f], sign[f])
+                         s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
         b = e / e.sum(1, keepdims=True)
-        wz = b / zf[faces[f]]
+        wz = b / zf[tf[f]]
         bary[idx] = (wz / wz.sum(1, keepdims=True)).astype(np.float32)
     return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W), bary.reshape(H, W, 3))
+
+
+def coverage(vertices: np.ndarray, faces: np.ndarray, camera: Camera, closed: bool = False,
+             near: float = 1e-3) -> np.ndarray:
+    """(H, W) int32: for each pixel the id of a triangle covering it (-1: none), without
+    a depth test: which covering triangle is unspecified. The silhouette (`>= 0`) is the
+    one `rasterize` gives, at a fraction of the cost (no depth, no barycentrics). For
+    silhouettes and their boundary, where depth order does not matter.
+    vertices: (V, 3) metres, world; faces: (F, 3). closed: the mesh is closed (anny's
+    body is): only the triangles facing the camera are drawn, about half, since every
+    pixel the mesh covers is covered by one of them."""
+    H, W = camera.height, camera.width
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    fid = np.full(H * W, -1, dtype=np.int32)
+    s = _setup(vertices, faces, camera, closed, near)
+    if s is not None:
+        for f, px, py, _ in _covered(s):
+            fid[py * W + px] = s["tri"][f]
+    return fid.reshape(H, W)
 
 
 def silhouette(frags: Fragments) -> np.ndarray:

@@ -172,6 +172,27 @@ def test_anny_sized_mesh_covers_its_projected_disc():
     assert fr.mask.sum() == pytest.approx(np.pi * radius_px**2, rel=0.02)
 
 
+def test_coverage_is_the_rasterized_silhouette():
+    """`coverage` (no depth test; for a closed mesh only the faces towards the camera)
+    covers exactly the pixels `rasterize` covers, each with a triangle that covers it."""
+    from worker.render.raster import coverage
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.5)
+    v = np.asarray(sphere.vertices) + [0.1, 0.0, 0.05]
+    f = np.asarray(sphere.faces)
+    cam = look_at_camera([0, -1.6, 0.3], [0, 0, 0], 160, 120, fov_y_deg=45)
+    full = rasterize(v, f, cam)
+    for closed in (False, True):
+        fid = coverage(v, f, cam, closed=closed)
+        assert np.array_equal(fid >= 0, full.mask)
+        ys, xs = np.nonzero(fid >= 0)
+        tri = cam.project(v)[0][f[fid[ys, xs]]]  # (N, 3, 2): the pixel lies in its triangle
+        e = [np.cross(tri[:, (k + 1) % 3] - tri[:, k], np.stack([xs, ys], 1) - tri[:, k])
+             for k in range(3)]
+        s = np.sign(np.stack(e, 1))
+        assert (np.all(s >= 0, 1) | np.all(s <= 0, 1)).all()
+
+
 def test_project_torch_matches_project_and_is_differentiable():
     import torch
 
