@@ -126,6 +126,11 @@ class MonocularOptions(_Formats, _Options):
                                   "is the result).")
     frame_refinement: bool = Field(True, description="Fit the surface to every frame's outline "
                                    "too, for the per-frame meshes (slower).")
+    clothing_solver: Literal["classical", "learned"] = Field(
+        "classical", description='How the clothes are shaped from the outlines: '
+        '"classical" (a step-by-step fit of the outlines) or "learned" (a network trained '
+        "on synthetic clothed people: one step, about twice as fast, it also fills in the "
+        "parts no frame shows; on real video its outlines match less well so far).")
     fps: float | None = Field(None, gt=0, le=1000, description="For a zip of frames that is a "
                               "video: its frame rate. Without it, a zip of images (or several "
                               "photos) is taken as photos around the person, not a video.")

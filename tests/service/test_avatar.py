@@ -70,6 +70,9 @@ def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
 
     # honest numbers are there, and the held-out IoU clears the floor
     cs = metrics["consensus_shape"]
+    # metrics.json says which clothing solver ran (the default: classical) and how long
+    assert cs["solver"] == "classical" and cs["iterations"] >= 1, cs
+    assert metrics["frame_refinement"]["solver"] == "classical"
     floor = FLOORS[clip]
     assert cs["held_out_frames"] and cs["iou_held_out"] >= floor["iou_held_out"], cs
     assert metrics["texture"]["texels_seen_share"] > floor["texels_seen"]

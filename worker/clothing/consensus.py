@@ -6,12 +6,13 @@ frames. The other frames are held out: their IoU says how well the shape general
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from worker.body.avatar import Avatar
 from worker.clothing import offsets
+from worker.clothing.rectifier import solve as rectifier
 from worker.fitting import silhouette
 from worker.render.raster import vertex_normals
 
@@ -40,7 +41,8 @@ def ious(av: Avatar, masks: np.ndarray, frames: np.ndarray, refined: bool) -> li
     out = []
     for t in frames:
         v = av.posed(int(t), refined=refined)
-        out.append(silhouette.mesh_iou(v, av.faces, av.camera, masks[av.sample_indices[t]]))
+        out.append(silhouette.mesh_iou(v, av.faces, av.camera, masks[av.sample_indices[t]],
+                                       closed=True))
     return out
 
 
@@ -71,6 +73,50 @@ def consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
         if progress:
             progress((r + 1) / rounds)
     return replace(av, offsets=(d[:, None] * normals).astype(np.float32))
+
+
+@dataclass
+class LearnedInfo:
+    """What the learned consensus did: iterations run, mean update per iteration (mm)."""
+
+    iterations: int
+    step_mm: list[float]
+
+
+def learned_consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
+                      progress: Callable[[float], None] | None = None,
+                      iterations: int = rectifier.CONSENSUS_ITERATIONS
+                      ) -> tuple[Avatar, LearnedInfo]:
+    """The avatar with consensus offsets D ((V, 3) metres, rest pose) from the gradient
+    rectification network (seed 000 Sec. 3.3.2, `worker.clothing.rectifier`): at most
+    `iterations` (at most `rectifier.ITERATIONS`) steps X <- X + F(X, dE/dX) over the key
+    frames' silhouettes. After the
+    first step the key frames' root translations are refit to their silhouettes with the
+    clothed shape (`polish_translation`) and the other frames' shifts interpolated in time
+    between them (the held-out frames' masks stay unused). `av` is not changed."""
+    reg = offsets.regions(av.rest_vertices, av.faces)
+    net = rectifier.network("consensus")
+    rest = av.rest_vertices.astype(np.float64)
+    max_px = MAX_MATCH_SHARE * max(av.camera.width, av.camera.height)
+    first = rectifier.rectify(av, rest, masks, keys, net, 1, reg.free)
+    x = rest + first.offsets
+    shifts = np.stack([polish_translation(av, int(t), x, masks[av.sample_indices[t]], max_px)
+                       for t in keys])
+    frames = np.arange(av.num_frames)
+    av = av.with_root_shifts(np.stack([np.interp(frames, keys, shifts[:, i])
+                                       for i in range(3)], 1))
+    if progress:
+        progress(1 / iterations)
+    steps = list(first.step_mm)
+    if iterations > 1:
+        rest_r = rectifier.rectify(av, x, masks, keys, net, iterations - 1, reg.free,
+                                   progress=(lambda f: progress((1 + f * (iterations - 1))
+                                                                / iterations))
+                                   if progress else None)
+        x = x + rest_r.offsets
+        steps += rest_r.step_mm
+    out = replace(av, offsets=(x - rest).astype(np.float32))
+    return out, LearnedInfo(len(steps), [round(v, 2) for v in steps])
 
 
 def polish_translation(av: Avatar, t: int, rest: np.ndarray, mask: np.ndarray,

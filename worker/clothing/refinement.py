@@ -40,3 +40,27 @@ def refine(av: Avatar, masks: np.ndarray, progress: Callable[[float], None] | No
         if progress:
             progress((t + 1) / av.num_frames)
     return out
+
+
+MAX_LEARNED_M = 0.05  # largest per-frame update of the learned step, metres
+
+
+def learned_refine(av: Avatar, masks: np.ndarray,
+                   progress: Callable[[float], None] | None = None) -> np.ndarray:
+    """Per-frame offsets (T, V, 3) float32 metres, rest pose, on top of D: one step of
+    the frame network (seed 000 Sec. 3.3.3, `worker.clothing.rectifier`) per frame, from
+    that frame's silhouette gradient alone; each vertex's update at most `MAX_LEARNED_M`.
+    masks: (N, H, W) per sampled frame (``av.sample_indices``)."""
+    from worker.clothing.rectifier import solve as rectifier
+
+    net = rectifier.network("frame")
+    base = av.clothed_rest.astype(np.float64)
+    free = offsets.regions(av.rest_vertices, av.faces).free
+    out = np.zeros((av.num_frames, len(base), 3), np.float32)
+    for t in range(av.num_frames):
+        u = rectifier.rectify(av, base, masks, np.array([t]), net, 1, free).offsets
+        n = np.linalg.norm(u, axis=1, keepdims=True)
+        out[t] = u * np.minimum(1.0, MAX_LEARNED_M / np.maximum(n, 1e-9))
+        if progress:
+            progress((t + 1) / av.num_frames)
+    return out

@@ -1,7 +1,10 @@
 """Frame refinement stage: each frame's own small offsets on top of D, so its mesh follows
 its silhouette (`worker.clothing.refinement`).
 
-Returns the state with the refined ``avatar``; adds ``metrics["frame_refinement"]``.
+The job's ``clothing_solver`` option picks one step of the learned frame network
+(`refinement.learned_refine`) or the classical fit (`refinement.refine`). Returns the
+state with the refined ``avatar``; adds ``metrics["frame_refinement"]`` (with the solver
+and its iterations per frame).
 """
 
 from __future__ import annotations
@@ -11,8 +14,9 @@ from dataclasses import replace
 import numpy as np
 
 from worker.clothing.consensus import ious
-from worker.clothing.refinement import refine
+from worker.clothing.refinement import ROUNDS, learned_refine, refine
 from worker.context import JobContext
+from worker.stages.monocular.shape import clothing_solver
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
 
@@ -24,10 +28,14 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     before = state.frame_ious  # the consensus shape's own, when it ran
     if before is None or len(before) != av.num_frames:
         before = ious(av, masks, frames, refined=False)
-    av = replace(av, frame_offsets=refine(av, masks, progress=lambda f: ctx.progress(0.95 * f)))
+    solver = clothing_solver(state)
+    fit = learned_refine if solver == "learned" else refine
+    av = replace(av, frame_offsets=fit(av, masks, progress=lambda f: ctx.progress(0.95 * f)))
     after = ious(av, masks, frames, refined=True)
     mag = np.linalg.norm(av.frame_offsets, axis=2)
     ctx.metrics["frame_refinement"] = {
+        "solver": solver,
+        "iterations_per_frame": 1 if solver == "learned" else ROUNDS,
         "iou_before": float(np.mean(before)),
         "iou_after": float(np.mean(after)),
         "iou_per_frame": [round(x, 4) for x in after],

@@ -1,8 +1,10 @@
 """Consensus shape stage: the clothed offsets D from the key frames' silhouettes
 (`worker.clothing.consensus`); the other frames are held out and scored.
 
+The job's ``clothing_solver`` option picks the learned solver (the gradient rectification
+network, `worker.clothing.rectifier`) or the classical one (`consensus.consensus`).
 Returns the state with the clothed ``avatar`` and ``frame_ious``; adds
-``metrics["consensus_shape"]``.
+``metrics["consensus_shape"]`` (with the solver and how many iterations it ran).
 """
 
 from __future__ import annotations
@@ -11,10 +13,16 @@ from dataclasses import replace
 
 import numpy as np
 
-from worker.clothing.consensus import consensus, ious, split_frames
+from worker.clothing.consensus import ROUNDS, consensus, ious, learned_consensus, split_frames
 from worker.context import JobContext
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
+
+
+def clothing_solver(state: MonocularState) -> str:
+    """The job's clothing solver, "learned" or "classical" (jobs whose options have no
+    such choice get the classical one)."""
+    return getattr(state.options, "clothing_solver", "classical")
 
 
 def run(ctx: JobContext, state: MonocularState) -> MonocularState:
@@ -22,7 +30,13 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     masks = need(state.perception, "perception").masks
     keys, held = split_frames(naked.num_frames)
     before_keys = ious(naked, masks, keys, refined=False)
-    av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
+    solver = clothing_solver(state)
+    if solver == "learned":
+        av, info = learned_consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
+        iterations, steps = info.iterations, info.step_mm
+    else:
+        av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
+        iterations, steps = ROUNDS, None
     used_iou = ious(av, masks, keys, refined=False)
     held_iou = ious(av, masks, held, refined=False)
     ctx.progress(1.0)
@@ -30,6 +44,9 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     per_frame = np.zeros(av.num_frames)
     per_frame[keys], per_frame[held] = used_iou, held_iou
     ctx.metrics["consensus_shape"] = {
+        "solver": solver,
+        "iterations": iterations,
+        "step_mm_per_iteration": steps,
         "key_frames": keys.tolist(),
         "held_out_frames": held.tolist(),
         "iou_key_frames_naked": float(np.mean(before_keys)),
