@@ -122,14 +122,51 @@ def prominent_track(frames: Frames, min_visible: float) -> np.ndarray | None:
             hits.append((i, (lo + hi) / 2, float(max(hi - lo))))
     if not hits:
         return None
-    biggest = max(size for _, _, size in hits)
-    keep = [(i, c, size) for i, c, size in hits if size >= 0.5 * biggest]
-    t = np.arange(n)
+    keep = _one_identity(hits, frames.times_s)
+    t = frames.times_s
     idx = np.array([i for i, _, _ in keep])
-    cx = np.interp(t, idx, [c[0] for _, c, _ in keep])
-    cy = np.interp(t, idx, [c[1] for _, c, _ in keep])
-    side = np.clip(np.interp(t, idx, [size for _, _, size in keep]) * 1.5, 64, 2 * max(w, h))
+    centre = np.array([c for _, c, _ in keep])
+    cx, cy = (_carried_on(t, idx, centre[:, k]) for k in (0, 1))
+    side = np.clip(np.interp(t, t[idx], [size for _, _, size in keep]) * 1.5, 64,
+                   2 * max(w, h))
     return np.stack([cx - side / 2, cy - side / 2, side], 1)
+
+
+def _one_identity(hits: list[tuple[int, np.ndarray, float]], times_s: np.ndarray
+                  ) -> list[tuple[int, np.ndarray, float]]:
+    """The probe hits (frame, box centre (2,) px, size px) of one person: the largest, and
+    outward from it in time each hit its run's motion explains
+    (`worker.perception.tracking.within_gate`); a bystander the probes find while the
+    person is out of view or beside them is left out."""
+    from worker.perception.tracking import within_gate
+
+    first = max(range(len(hits)), key=lambda k: hits[k][2])
+    keep = [hits[first]]
+    for order in (range(first + 1, len(hits)), range(first - 1, -1, -1)):
+        run = [(float(times_s[hits[first][0]]), hits[first][1], hits[first][2])]
+        for k in order:
+            i, c, size = hits[k]
+            if within_gate(run, float(times_s[i]), c, size):
+                run.append((float(times_s[i]), c, size))
+                keep.append(hits[k])
+    return sorted(keep, key=lambda h: h[0])
+
+
+def _carried_on(t: np.ndarray, idx: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v (K,) known at frames idx (K,, ascending) over all frames' times t (N,) s:
+    interpolated between, carried on at the end pair's rate for up to
+    `worker.perception.tracking.EXTRAPOLATE_S` beyond either end, then held."""
+    from worker.perception.tracking import EXTRAPOLATE_S
+
+    out = np.interp(t, t[idx], v)
+    if len(idx) < 2:
+        return out
+    for (a, b), end in (((0, 1), 0), ((-2, -1), -1)):
+        rate = (v[b] - v[a]) / max(t[idx[b]] - t[idx[a]], 1e-6)
+        dt = np.clip(t - t[idx[end]], -EXTRAPOLATE_S, EXTRAPOLATE_S)
+        beyond = dt < 0 if end == 0 else dt > 0
+        out[beyond] += rate * dt[beyond]
+    return out
 
 
 def detect_static(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:

@@ -48,8 +48,35 @@ def test_the_lost_walker_is_looked_for_where_the_walk_predicts():
     found[[0, 5, 6, 11]] = False
     lm[~found] = np.nan
     box = predicted_boxes(lm, found, t)
-    # between found frames: on the walk's line; before and after: held at the ends
-    assert np.allclose(box[5:7, 0], 1000 - 300 * t[5:7], atol=1)
-    assert np.allclose(box[[0, 11], 0], [1000 - 300 * t[1], 1000 - 300 * t[10]], atol=1)
+    # between found frames and before and after them: on the walk's line (the walk's
+    # velocity carried on past the ends)
+    assert np.allclose(box[:, 0], 1000 - 300 * t, atol=1)
     assert np.allclose(box[:, 1], 500) and np.all(box[:, 2] > 250)
     assert np.isnan(predicted_boxes(lm, np.zeros(12, bool), t)).all()
+    # more than a second past the last sighting nobody is looked for
+    late = np.arange(20) / 5.0
+    lm2 = np.stack([_person(1000 - 300 * x, 500, 300) for x in late])
+    seen = late < 1.0
+    box = predicted_boxes(lm2, seen, late)
+    assert np.allclose(box[late <= 1.8, 0], 1000 - 300 * late[late <= 1.8], atol=1)
+    assert np.isnan(box[late > 1.8 + 1e-9]).all()
+
+
+def test_the_walker_is_kept_while_a_bystander_jumps_down():
+    """The real walk: a woman walks right to left across the park (in full view in source
+    frames 44-196 of 230) while a man on a box dances, then jumps down and runs across
+    behind her (frames 184-216). Perception alone (no fit), 40 sampled frames."""
+    from doppel import media
+    from tests.helpers.clips import WALK
+    from worker.perception.pose import detect
+    from worker.perception.tracking import recover_lost
+
+    frames = media.read_frames(WALK, "video/mp4", max_frames=40, max_side=1280)
+    per, _ = keep_one_person(detect(frames, 0.5), frames.times_s)
+    per, _ = recover_lost(frames, per, 0.5)
+    in_view = (frames.indices >= 44) & (frames.indices <= 196)
+    # measured: all 25 of the frames she is in full view in, 1 more as she steps out from
+    # behind the tree (before the tracker carried her motion on: 23 of 25)
+    assert (per.found & in_view).sum() >= 24 and (per.found & ~in_view).sum() <= 2
+    hip_x = (per.landmarks[per.found, 23, 0] + per.landmarks[per.found, 24, 0]) / 2
+    assert np.all(np.diff(hip_x) < 10), hip_x  # always her: walking left, never the man
