@@ -107,8 +107,12 @@ class FitConfig:
 
 CONFIG = FitConfig()
 """The classical solver (the default): hand-built prior, rest-pose start, 220 steps."""
-LEARNED = FitConfig(solver="learned", start="learned", iters=(20, 40, 25))
-"""The learned solver: the learned prior, from the learned start, so fewer steps (85)."""
+LEARNED = FitConfig(
+    weights=FitWeights(prior=0.002), polish_weights=FitWeights(sil=1.0, cover=0.6, prior=0.002),
+    solver="learned", start="learned", iters=(20, 40, 25))
+"""The learned solver: the learned prior, from the learned start, so fewer steps (85). The
+prior weighs a fifth of the classical one's: on 26 frames of the walk (40 sampled), naked-body
+IoU 0.750 at the same weight, 0.763 at a fifth (classical 0.793)."""
 
 
 def config_for(solver: str) -> FitConfig:

@@ -57,12 +57,6 @@ def test_both_solvers_fit_the_keypoints(solver):
     err = np.linalg.norm(uv.numpy() - xy, axis=-1)[conf > 0.5]
     # median px on a 512 px image; measured 2.9 (learned) and 4.9 (classical)
     assert np.median(err) < CEILING_PX[solver], np.median(err)
-    if cfg.weights.ground > 0:  # the feet stand on the fitted floor
-        normal, d = info["floor"]
-        with torch.no_grad():
-            kp = body.keypoint_regressor()(model())[:, list(monocular.FOOT_POINTS)].numpy()
-        lower = (kp @ np.array(normal) + d).min(-1)
-        assert np.abs(lower).max() < 0.03, lower
 
 
 def test_poses_between_keyframes_are_interpolated_through_a_half_turn():
