@@ -62,10 +62,6 @@ class FitWeights:
     difference at 33 frames a second (200 / 33.3^4, tuned on the real GIF); in physical
     units so that a sparsely sampled walk is not frozen by the large steps between its
     samples."""
-    ground: float = 0.0
-    """Feet on the floor (`Floor.energy`), in squared `GROUND_SIGMA_M`: one plane for the
-    clip, fitted with the body; in frames where a heel or toe is seen the lower foot
-    touches it (robustly: a jump costs little) and no foot goes through it."""
 
 
 @dataclass(frozen=True)
@@ -95,14 +91,6 @@ class FitConfig:
     learned_root: bool = True
     """With the learned start, the root's orientation from it too (else from the torso of
     MediaPipe's world landmarks, `torso_rotation`)."""
-    keyframes: int = 1
-    """Above 1: every `keyframes`-th frame is fitted first on its own (the schedule above),
-    the frames between start from the keys' poses interpolated over time, and all frames
-    then run `refine_iters` more steps (stages 1 and 2) together: about
-    (iters / keyframes + refine_iters) / iters of the steps' cost. Clips of fewer than
-    three keys' worth of frames are fitted whole."""
-    refine_iters: tuple[int, int] = (10, 20)
-    """Adam steps of stages 1 and 2 over all frames after the keyframes' fit."""
 
 
 CONFIG = FitConfig()
@@ -179,21 +167,15 @@ def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
 
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         config: FitConfig = CONFIG, progress: Callable[[float], None] | None = None,
-        init: BodyModel | None = None, flips: np.ndarray | None = None,
         ) -> tuple[BodyModel, dict]:
     """Fit the body to the used frames (left and right swapped where MediaPipe took the
-    back for the front, `keypoints.facing_flips`, unless `flips` (T,) bool says where).
-    Returns the fitted model and a dict: energy terms per stage, torso_m, flips (T,) bool,
-    targets (keypoints (T, 23, 2) px, confidences (T, 23)). used: (T,) indices of the
-    fitted frames among the sampled; init: a model of T frames to start from (its poses,
-    root and phenotype) instead of the config's start."""
-    if config.keyframes > 1 and init is None and len(used) >= 3 * config.keyframes:
-        return _fit_by_keyframes(frames, per, used, cam, config, progress)
+    back for the front, `keypoints.facing_flips`). Returns the fitted model and a dict:
+    energy terms per stage, torso_m, flips (T,) bool, targets (keypoints (T, 23, 2) px,
+    confidences (T, 23)). used: (T,) indices of the fitted frames among the sampled."""
     torch.manual_seed(0)
     iters, lrs = config.iters, config.lr
     times = torch.tensor(frames.times_s[used], dtype=torch.float32)
-    if flips is None:
-        flips = keypoints.facing_flips(per.world[used])
+    flips = keypoints.facing_flips(per.world[used])
     lm, wl = keypoints.unflip(per.landmarks[used], per.world[used], flips)
     xy_np, conf_np = keypoints.targets(lm)
     world_np = keypoints.world_targets(wl)
@@ -206,20 +188,17 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         kp_rest = reg(rest)[0].numpy()
     torso_m = float(np.linalg.norm((kp_rest[5] + kp_rest[6]) / 2 - (kp_rest[11] + kp_rest[12]) / 2))
     start_rv, start_root = None, None
-    if init is not None:
-        model = init
-    elif config.start == "learned":
+    if config.start == "learned":
         from worker.fitting.learned_start.model import load_default
 
         start_rv, start_root = load_default().predict(xy_np, conf_np, world_np)
-    if init is None:
-        root_rv, transl = init_root(world_np, xy_np, cam, torso_m,
-                                    (kp_rest[11] + kp_rest[12]) / 2,
-                                    start_root if config.learned_root else None)
-        model = BodyModel(T, root_rv, transl)
-        if start_rv is not None:
-            with torch.no_grad():
-                model.rv.copy_(torch.tensor(start_rv))
+    root_rv, transl = init_root(world_np, xy_np, cam, torso_m,
+                                (kp_rest[11] + kp_rest[12]) / 2,
+                                start_root if config.learned_root else None)
+    model = BodyModel(T, root_rv, transl)
+    if start_rv is not None:
+        with torch.no_grad():
+            model.rv.copy_(torch.tensor(start_rv))
 
     xy = torch.tensor(xy_np)
     conf = torch.tensor(conf_np)
@@ -235,7 +214,6 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
     torso = torch.tensor([5, 6, 11, 12])
     history = []
-    floor = Floor((conf[:, list(FOOT_POINTS)] > 0.3).any(-1).float())
 
     # the targets' constant parts: torso-only confidences for stage 0, MediaPipe's limb
     # directions and their confidences
@@ -278,117 +256,14 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
                       "pheno": epheno}
             total = total + W.sil * esil + W.cover * ecov + W.prior * eprior \
                 + W.accel * eacc + W.pheno * epheno
-            if W.ground > 0 and floor.seen.any():
-                eground = floor.energy(kp)
-                terms["ground"] = eground
-                total = total + W.ground * eground
         return total, terms
 
     plan = [(0, iters[0], [model.root, model.transl], lrs[0]),
-            (1, iters[1], list(model.parameters()) + floor.parameters(), lrs[1]),
-            (2, iters[2], list(model.parameters()) + floor.parameters(), lrs[2])]
-    history += run_adam([p for p in plan if p[1] > 0], energy, progress)
+            (1, iters[1], list(model.parameters()), lrs[1]),
+            (2, iters[2], list(model.parameters()), lrs[2])]
+    history += run_adam(plan, energy, progress)
     return model, {"energy": history, "torso_m": torso_m, "flips": flips,
-                   "targets": (xy_np, conf_np), "floor": floor.plane()}
-
-
-GROUND_SIGMA_M = 0.05  # the ground term's scale, metres
-
-# anny keypoints of the soles: left / right big toe, small toe, heel
-FOOT_POINTS = (17, 19, 21, 18, 20, 22)
-
-
-class Floor:
-    """The clip's floor, fitted with the body: a plane of unit normal n (anny's +Z tilted
-    by a small rotation about X and Y) and height: points p with n . p + d = 0 (anny
-    world, metres). Its height starts, at the first `energy`, under the body's lower foot
-    (the median over the frames)."""
-
-    def __init__(self, seen: torch.Tensor) -> None:
-        self.seen = seen  # (T,) 1 where a heel or toe is seen
-        self.tilt = torch.zeros(2, requires_grad=True)
-        self.d = torch.zeros(1, requires_grad=True)
-        self.ready = False
-
-    def parameters(self) -> list[torch.Tensor]:
-        return [self.tilt, self.d]
-
-    def normal(self) -> torch.Tensor:
-        rv = torch.cat([self.tilt, self.tilt.new_zeros(1)])
-        return roma.rotvec_to_rotmat(rv)[:, 2]
-
-    def heights(self, kp: torch.Tensor) -> torch.Tensor:
-        """(T, 2, 3) height above the floor (m) of each foot's sole points; kp (T, 23, 3)."""
-        return (kp[:, list(FOOT_POINTS)] @ self.normal() + self.d).reshape(-1, 2, 3)
-
-    def energy(self, kp: torch.Tensor) -> torch.Tensor:
-        """Mean over the frames whose feet are seen of the lower foot's squared height
-        (Geman-McClure, `GROUND_SIGMA_M`) plus any sole point's squared depth below the
-        floor, in squared `GROUND_SIGMA_M`. kp: (T, 23, 3) anny world, metres."""
-        if not self.ready:
-            with torch.no_grad():
-                self.d -= self.heights(kp).amin((1, 2))[self.seen > 0].median()
-            self.ready = True
-        h = self.heights(kp)
-        lower = h.amin(-1).amin(-1)
-        below = torch.relu(-h).square().sum((1, 2))
-        per_frame = gmof(lower**2, GROUND_SIGMA_M) + below
-        return (self.seen * per_frame).sum() / self.seen.sum() / GROUND_SIGMA_M**2
-
-    def plane(self) -> tuple[list[float], float]:
-        """(unit normal (3,), d) of the fitted floor, anny world."""
-        with torch.no_grad():
-            return self.normal().tolist(), float(self.d)
-
-
-def _fit_by_keyframes(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
-                      config: FitConfig, progress: Callable[[float], None] | None,
-                      ) -> tuple[BodyModel, dict]:
-    """`fit` of every `config.keyframes`-th used frame (and the last), then of all frames
-    from the keys' poses interpolated over time (`interpolate_model`), `refine_iters`
-    steps. Returns what `fit` does, for all frames, with the keys' energy first."""
-    from dataclasses import replace
-
-    T = len(used)
-    key = np.unique(np.r_[np.arange(0, T, config.keyframes), T - 1])
-    flips = keypoints.facing_flips(per.world[used])
-    whole = replace(config, keyframes=1)
-    cost_key, cost_all = sum(config.iters) * len(key), sum(config.refine_iters) * T
-    share = cost_key / (cost_key + cost_all)
-    key_model, key_info = fit(frames, per, used[key], cam, whole,
-                              (lambda f: progress(share * f)) if progress else None,
-                              flips=flips[key])
-    times = frames.times_s[used]
-    model = interpolate_model(key_model, times[key], times)
-    model, info = fit(frames, per, used, cam, replace(whole, iters=(0, *config.refine_iters)),
-                      (lambda f: progress(share + (1 - share) * f)) if progress else None,
-                      init=model, flips=flips)
-    info["energy"] = key_info["energy"] + info["energy"]
-    return model, info
-
-
-def interpolate_model(keys: BodyModel, t_keys: np.ndarray, t: np.ndarray) -> BodyModel:
-    """A model of len(t) frames whose poses, root rotations (normalised quaternion
-    interpolation, so a turn through 180 degrees stays smooth) and translations are the
-    keys' interpolated over time (held beyond the ends); the keys' phenotype.
-    t_keys: (K,) s, ascending; t: (T,) s."""
-    with torch.no_grad():
-        def lerp(v: np.ndarray) -> np.ndarray:  # (K, ...) -> (T, ...)
-            flat = v.reshape(len(v), -1)
-            return np.stack([np.interp(t, t_keys, flat[:, j]) for j in range(flat.shape[1])],
-                            1).reshape(len(t), *v.shape[1:])
-
-        def rot(rv: torch.Tensor) -> np.ndarray:  # rotation vectors (K, ..., 3) -> (T, ..., 3)
-            q = roma.rotvec_to_unitquat(rv).numpy()
-            for k in range(1, len(q)):  # each key on the hemisphere of the one before
-                q[k] *= np.where((q[k] * q[k - 1]).sum(-1, keepdims=True) < 0, -1.0, 1.0)
-            qt = torch.tensor(lerp(q))
-            return roma.unitquat_to_rotvec(qt / qt.norm(dim=-1, keepdim=True)).numpy()
-
-        model = BodyModel(len(t), rot(keys.root.detach()), lerp(keys.transl.detach().numpy()))
-        model.rv.copy_(torch.tensor(rot(keys.rv.detach()), dtype=torch.float32))
-        model.pheno.copy_(keys.pheno.detach())
-    return model
+                   "targets": (xy_np, conf_np)}
 
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,

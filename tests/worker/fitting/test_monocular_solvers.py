@@ -7,7 +7,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import roma
 import torch
 
 from doppel.media import Frames
@@ -17,7 +16,6 @@ from worker.body.motion_prior.train import DATA, HELD_OUT
 from worker.fitting import monocular
 from worker.fitting.learned_start.synth import pose_keypoints
 from worker.fitting.learned_start.train import load_poses
-from worker.fitting.model import BodyModel
 from worker.perception.pose import Perception
 
 W, H, T = 384, 512, 3
@@ -57,21 +55,6 @@ def test_both_solvers_fit_the_keypoints(solver):
     err = np.linalg.norm(uv.numpy() - xy, axis=-1)[conf > 0.5]
     # median px on a 512 px image; measured 2.9 (learned) and 4.9 (classical)
     assert np.median(err) < CEILING_PX[solver], np.median(err)
-
-
-def test_poses_between_keyframes_are_interpolated_through_a_half_turn():
-    t_keys = np.array([0.0, 1.0, 2.0])
-    yaw = np.radians([150.0, 190.0, 230.0])  # the root turns through 180 degrees
-    root = np.stack([np.zeros(3), np.zeros(3), yaw], 1)
-    keys = BodyModel(3, root, np.array([[0, 4, 0], [1, 4, 0], [2, 4, 0]], float))
-    with torch.no_grad():
-        keys.rv[:, 0, 0] = torch.tensor([0.0, 0.4, 0.8])
-    out = monocular.interpolate_model(keys, t_keys, np.array([0.5, 1.5, 3.0]))
-    R = roma.rotvec_to_rotmat(out.root.detach())
-    got = np.degrees(np.arctan2(R[:, 1, 0], R[:, 0, 0]).numpy()) % 360
-    assert np.allclose(got, [170.0, 210.0, 230.0], atol=0.5), got
-    assert np.allclose(out.transl.detach()[:, 0], [0.5, 1.5, 2.0])
-    assert np.allclose(out.rv.detach()[:, 0, 0], [0.2, 0.6, 0.8], atol=1e-3)
 
 
 CEILING_PX = {"learned": 4.5, "classical": 7.0}
