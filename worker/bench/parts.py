@@ -16,6 +16,16 @@ baked), and the hands in their own videos the way `worker.bench.hands` scores a 
 (each fitted frame rigidly aligned on the true hand, ``hands_video_p2s_mm``, mean of the
 two hands). The parts run also gives the head fit's FaceMesh landmark reprojection on its
 held-out head frames, scaled to a 720-pixel-high frame (``landmark_px_720p``).
+
+Against seed 004's protocol (section 4.1, Table 1): its P2S is the point-to-surface distance
+(cm) between the reconstructed surface and the true one of four Mixamo characters, per part
+(head, hands) and whole; the paper says neither how a part is cut out nor how a
+reconstruction is aligned before scoring, and its parts are cut from one full-body model in
+the body's space. The closest of ours is ``head_p2s_mm`` (the head part of the whole fused
+avatar, the whole body aligned); ``head_local_p2s_mm`` and ``head_video_p2s_mm`` take out
+the body fit's placement of the head and score the head's shape. Ours are means over mesh
+vertices (anny's face is densely meshed, so the face weighs more than the scalp), from the
+avatar to the truth.
 """
 
 from __future__ import annotations
@@ -137,37 +147,45 @@ def run_parts_case(case_dir: Path, info: dict, out: Path, settings: Settings,
             rows.append({"case": name, "method": f"{method}: failed", "kind": opts.kind,
                          "error": traceback.format_exc().strip().splitlines()[-1]})
             continue
-        av = need(state.avatar, "avatar")
         row = {"case": name, "method": method, "kind": opts.kind,
                "runtime_s": round(time.perf_counter() - t0, 2)}
-        row |= part_scores(av, truth, spread(av.num_frames, SURFACE_FRAMES))
-        hf = ctx.metrics.get("head_fit")
-        if hf and getattr(state, "head_avatar", None) is not None:
-            moved, fit = state.head_avatar, state.head
-            lab = vertex_parts(moved.skin_indices, moved.skin_weights, moved.bone_labels)
-            held = np.flatnonzero(~fit.key)
-            row["head_video_p2s_mm"] = head_video_p2s(
-                moved, GroundTruth.load(case_dir, clips["head"]), held[:SURFACE_FRAMES],
-                lab == PART_INDEX["head"])
-        fits = {side: h["fit"] for side, h in getattr(state, "hands", {}).items()
-                if h.get("fit") is not None}
-        if fits:
-            from worker.bench.hands import hand_surface_scores
-
-            per = []
-            for side, fit in fits.items():
-                truth_h = GroundTruth.load(case_dir, clips[f"hand_{side[0].upper()}"])
-                idx = state.hands[side]["frames"].indices[fit.frames]
-                per.append(hand_surface_scores(fit, [truth_h.mesh(int(i), naked=True)[0]
-                                                     for i in idx])["hands_p2s_mm"])
-            row["hands_video_p2s_mm"] = float(np.mean(per))
-        if hf:
-            row["landmark_px_720p"] = hf["landmark_error_px_held_out_at_720p"]
-            row["landmark_px"] = hf["landmark_error_px_held_out"]
-            row["head_frame_height_px"] = hf["frame_height_px"]
-        row["stages_s"] = {k: s["wall_s"] for k, s in ctx.metrics["stages"].items()}
-        row["peak_rss_mb"] = max(s["peak_rss_mb"] for s in ctx.metrics["stages"].values())
-        row["warnings"] = list(ctx.warnings)
-        rows.append(row)
+        rows.append(row | run_scores(ctx, state, case_dir, clips, truth))
     rows.append(dict(SEED_004, kind="reference"))
     return rows
+
+
+def run_scores(ctx: JobContext, state: Any, case_dir: Path, clips: dict[str, dict],
+               truth: GroundTruth) -> dict[str, Any]:
+    """The scores of one finished run (parts or monocular) of the case: `part_scores` on
+    the body video, and for a parts run the head video's and hand videos' own scores, the
+    held-out landmark reprojection, stage times, peak memory and warnings."""
+    av = need(state.avatar, "avatar")
+    row = part_scores(av, truth, spread(av.num_frames, SURFACE_FRAMES))
+    hf = ctx.metrics.get("head_fit")
+    if hf and getattr(state, "head_avatar", None) is not None:
+        moved, fit = state.head_avatar, state.head
+        lab = vertex_parts(moved.skin_indices, moved.skin_weights, moved.bone_labels)
+        held = np.flatnonzero(~fit.key)
+        row["head_video_p2s_mm"] = head_video_p2s(
+            moved, GroundTruth.load(case_dir, clips["head"]), held[:SURFACE_FRAMES],
+            lab == PART_INDEX["head"])
+    fits = {side: h["fit"] for side, h in getattr(state, "hands", {}).items()
+            if h.get("fit") is not None}
+    if fits:
+        from worker.bench.hands import hand_surface_scores
+
+        per = []
+        for side, fit in fits.items():
+            truth_h = GroundTruth.load(case_dir, clips[f"hand_{side[0].upper()}"])
+            idx = state.hands[side]["frames"].indices[fit.frames]
+            per.append(hand_surface_scores(fit, [truth_h.mesh(int(i), naked=True)[0]
+                                                 for i in idx])["hands_p2s_mm"])
+        row["hands_video_p2s_mm"] = float(np.mean(per))
+    if hf:
+        row["landmark_px_720p"] = hf["landmark_error_px_held_out_at_720p"]
+        row["landmark_px"] = hf["landmark_error_px_held_out"]
+        row["head_frame_height_px"] = hf["frame_height_px"]
+    row["stages_s"] = {k: s["wall_s"] for k, s in ctx.metrics["stages"].items()}
+    row["peak_rss_mb"] = max(s["peak_rss_mb"] for s in ctx.metrics["stages"].values())
+    row["warnings"] = list(ctx.warnings)
+    return row
