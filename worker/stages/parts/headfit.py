@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from worker.context import JobContext
-from worker.fitting.head import HeadFit, fit_head, rest_body
+from worker.fitting.head import HeadFit, fit_head, rest_body, shape_mismatch_mm
 from worker.fitting.monocular import camera_for
 from worker.perception.face import FACE_OVAL
 from worker.stages.parts.state import PartsState
@@ -30,7 +30,11 @@ from worker.stages.state import need
 REFERENCE_HEIGHT_PX = 720  # errors are also given as if the frames were this high
 ACTIVE = 0.2  # an action weight above this counts as used in a frame
 MIN_BODY_FACE_PX = 40.0  # smaller faces in the body video are not compared
-MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning
+MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning. Calibrated on
+# anny's average head with the per-turn landmark map (`shape_mismatch_mm`):
+# 8 same-person pairs (the real face clip's two halves, a bench subject's head video, body
+# video and head renders at other turns) 4.0-5.4 mm; 83 different-person pairs (the real
+# photos, the face clip, the bench cast) 2.5-9.5 mm, median 5.4, 33 of them over 6 mm
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
@@ -103,9 +107,7 @@ def identity_check(ctx: JobContext, state: PartsState, rest: np.ndarray, faces: 
     track = replace(bf, found=big)
     other = fit_head(track, camera_for(frames, state.options.focal_length_px), rest, faces,
                      iters=(150, 1))
-    face = (fit.coverage > 0.5) & (other.coverage > 0.5)
-    d = np.linalg.norm(fit.offsets[face] - other.offsets[face], axis=1)
-    mm = float(np.sqrt((d ** 2).mean()) * 1000)
+    mm = shape_mismatch_mm(fit, other)
     out |= {"identity_mismatch_mm": mm, "identity_body_frames_used": int(big.sum()),
             "identity_warn_above_mm": MISMATCH_WARN_MM}
     if mm > MISMATCH_WARN_MM:
