@@ -4,19 +4,12 @@ The head fit (`worker.fitting.head`) needs, for each FaceMesh landmark, the poin
 mesh it marks. MediaPipe ships no canonical face model in its wheel, so the map is found
 the way the bench renders people: textured anny subjects of the bench's cast (not the
 part-close-ups case's own subject, which stays held out) are rendered head-on at 720 x 720
-px, turned by up to +-60 degrees and tilted +-10, FaceMesh runs on each render
+px, turned by up to +-30 degrees and tilted +-10, FaceMesh runs on each render
 (`worker.perception.face`), and each landmark pixel is traced to the triangle and
 barycentrics of the body surface under it. The hits are carried to anny's default rest
 mesh (same topology for every phenotype), averaged per landmark and snapped to the closest
 head triangle. Landmarks that no render put on skin (on the eyes, inside the mouth) take
 the mean of their hits there, snapped to the nearest skin triangle.
-
-The map is made twice: once over the views within +-30 degrees (``face``, ``bary``), and
-once per turn of the head (``yaw_face``, ``yaw_bary`` at ``yaws``), because FaceMesh's
-landmarks slide over the face as it turns (the contour ones follow the cheek's outline,
-the inner ones drift by a few millimetres): the fit takes each frame's landmark points from
-the map of the head's turn in that frame. A landmark no render of a turn saw on the face
-takes its place from the +-30 degree map.
 
 Run ``python -m worker.bench.face_correspondence`` to rebuild
 ``worker/fitting/facemesh_anny.npz`` (about a minute here).
@@ -39,9 +32,7 @@ from worker.render.camera import look_at_camera
 from worker.render.raster import rasterize
 
 OUT = Path(__file__).resolve().parents[1] / "fitting" / "facemesh_anny.npz"
-YAWS = (-60.0, -45.0, -30.0, -15.0, 0.0, 15.0, 30.0, 45.0, 60.0)  # the head's turn, degrees
-# (positive: counter-clockwise seen from above, the face turning to its left)
-MEAN_YAW_MAX = 30.0  # the turns the view-independent map is averaged over
+YAWS = (-30.0, -15.0, 0.0, 15.0, 30.0)
 PITCHES = (-10.0, 0.0, 10.0)
 SIDE = 720
 
@@ -50,9 +41,7 @@ def build(subject_indices: tuple[int, ...] = (1, 2, 3, 4), seed: int = 0) -> dic
     """The landmark map: {"face": (478,) int64 anny triangle, "bary": (478, 3) float32,
     "hits": (478,) int64 renders that saw the landmark on skin (0: only on the eyes or
     inside the mouth), "spread_mm": (478,) RMS
-    distance of the hits from their mean on the default rest mesh (views within
-    +-`MEAN_YAW_MAX`); "yaws": (Y,) float32 degrees, "yaw_face": (Y, 478) int64,
-    "yaw_bary": (Y, 478, 3) float32 the map of each turn, "yaw_hits": (Y, 478) int64}."""
+    distance of the hits from their mean on the default rest mesh}."""
     m = S.body_model()
     faces = m.faces.cpu().numpy().astype(np.int64)
     with torch.no_grad():
@@ -64,13 +53,11 @@ def build(subject_indices: tuple[int, ...] = (1, 2, 3, 4), seed: int = 0) -> dic
     other = np.zeros((NUM_LANDMARKS, 3))
     other_hits = np.zeros(NUM_LANDMARKS, np.int64)
     pts_all: list[list[np.ndarray]] = [[] for _ in range(NUM_LANDMARKS)]
-    ysum = np.zeros((len(YAWS), NUM_LANDMARKS, 3))
-    yhits = np.zeros((len(YAWS), NUM_LANDMARKS), np.int64)
     cast = S.default_subjects(seed)
     for si in subject_indices:
         sub = cast[si % len(cast)]
         rig = G._rig_with_heads(sub)
-        for yi, yaw in enumerate(YAWS):
+        for yaw in YAWS:
             for pitch in PITCHES:
                 pose = Mo.with_root(Mo.static_pose(rig, "a_pose"), yaw_deg=yaw)
                 rig.set_rotation(pose, "head", Mo._rot("x", np.array([pitch])))
@@ -93,13 +80,8 @@ def build(subject_indices: tuple[int, ...] = (1, 2, 3, 4), seed: int = 0) -> dic
                         continue  # background, a garment or hair
                     p = frags.bary[xy[k, 1], xy[k, 0]] @ rest0[faces[f]]
                     if not head_faces[f]:  # the eyes or the mouth's inside: a fallback
-                        if abs(yaw) <= MEAN_YAW_MAX:
-                            other[k] += p
-                            other_hits[k] += 1
-                        continue
-                    ysum[yi, k] += p
-                    yhits[yi, k] += 1
-                    if abs(yaw) > MEAN_YAW_MAX:
+                        other[k] += p
+                        other_hits[k] += 1
                         continue
                     pts_all[k].append(p)
                     sums[k] += p
@@ -116,19 +98,11 @@ def build(subject_indices: tuple[int, ...] = (1, 2, 3, 4), seed: int = 0) -> dic
         raise RuntimeError(f"{int(missing.sum())} landmarks never seen on the skin")
     hf = np.flatnonzero(head_faces)
     surf = Surface(rest0, faces[hf])
-
-    def snap(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q, _, fi = surf.closest(points)
-        return hf[fi].astype(np.int64), _barycentric(q, rest0[faces[hf[fi]]]).astype(np.float32)
-
-    face, bary = snap(mean)
-    ymean = np.where(yhits[..., None] > 0, ysum / np.maximum(yhits, 1)[..., None], mean[None])
-    snapped = [snap(m) for m in ymean]
-    return {"face": face, "bary": bary, "hits": hits,
-            "spread_mm": (1000 * sq).astype(np.float32),
-            "yaws": np.asarray(YAWS, np.float32),
-            "yaw_face": np.stack([f for f, _ in snapped]),
-            "yaw_bary": np.stack([b for _, b in snapped]), "yaw_hits": yhits}
+    q, _, fi = surf.closest(mean)
+    tri = rest0[faces[hf[fi]]]
+    bary = _barycentric(q, tri)
+    return {"face": hf[fi].astype(np.int64), "bary": bary.astype(np.float32), "hits": hits,
+            "spread_mm": (1000 * sq).astype(np.float32)}
 
 
 def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:

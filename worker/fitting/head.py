@@ -1,12 +1,9 @@
 """Head fit: anny's face to FaceMesh's landmarks in every frame of a head video.
 
-Each of FaceMesh's 468 face landmarks marks a point of anny's surface (the map
+Each of FaceMesh's 468 face landmarks marks a fixed point of anny's surface (the map
 `worker/fitting/facemesh_anny.npz`, learnt from rendered heads by
 `worker.bench.face_correspondence`; the 10 iris points lie on the eyeballs and are not
-used). FaceMesh's landmarks slide over the face as it turns, so the map is kept per turn of
-the head (-60 to 60 degrees) and each frame takes its points from the maps of its own turn
-(linear between the two nearest, from the pose PnP gives, then every `RETURN_EVERY` steps).
-A landmark's rest point is ``P_k + weights[t] @ D_k + o_k``: the body's rest mesh
+used). A landmark's rest point is ``P_k + weights[t] @ D_k + o_k``: the body's rest mesh
 (the body video's phenotype, or anny's average one for a head alone), anny's 52 facial
 actions (`worker.body.expressions`, weights in 0..1 per frame) and the head's own shape
 offsets o, one displacement per landmark spread over the face by a Gaussian kernel
@@ -53,7 +50,6 @@ SHAPE_SIGMA_M = 0.015  # Gaussian reach of a landmark's shape displacement, metr
 SHAPE_FLOOR = 0.05  # kernel mass below which a vertex gets no shape offset (back of head)
 FACING_MIN = 0.1  # cosine between the surface and the view ray below which a landmark is
 # hidden: the fit leaves it out (softly, over 0.05)
-RETURN_EVERY = 25  # Adam steps between updates of each frame's turn (which maps it takes)
 
 
 @dataclass(frozen=True)
@@ -110,50 +106,6 @@ class HeadFit:
         if visible_only and self.visible is not None:
             e = e[self.visible[~self.key]]
         return float(e.mean()) if e.size else None
-
-
-@functools.lru_cache(maxsize=1)
-def yaw_maps() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The map per turn of the head: (yaws (Y,) float64 degrees, triangles (Y, 478) int64,
-    barycentrics (Y, 478, 3) float32)."""
-    d = np.load(MAP_PATH)
-    return (d["yaws"].astype(np.float64), d["yaw_face"].astype(np.int64),
-            d["yaw_bary"].astype(np.float32))
-
-
-def yaw_weights(yaw_deg: np.ndarray) -> np.ndarray:
-    """(T, Y) float32 weights of the per-turn maps for frames turned by yaw_deg (T,)
-    degrees: linear between the two nearest turns, the end one beyond them."""
-    yaws = yaw_maps()[0]
-    y = np.clip(np.asarray(yaw_deg, np.float64), yaws[0], yaws[-1])
-    i = np.clip(np.searchsorted(yaws, y) - 1, 0, len(yaws) - 2)
-    f = (y - yaws[i]) / (yaws[i + 1] - yaws[i])
-    w = np.zeros((len(y), len(yaws)), np.float32)
-    w[np.arange(len(y)), i] = 1.0 - f
-    w[np.arange(len(y)), i + 1] += f
-    return w
-
-
-def landmark_points_by_yaw(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(Y, ..., 478, 3) the landmarks' points of each turn's map on a mesh of anny's
-    topology (vertices (..., V, 3), faces (F, 3))."""
-    _, tri, bary = yaw_maps()
-    v = np.asarray(vertices)
-    out = [np.einsum("...kcd,kc->...kd", v[..., np.asarray(faces)[t], :], b)
-           for t, b in zip(tri, bary, strict=True)]
-    return np.stack(out)
-
-
-def head_yaw(world_rot: np.ndarray, centre_world: np.ndarray, camera: Camera) -> np.ndarray:
-    """(T,) degrees the face is turned from the camera, about anny's up (+Z; positive:
-    counter-clockwise seen from above, as `worker.bench.face_correspondence` turns it).
-    world_rot: (T, 3, 3) the head's rotations in anny's world (its front is -Y);
-    centre_world: (T, 3) the face's centre there, metres."""
-    fwd = world_rot @ np.array([0.0, -1.0, 0.0])  # (T, 3)
-    to_cam = camera.center[None] - centre_world
-    cross = to_cam[:, 0] * fwd[:, 1] - to_cam[:, 1] * fwd[:, 0]
-    dot = to_cam[:, 0] * fwd[:, 0] + to_cam[:, 1] * fwd[:, 1]
-    return np.degrees(np.arctan2(cross, dot))
 
 
 @functools.lru_cache(maxsize=1)
@@ -216,10 +168,7 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     names, deltas = action_deltas()
     L = FIT_LANDMARKS
     P = landmark_points(rest_vertices, faces)[:L]  # (L, 3)
-    PY = landmark_points_by_yaw(rest_vertices, faces)[:, :L]  # (Y, L, 3) per turn
-    DY = landmark_points_by_yaw(deltas, faces)[:, :, :L]  # (Y, 52, L, 3)
-    NY = landmark_points_by_yaw(vertex_normals(np.asarray(rest_vertices, np.float64), faces),
-                                faces)[:, :L]
+    D = landmark_points(deltas, faces)[:, :L]  # (52, L, 3)
     obs = track.landmarks[used, :L, :2].astype(np.float64)  # (T, L, 2)
     height = np.maximum(track.face_height_px()[used], 1.0)
     # the camera frame of anny's world: cam = C @ x (t = 0 for `camera_for`'s camera)
@@ -241,18 +190,10 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
         key[:] = True
     Kmat = torch.tensor(_kernel(P, P), dtype=torch.float32)
     Knorm = Kmat / Kmat.sum(1, keepdim=True)
-    PYt, DYt, NYt = (torch.tensor(a, dtype=torch.float32) for a in (PY, DY, NY))
-    pts: dict[str, torch.Tensor] = {}
-
-    def turn_to(R: np.ndarray, tw: np.ndarray) -> None:
-        """Each frame's landmark points, deltas and normals from the maps of its turn
-        (R (T, 3, 3), tw (T, 3): the rotations and translations about the face centre)."""
-        wy = torch.tensor(yaw_weights(head_yaw(R, centre + tw, camera)))
-        pts["P"] = torch.einsum("ty,yld->tld", wy, PYt)
-        pts["D"] = torch.einsum("ty,yald->tald", wy, DYt)
-        pts["N"] = torch.einsum("ty,yld->tld", wy, NYt)
-
-    turn_to(np.stack([cv2.Rodrigues(r)[0] for r in rv0]), np.array(t0))
+    Pt = torch.tensor(P, dtype=torch.float32)
+    Nt = torch.tensor(landmark_points(vertex_normals(np.asarray(rest_vertices, np.float64),
+                                                     faces), faces)[:L], dtype=torch.float32)
+    Dt = torch.tensor(D, dtype=torch.float32)
     ctr = torch.tensor(centre, dtype=torch.float32)
     Ct = torch.tensor(C, dtype=torch.float32)
     ctt = torch.tensor(ct, dtype=torch.float32)
@@ -269,13 +210,13 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
         """(pixels (S, L, 2), visibility weight (S, L) in 0..1, no gradient)."""
         w = torch.sigmoid(act[sel])  # (S, 52)
         o = Knorm @ disp_cm / 100.0  # (L, 3)
-        X = pts["P"][sel] + torch.einsum("sa,sald->sld", w, pts["D"][sel]) + o[None]
+        X = Pt[None] + torch.einsum("sa,ald->sld", w, Dt) + o[None]
         R = roma.rotvec_to_rotmat(rv[sel])  # (S, 3, 3)
         Xw = torch.einsum("sij,slj->sli", R, X - ctr) + ctr + tr[sel][:, None]
         Xc = Xw @ Ct.T + ctt
         uvw = Xc @ Kt.T
         with torch.no_grad():  # the surface at the landmark faces the camera, or not
-            nc = torch.einsum("sij,slj->sli", R, pts["N"][sel]) @ Ct.T
+            nc = torch.einsum("sij,lj->sli", R, Nt) @ Ct.T
             facing = -(nc * Xc).sum(-1) / Xc.norm(dim=-1).clamp(min=1e-6)
             vis = torch.sigmoid((facing - FACING_MIN) / 0.05)
         return uvw[..., :2] / uvw[..., 2:3].clamp(min=1e-3), vis
@@ -303,16 +244,9 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
 
     total = sum(iters)
 
-    def returned() -> None:  # the maps of the turns the fit has reached
-        with torch.no_grad():
-            turn_to(roma.rotvec_to_rotmat(rv).numpy().astype(np.float64),
-                    tr.numpy().astype(np.float64))
-
     def adam(stage: int, steps: int, groups: list[tuple[torch.Tensor, float]]) -> None:
         opt = torch.optim.Adam([{"params": [p], "lr": lr} for p, lr in groups])
         for i in range(steps):
-            if i % RETURN_EVERY == RETURN_EVERY - 1:
-                returned()
             opt.zero_grad()
             loss, _ = energy(stage)
             loss.backward()
@@ -325,7 +259,6 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     adam(0, iters[0], [(rv, 0.003), (tr, 0.001), (act, 0.1), (disp_cm, 0.02)])
     disp_cm.requires_grad_(False)
     frames_now["sel"] = torch.arange(T)
-    returned()
     adam(1, iters[1], [(rv, 0.003), (tr, 0.001), (act, 0.1)])
     with torch.no_grad():
         pred, vis = place(torch.arange(T))

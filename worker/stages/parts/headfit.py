@@ -30,11 +30,13 @@ from worker.stages.state import need
 REFERENCE_HEIGHT_PX = 720  # errors are also given as if the frames were this high
 ACTIVE = 0.2  # an action weight above this counts as used in a frame
 MIN_BODY_FACE_PX = 40.0  # smaller faces in the body video are not compared
-MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning. Calibrated on
-# anny's average head with the per-turn landmark map (`shape_mismatch_mm`):
-# 8 same-person pairs (the real face clip's two halves, a bench subject's head video, body
-# video and head renders at other turns) 4.0-5.4 mm; 83 different-person pairs (the real
-# photos, the face clip, the bench cast) 2.5-9.5 mm, median 5.4, 33 of them over 6 mm
+MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning. Measured with
+# `shape_mismatch_mm` on anny's average head (see the module docstring): the same person
+# 2.4 mm (the real face clip's two halves) and 4.2 mm (a bench subject's 720p body and head
+# videos), but 7.0-11.8 mm for the same bench subject seen at other turns of the head;
+# different people 2.1-5.4 mm (27 pairs of real faces: the face clip and 6 photos) and
+# 0.9-2.3 mm (the bench cast, whose faces are anny's own). This measure does not tell people
+# apart: the threshold is not calibrated
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
