@@ -276,6 +276,15 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
                    err, camera, visible)
 
 
+def shape_mismatch_mm(a: HeadFit, b: HeadFit) -> float:
+    """RMS distance (mm) between two head fits' shape offsets (V, 3) over the vertices both
+    count as face (coverage over 0.5): how far apart two faces are, fitted on one rest
+    body."""
+    face = (a.coverage > 0.5) & (b.coverage > 0.5)
+    d = np.linalg.norm(a.offsets[face] - b.offsets[face], axis=1)
+    return float(np.sqrt((d ** 2).mean()) * 1000) if face.any() else 0.0
+
+
 def head_avatar(base: Avatar, fit: HeadFit, frame_indices: np.ndarray, fps: float) -> Avatar:
     """`base` (the fused avatar: rest mesh, offsets, skin and expressions as they are)
     moved through the head video: bones ``world[t] @ rest_bone_poses``, each frame's

@@ -9,7 +9,14 @@ from scipy.spatial.transform import Rotation
 
 from worker.body.expressions import action_deltas
 from worker.body.model import ANNY_TO_CAMERA
-from worker.fitting.head import fit_head, landmark_points, rest_body, spread
+from worker.fitting.head import (
+    HeadFit,
+    fit_head,
+    landmark_points,
+    rest_body,
+    shape_mismatch_mm,
+    spread,
+)
 from worker.perception.face import FaceTrack
 from worker.render.camera import Camera, intrinsics
 
@@ -58,3 +65,16 @@ def test_spread_fades_to_zero_off_the_face():
     off, cov = spread(pts, centres, disp)
     assert cov[0] > 0.9 and cov[1] == 0.0
     assert np.allclose(off[0], [0, 0, 0.01 * cov[0]], atol=1e-6) and np.allclose(off[1], 0)
+
+
+def test_shape_mismatch_is_the_rms_offset_difference_over_the_shared_face():
+    cam = Camera(intrinsics(64, 64, fov_y_deg=40.0), ANNY_TO_CAMERA, np.zeros(3), 64, 64)
+    off = np.zeros((4, 3), np.float32)
+    a = HeadFit(np.zeros(1, np.int64), np.ones(1, bool), np.eye(4)[None], np.zeros((1, 52)),
+                (), off, np.array([1.0, 1.0, 1.0, 0.0], np.float32), np.zeros((1, 468)), cam)
+    moved = off.copy()
+    moved[:2, 2] = 0.003  # 3 mm on two of the three shared face vertices, 9 mm off the face
+    moved[3, 0] = 0.009
+    b = HeadFit(a.used, a.key, a.world, a.weights, (), moved, a.coverage, a.error_px, cam)
+    assert shape_mismatch_mm(a, a) == 0.0
+    assert abs(shape_mismatch_mm(a, b) - np.sqrt(2 / 3) * 3.0) < 1e-4

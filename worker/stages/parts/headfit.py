@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from worker.context import JobContext
-from worker.fitting.head import HeadFit, fit_head, rest_body
+from worker.fitting.head import HeadFit, fit_head, rest_body, shape_mismatch_mm
 from worker.fitting.monocular import camera_for
 from worker.perception.face import FACE_OVAL
 from worker.stages.parts.state import PartsState
@@ -30,7 +30,13 @@ from worker.stages.state import need
 REFERENCE_HEIGHT_PX = 720  # errors are also given as if the frames were this high
 ACTIVE = 0.2  # an action weight above this counts as used in a frame
 MIN_BODY_FACE_PX = 40.0  # smaller faces in the body video are not compared
-MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning
+MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning. Measured with
+# `shape_mismatch_mm` on anny's average head (see the module docstring): the same person
+# 2.4 mm (the real face clip's two halves) and 4.2 mm (a bench subject's 720p body and head
+# videos), but 7.0-11.8 mm for the same bench subject seen at other turns of the head;
+# different people 2.1-5.4 mm (27 pairs of real faces: the face clip and 6 photos) and
+# 0.9-2.3 mm (the bench cast, whose faces are anny's own). This measure does not tell people
+# apart: the threshold is not calibrated
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
@@ -103,9 +109,7 @@ def identity_check(ctx: JobContext, state: PartsState, rest: np.ndarray, faces: 
     track = replace(bf, found=big)
     other = fit_head(track, camera_for(frames, state.options.focal_length_px), rest, faces,
                      iters=(150, 1))
-    face = (fit.coverage > 0.5) & (other.coverage > 0.5)
-    d = np.linalg.norm(fit.offsets[face] - other.offsets[face], axis=1)
-    mm = float(np.sqrt((d ** 2).mean()) * 1000)
+    mm = shape_mismatch_mm(fit, other)
     out |= {"identity_mismatch_mm": mm, "identity_body_frames_used": int(big.sum()),
             "identity_warn_above_mm": MISMATCH_WARN_MM}
     if mm > MISMATCH_WARN_MM:
