@@ -47,7 +47,8 @@ def test_extreme_blur(tmp_path):
 def test_several_people_keep_one_and_warn(tmp_path):
     ctx, _ = run_until_perception(REAL / "clips_3dpw" / "multi_person_demo.mp4",
                                   tmp_path / "o")
-    assert any("several people" in w for w in ctx.warnings)
+    crowd = [w for w in ctx.warnings if "several people" in w]
+    assert crowd and "multi_person" in crowd[0], ctx.warnings  # points to the kind for them
     assert ctx.metrics["perception"]["probes_with_another_person"] >= 2
 
 
