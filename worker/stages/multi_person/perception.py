@@ -50,10 +50,13 @@ def run(ctx: JobContext, state: MultiPersonState) -> MultiPersonState:
         } for p in people.persons],
     }
     if people.left_out:
-        ctx.warn(f"{people.left_out} more people were seen; the {len(people.persons)} most "
-                 "prominent are reconstructed (raise max_people for more)")
-    if len(people.persons) == 1:
+        more = "1 more person was" if people.left_out == 1 else \
+            f"{people.left_out} more people were"
+        ctx.warn(f"{more} seen and left out; the {len(people.persons)} most prominent are "
+                 "reconstructed (raise max_people for more)")
+    if len(people.persons) == 1 and not people.left_out:
         ctx.metrics["perception"]["note"] = "one person found: one avatar"
+        ctx.warn("only one person was found: one avatar is made")
     if switches:
         ctx.warn(f"the people's colours suggest {switches} identity switches between tracks")
     ctx.publish_json("keypoints.json", {"people": [keypoints_doc(frames, p)
