@@ -1,12 +1,15 @@
 """The multi_person job through the service on real footage of two people (3DPW's couple
 walking up and shaking hands): both found and tracked without an identity switch, one
 valid animated avatar each plus the scene of both, and per-person held-out IoU over the
-floors measured on this clip; a video with nobody in it is refused."""
+floors measured on this clip; the job page in a real browser shows everyone, then each
+person on their own, and offers every file; a video with nobody in it is refused."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+import httpx
 import pytest
 
 from tests.servers import REAL, wait_state
@@ -27,16 +30,28 @@ ARTIFACTS = {"person_0.glb", "person_1.glb", "scene.glb", "people.json", "overla
              "preview.png"}
 
 
-def test_two_people_through_the_service(client, tmp_path):
-    r = submit(client, CLIP, options=OPTIONS)
-    assert r.status_code == 202, r.text
-    job = wait_state(client, r.json()["id"], {"succeeded"}, 1500)
-    arts = {a["name"]: a for a in client.get(f"/v1/jobs/{job['id']}/artifacts").json()["items"]}
+@pytest.fixture(scope="module")
+def job(api, worker, tmp_path_factory) -> tuple[dict, dict[str, dict], Path]:
+    """The one multi_person run of this module: its record, artifacts by name, and a
+    folder with the files the tests read."""
+    out = tmp_path_factory.mktemp("multi_person")
+    with httpx.Client(base_url=api.url, timeout=60) as c:
+        r = submit(c, CLIP, options=OPTIONS)
+        assert r.status_code == 202, r.text
+        done = wait_state(c, r.json()["id"], {"succeeded"}, 1500)
+        arts = {a["name"]: a for a in
+                c.get(f"/v1/jobs/{done['id']}/artifacts").json()["items"]}
+        for name in ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json"):
+            if name in arts:
+                (out / name).write_bytes(c.get(arts[name]["url"]).content)
+    return done, arts, out
+
+
+def test_two_people_through_the_service(job):
+    done, arts, out = job
     assert ARTIFACTS <= set(arts), sorted(arts)
-    files = {}
-    for name in ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json"):
-        files[name] = tmp_path / name
-        files[name].write_bytes(client.get(arts[name]["url"]).content)
+    files = {name: out / name for name in ("person_0.glb", "person_1.glb", "scene.glb",
+                                           "metrics.json")}
     metrics = json.loads(files["metrics.json"].read_text())
 
     per = metrics["perception"]
@@ -60,8 +75,67 @@ def test_two_people_through_the_service(client, tmp_path):
     for p in cs:
         assert p["held_out_frames"] and p["iou_held_out"] >= FLOORS["iou_held_out"], cs
     assert len(metrics["texture"]["per_person"]) == 2
-    assert job["metrics"]["iou_held_out"] == pytest.approx(min(p["iou_held_out"] for p in cs),
+    assert done["metrics"]["iou_held_out"] == pytest.approx(min(p["iou_held_out"] for p in cs),
                                                            abs=1e-4)
+
+
+
+def test_the_job_page_shows_everyone_and_each_person(job, api):
+    """Chromium on the job page: the viewer starts on the scene with both people, the
+    picker swaps in each person's own avatar (fewer vertices, still animated) and back, and
+    every artifact has its download button."""
+    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
+
+    if not CHROMIUM.exists():
+        pytest.skip("Chromium missing (scripts/setup.sh)")
+    done, arts, _ = job
+    with playwright_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page()
+            errors: list[str] = []
+            page.on("console", lambda m: m.type == "error" and errors.append(m.text))
+            page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
+            page.goto(f"{api.url}/jobs/{done['id']}")
+            page.wait_for_selector('#viewer[data-state="ready"]', timeout=90_000)
+            picker = page.eval_on_selector_all(
+                "#person-picker button", "bs => bs.map(b => [b.dataset.artifact, "
+                "b.textContent, b.getAttribute('aria-pressed')])")
+            assert picker == [["scene.glb", "Everyone", "true"],
+                              ["person_0.glb", "Person 1", "false"],
+                              ["person_1.glb", "Person 2", "false"]], picker
+
+            def shown() -> tuple[str, int, bool]:
+                page.wait_for_selector('#viewer[data-state="ready"]', timeout=60_000)
+                return page.evaluate("() => { const b = document.querySelector('#viewer');"
+                                     " return [b.dataset.artifact, b.viewer.vertices,"
+                                     " b.viewer.hasAnimation]; }")
+
+            scene = shown()
+            assert scene[0] == "scene.glb" and scene[2]
+            counts = []
+            for name in ("person_0.glb", "person_1.glb"):
+                page.click(f'#person-picker button[data-artifact="{name}"]')
+                page.wait_for_selector(f'#viewer[data-artifact="{name}"][data-state="ready"]',
+                                       timeout=60_000)
+                one = shown()
+                assert one[0] == name and one[2], one
+                assert page.get_attribute(f'#person-picker button[data-artifact="{name}"]',
+                                          "aria-pressed") == "true"
+                counts.append(one[1])
+            assert sum(counts) == scene[1] and all(c > 0 for c in counts), (counts, scene)
+            page.click("#play")  # the controls act on the person now shown
+            assert page.get_attribute("#play", "aria-pressed") == "true"
+            page.click('#person-picker button[data-artifact="scene.glb"]')
+            page.wait_for_selector('#viewer[data-artifact="scene.glb"][data-state="ready"]',
+                                   timeout=60_000)
+            assert shown()[1] == scene[1]
+            offered = page.eval_on_selector_all("button.download",
+                                                "bs => bs.map(b => b.dataset.artifact)")
+            assert sorted(offered) == sorted(arts), offered
+        finally:
+            browser.close()
+    assert not errors, errors
 
 
 def test_nobody_in_view_is_no_person(client, clips):

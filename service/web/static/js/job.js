@@ -153,11 +153,38 @@ async function showResult(job) {
   $("downloads").replaceChildren(...[...arts].sort((a, b) => first(a) - first(b)).map(downloadButton));
   const byName = Object.fromEntries(arts.map((a) => [a.name, a]));
   if (byName["overlay.mp4"]) showVideo(byName["overlay.mp4"]);
-  // one person's avatar, or a multi_person job's scene with everyone (each person's own
-  // person_<k>.glb is among the downloads)
+  // one person's avatar, or a multi_person job's scene with everyone, and a picker for
+  // each person's own person_<k>.glb (also among the downloads)
   const model = byName["avatar.glb"] || byName["scene.glb"];
   if (model) await showViewer(model);
   else $("viewer").replaceChildren(el("p", { class: "small" }, "this job made no avatar"));
+  if (!byName["avatar.glb"] && byName["scene.glb"]) showPicker(arts);
+}
+
+/** The buttons that choose what the viewer shows: everyone (scene.glb) or one person. */
+function showPicker(arts) {
+  const people = arts.filter((a) => /^person_\d+\.glb$/.test(a.name))
+    .sort((a, b) => parseInt(a.name.slice(7), 10) - parseInt(b.name.slice(7), 10));
+  const choices = [[arts.find((a) => a.name === "scene.glb"), "Everyone"],
+                   ...people.map((a) => [a, `Person ${parseInt(a.name.slice(7), 10) + 1}`])];
+  const buttons = choices.map(([a, label]) => el("button", {
+    type: "button", dataset: { artifact: a.name }, "aria-pressed": String(a.name === "scene.glb"),
+    onclick: async () => {
+      if (buttons.some((b) => b.disabled)) return;
+      for (const b of buttons) {
+        b.disabled = true;
+        b.setAttribute("aria-pressed", String(b.dataset.artifact === a.name));
+      }
+      try {
+        await showViewer(a);
+      } finally {
+        for (const b of buttons) b.disabled = false;
+      }
+    },
+  }, label));
+  const picker = $("person-picker");
+  picker.replaceChildren(...buttons);
+  picker.hidden = false;
 }
 
 async function showVideo(art) {
@@ -169,45 +196,61 @@ async function showVideo(art) {
   $("overlay-card").hidden = false;
 }
 
-function toggle(button, initial, apply) {
-  let on = initial;
-  button.setAttribute("aria-pressed", String(on));
+// the viewer's switches, wired once; they act on whichever model is shown
+const view = { current: null, texture: true, wireframe: false, wired: false };
+
+function toggle(button, key, apply) {
+  button.setAttribute("aria-pressed", String(view[key]));
   button.disabled = false;
   button.addEventListener("click", () => {
-    on = !on;
-    apply(on);
-    button.setAttribute("aria-pressed", String(on));
+    view[key] = !view[key];
+    if (view.current) apply(view.current, view[key]);
+    button.setAttribute("aria-pressed", String(view[key]));
   });
+}
+
+function wireControls() {
+  view.wired = true;
+  const play = $("play");
+  play.addEventListener("click", () => {
+    const v = view.current;
+    if (!v || !v.hasAnimation) return;
+    v.setPlaying(!v.playing);
+    play.textContent = v.playing ? "Pause" : "Play";
+    play.setAttribute("aria-pressed", String(v.playing));
+  });
+  toggle($("texture"), "texture", (v, on) => v.setTexture(on));
+  toggle($("wireframe"), "wireframe", (v, on) => v.setWireframe(on));
+  $("reset-view").disabled = false;
+  $("reset-view").addEventListener("click", () => view.current && view.current.resetView());
 }
 
 async function showViewer(art) {
   const box = $("viewer");
   const status = $("viewer-status");
   box.dataset.state = "loading";
+  box.dataset.artifact = art.name;
   status.textContent = `loading the avatar (${fmtBytes(art.size)})…`;
   const glb = await (await request(art.url)).arrayBuffer();
   let v;
   try {
     const { showAvatar } = await import("./viewer.js");
+    if (view.current) view.current.dispose();
+    view.current = null;
     v = await showAvatar(box, glb);
   } catch (err) {
     box.dataset.state = "failed";
     status.textContent = `the avatar could not be shown: ${err.message || err}`;
     return;
   }
+  view.current = v;
+  if (!view.wired) wireControls();
   const play = $("play");
-  if (v.hasAnimation) {
-    play.disabled = false;
-    play.addEventListener("click", () => {
-      v.setPlaying(!v.playing);
-      play.textContent = v.playing ? "Pause" : "Play";
-      play.setAttribute("aria-pressed", String(v.playing));
-    });
-  }
-  toggle($("texture"), true, (on) => v.setTexture(on));
-  toggle($("wireframe"), false, (on) => v.setWireframe(on));
-  $("reset-view").disabled = false;
-  $("reset-view").addEventListener("click", () => v.resetView());
+  play.disabled = !v.hasAnimation;
+  play.textContent = "Play";
+  play.setAttribute("aria-pressed", "false");
+  if (!view.texture) v.setTexture(false);
+  if (view.wireframe) v.setWireframe(true);
   box.viewer = v; // the viewer's controls, for scripts (and the browser tests)
   box.dataset.expressions = String(v.expressions.length);
   box.dataset.state = "ready";

@@ -140,6 +140,12 @@ export async function showAvatar(container, glb, { exactSkin = true } = {}) {
       controls.target.copy(centre);
       controls.update();
     },
+    /** Stop drawing and free the GPU's memory (another model takes the container). */
+    dispose() {
+      renderer.setAnimationLoop(null);
+      controls.dispose();
+      renderer.dispose();
+    },
   };
 }
 
