@@ -3,7 +3,7 @@ each predicted person matched to a true one by Hungarian assignment on instance-
 then per person P2S / Chamfer after that person's own height + translation ICP
 (`worker.bench.metrics.align_height_translation`), and the instance masks' IoU against
 the true ones, on every frame and on the frames where the two true bodies overlap in the
-image."""
+image, and identity switches along the tracks."""
 
 from __future__ import annotations
 
@@ -61,6 +61,17 @@ def overlap_frames(gt: Path, camera: Camera, frames: np.ndarray,
                          camera).mask for lo, hi in ranges]
         out.append(bool(np.logical_and.reduce(sil).any()) if len(sil) > 1 else False)
     return np.array(out)
+
+
+def identity_switches(people, truth: np.ndarray) -> int:
+    """Identity switches against the truth: along each track (`People.persons`), the frames
+    where the true person its mask overlaps most (truth (Q, N, H, W)) changes."""
+    switches = 0
+    for per in people.persons:
+        who = [int(np.argmax([(per.masks[i] & truth[q, i]).sum() for q in range(len(truth))]))
+               for i in np.flatnonzero(per.found)]
+        switches += sum(a != b for a, b in zip(who[:-1], who[1:], strict=True))
+    return switches
 
 
 def run_two_people(case_dir: Path, clip: dict, out: Path, settings: Settings, name: str,
@@ -122,6 +133,7 @@ def score_people(case_dir: Path, clip: dict, ctx: JobContext, state) -> dict[str
                 vals.append(float((a & b).sum() / u))
         return float(np.mean(vals)) if vals else None
 
+    row["identity_switches"] = identity_switches(people, truth)
     row["instance_iou"] = inst_iou(np.ones(len(overlap), bool))
     row["instance_iou_overlap"] = inst_iou(overlap) if overlap.any() else None
     up = camera.R @ np.array([0.0, 0.0, 1.0])

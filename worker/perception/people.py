@@ -1,13 +1,17 @@
-"""Several people in one video (seed 003's first step): every person per frame by iterative
-masking, then one track per person over time.
+"""Several people in one video (seed 003's first step): every person per frame, one track
+per person over time.
 
 MediaPipe's legacy Pose finds one person per image. So each frame is looked at again and
 again (`frame_people`): the person found is painted grey (their dilated mask) and Pose
 looks once more, until nobody new is found; a pose found mostly on the painted region is
 the painted silhouette's "ghost", not a person (as in `worker.perception.pose.other_people`).
-Pixels two people's masks both claim go to the nearer skeleton. The detections are then
-linked into tracks (`link_tracks`): Hungarian assignment on the hip position predicted
-from each track's velocity, in body heights, with the motion gate of
+Pixels two people's masks both claim go to the nearer skeleton. Once people are tracked,
+each is looked for on a crop around where their track predicts them (`crop_frame`: the
+largest first, everyone found before painted out, so two overlapping crops do not both
+take the same person), and only the rest of the frame is searched for newcomers. The
+detections are linked into tracks (`Linker`): a crop's detection stays with its track
+when the track's motion gate admits it; the others by Hungarian assignment on the hip
+position predicted from each track's velocity, in body heights, with the motion gate of
 `worker.perception.tracking` and a size gate; a track lost for a while may resume.
 """
 
@@ -24,11 +28,13 @@ from scipy.optimize import linear_sum_assignment
 from doppel.media import Frames
 from worker.perception.pose import (
     BONES,
+    CROP_SIDE,
     GHOST_SHARE,
     MIN_MASK_SUPPORT,
     VISIBLE,
     Perception,
     _pose,
+    crop_pose,
     mask_support,
 )
 from worker.perception.tracking import TRACK_FIRST_SPEED, TRACK_GATE, TRACK_SPEED
@@ -40,6 +46,7 @@ SIZE_RATIO = (0.6, 1.6)  # a detection's size over its track's, to be the same p
 MIN_TRACK_SHARE = 0.25  # tracks found in fewer of the frames are glimpses, not people
 BONE_WIDTH = 0.03  # bones drawn this thick (share of the body size) to split masks
 FOREGROUND = 0.5  # selfie-segmentation confidence of a person pixel
+CROP_SCALE = 1.6  # a track's crop side over its body size
 
 
 @dataclass(frozen=True)
@@ -88,33 +95,49 @@ class People:
     foreground: np.ndarray | None = None
 
 
-def frame_people(pose, img: np.ndarray, max_people: int, min_visible: float
-                 ) -> list[Detection]:
+def _paint_kernel(h: int, w: int) -> np.ndarray:
+    k = int(round(PAINT_DILATE * max(h, w))) * 2 + 1
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+
+
+def _accept(got, painted: np.ndarray, min_visible: float) -> Detection | None:
+    """A Pose result (landmarks, mask, world) as a detection of somebody not painted out
+    yet, or None: too few landmarks seen, most of them on the painted region (the painted
+    silhouette's ghost), or too little mask under the skeleton."""
+    if got is None:
+        return None
+    h, w = painted.shape
+    pts, mask, wl = got
+    seen = pts[:, 3] > VISIBLE
+    if seen.mean() < min_visible:
+        return None
+    xs = np.clip(pts[seen, 0].astype(int), 0, w - 1)
+    ys = np.clip(pts[seen, 1].astype(int), 0, h - 1)
+    if painted[ys, xs].mean() > GHOST_SHARE:
+        return None
+    mask = np.array(mask) & ~painted
+    if mask_support(mask, pts) < MIN_MASK_SUPPORT:
+        return None
+    return Detection(pts, wl, mask)
+
+
+def frame_people(pose, img: np.ndarray, max_people: int, min_visible: float,
+                 painted: np.ndarray | None = None) -> list[Detection]:
     """Up to `max_people` people in one RGB image (H, W, 3) uint8, by iterative masking.
-    pose: a MediaPipe Pose in static-image mode with segmentation on."""
+    pose: a MediaPipe Pose in static-image mode with segmentation on; painted: (H, W) bool
+    pixels of people already found (painted out first), or None."""
     h, w = img.shape[:2]
     work = img.copy()
-    painted = np.zeros((h, w), bool)
-    k = int(round(PAINT_DILATE * max(h, w))) * 2 + 1
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    painted = np.zeros((h, w), bool) if painted is None else painted.copy()
+    work[painted] = PAINT_GREY
+    kernel = _paint_kernel(h, w)
     found: list[Detection] = []
     for _ in range(max_people):
-        got = _pose(pose, work)
-        if got is None:
+        d = _accept(_pose(pose, work), painted, min_visible)
+        if d is None:
             break
-        pts, mask, wl = got
-        seen = pts[:, 3] > VISIBLE
-        if seen.mean() < min_visible:
-            break
-        xs = np.clip(pts[seen, 0].astype(int), 0, w - 1)
-        ys = np.clip(pts[seen, 1].astype(int), 0, h - 1)
-        if painted[ys, xs].mean() > GHOST_SHARE:  # the painted silhouette's ghost
-            break
-        mask = np.array(mask) & ~painted
-        if mask_support(mask, pts) < MIN_MASK_SUPPORT:
-            break
-        found.append(Detection(pts, wl, mask))
-        grow = cv2.dilate(mask.astype(np.uint8), kernel) > 0
+        found.append(d)
+        grow = cv2.dilate(d.mask.astype(np.uint8), kernel) > 0
         painted |= grow
         work[grow] = PAINT_GREY
     return split_masks(found)
@@ -150,48 +173,121 @@ def split_masks(dets: list[Detection]) -> list[Detection]:
             for k, d in enumerate(dets)]
 
 
+class Linker:
+    """Links per-frame detections into tracks, one frame at a time (`step`). tracks: per
+    track {frame: index of its detection in that frame}."""
+
+    def __init__(self) -> None:
+        self.tracks: list[dict[int, int]] = []
+        self.state: list[list[tuple[float, np.ndarray, float]]] = []  # (t, hip, size)
+
+    def live(self, t: float) -> list[int]:
+        """Tracks seen within `MAX_GAP_S` before time t (s)."""
+        return [k for k, s in enumerate(self.state) if t - s[-1][0] <= MAX_GAP_S]
+
+    def predict(self, k: int, t: float) -> tuple[np.ndarray, float, float]:
+        """Track k at time t: (predicted hip (2,) px, gate in body heights, body size px),
+        from its last two detections at constant velocity (`TRACK_SPEED` beyond it; the
+        last one and `TRACK_FIRST_SPEED` while only one is known)."""
+        hist = self.state[k]
+        t1, c1, s1 = hist[-1]
+        guess, speed = c1, TRACK_FIRST_SPEED
+        if len(hist) > 1 and t1 > hist[-2][0]:
+            t0, c0, _ = hist[-2]
+            guess, speed = c1 + (c1 - c0) * (t - t1) / (t1 - t0), TRACK_SPEED
+        return guess, TRACK_GATE + speed * (t - t1), s1
+
+    def fits(self, k: int, t: float, d: Detection) -> float:
+        """The cost of detection d for track k at time t: its distance from the track's
+        prediction in body heights plus the log size ratio; inf beyond the motion gate
+        or `SIZE_RATIO`."""
+        guess, gate, s1 = self.predict(k, t)
+        dist = float(np.linalg.norm(d.hip - guess)) / s1
+        ratio = d.size / s1
+        if dist <= gate and SIZE_RATIO[0] <= ratio <= SIZE_RATIO[1]:
+            return dist + abs(np.log(ratio))
+        return np.inf
+
+    def add(self, k: int | None, i: int, t: float, b: int, d: Detection) -> int:
+        """Detection b of frame i (time t) to track k (a new track when None); returns k."""
+        if k is None:
+            self.tracks.append({})
+            self.state.append([])
+            k = len(self.tracks) - 1
+        self.tracks[k][i] = b
+        self.state[k].append((t, d.hip, d.size))
+        return k
+
+    def step(self, i: int, t: float, frame: list[Detection],
+             given: dict[int, int] | None = None) -> None:
+        """Frame i's detections (time t s) to tracks: those in `given` ({detection: track})
+        as given, the rest by Hungarian assignment (`fits`) among the live tracks not given
+        one; an unmatched detection starts a track."""
+        given = given or {}
+        for b, k in given.items():
+            self.add(k, i, t, b, frame[b])
+        live = [k for k in self.live(t) if k not in given.values()]
+        rest = [b for b in range(len(frame)) if b not in given]
+        cost = np.array([[self.fits(k, t, frame[b]) for b in rest] for k in live])
+        matched: set[int] = set()
+        if live and rest:
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
+            for a, c in zip(rows, cols, strict=True):
+                if np.isfinite(cost[a, c]):
+                    self.add(live[a], i, t, rest[c], frame[rest[c]])
+                    matched.add(rest[c])
+        for b in rest:
+            if b not in matched:
+                self.add(None, i, t, b, frame[b])
+
+
 def link_tracks(dets: list[list[Detection]], times_s: np.ndarray) -> list[dict[int, int]]:
     """Link per-frame detections into tracks: a list of tracks, each {frame: index of its
     detection in that frame}. Per frame, Hungarian assignment of detections to live tracks
     on the distance from each track's constant-velocity prediction, in the track's body
     heights; a pair beyond the motion gate (`TRACK_GATE` + speed x time, as
     `worker.perception.tracking.identity_segments`) or `SIZE_RATIO` is never matched; an
-    unmatched detection starts a track; a track unseen for `MAX_GAP_S` ends.
+    unmatched detection starts a track; a track unseen for `MAX_GAP_S` ends (`Linker`).
     times_s: (N,) seconds of the frames."""
-    tracks: list[dict[int, int]] = []
-    state: list[list[tuple[float, np.ndarray, float]]] = []  # per track: (t, hip, size)
+    link = Linker()
     for i, frame in enumerate(dets):
-        t = float(times_s[i])
-        live = [k for k, s in enumerate(state) if t - s[-1][0] <= MAX_GAP_S]
-        cost = np.full((len(live), len(frame)), np.inf)
-        for a, k in enumerate(live):
-            hist = state[k]
-            t1, c1, s1 = hist[-1]
-            guess, speed = c1, TRACK_FIRST_SPEED
-            if len(hist) > 1 and t1 > hist[-2][0]:
-                t0, c0, _ = hist[-2]
-                guess, speed = c1 + (c1 - c0) * (t - t1) / (t1 - t0), TRACK_SPEED
-            gate = TRACK_GATE + speed * (t - t1)
-            for b, d in enumerate(frame):
-                dist = float(np.linalg.norm(d.hip - guess)) / s1
-                ratio = d.size / s1
-                if dist <= gate and SIZE_RATIO[0] <= ratio <= SIZE_RATIO[1]:
-                    cost[a, b] = dist + abs(np.log(ratio))
-        matched: set[int] = set()
-        if live and frame:
-            big = 1e6
-            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
-            for a, b in zip(rows, cols, strict=True):
-                if np.isfinite(cost[a, b]):
-                    k = live[a]
-                    tracks[k][i] = int(b)
-                    state[k].append((t, frame[b].hip, frame[b].size))
-                    matched.add(int(b))
-        for b, d in enumerate(frame):
-            if b not in matched:
-                tracks.append({i: b})
-                state.append([(t, d.hip, d.size)])
-    return tracks
+        link.step(i, float(times_s[i]), frame)
+    return link.tracks
+
+
+def crop_frame(pose, img: np.ndarray, link: Linker, t: float, search: int,
+               min_visible: float) -> tuple[list[Detection], dict[int, int]]:
+    """One frame by per-person crop tracking: each live track (the largest first) looks
+    for its person with Pose on a square crop around its predicted position
+    (`CROP_SCALE` x its size, seen at `CROP_SIDE` px), with everyone found before it in
+    this frame painted grey; a detection its own track's motion gate admits is that
+    track's. Then the rest of the frame, everyone
+    found painted out, is searched by iterative masking for people not tracked (entering,
+    or lost). Returns the detections
+    (masks split, `split_masks`) and {detection: track} for the crop ones."""
+    h, w = img.shape[:2]
+    kernel = _paint_kernel(h, w)
+    painted = np.zeros((h, w), bool)
+    work = img.copy()
+    found: list[Detection] = []
+    given: dict[int, int] = {}
+    live = sorted(link.live(t), key=lambda k: -link.state[k][-1][2])
+    for k in live[:search]:
+        guess, _, size = link.predict(k, t)
+        side = CROP_SCALE * size
+        got = crop_pose(pose, work, guess[0] - side / 2, guess[1] - side / 2, side,
+                        CROP_SIDE, w, h)
+        d = _accept(got, painted, min_visible)
+        if d is None or not np.isfinite(link.fits(k, t, d)):
+            continue
+        given[len(found)] = k
+        found.append(d)
+        grow = cv2.dilate(d.mask.astype(np.uint8), kernel) > 0
+        painted |= grow
+        work[grow] = PAINT_GREY
+    if len(found) < search:
+        found += frame_people(pose, img, search - len(found), min_visible, painted)
+    return split_masks(found), given
 
 
 def to_perception(track: dict[int, int], dets: list[list[Detection]], shape: tuple[int, int]
@@ -210,11 +306,13 @@ def to_perception(track: dict[int, int], dets: list[list[Detection]], shape: tup
 
 
 def track_people(dets: list[list[Detection]], times_s: np.ndarray, max_people: int,
-                 shape: tuple[int, int]) -> People:
-    """Tracks from per-frame detections (`link_tracks`); the `max_people` most prominent
-    of those seen in at least `MIN_TRACK_SHARE` of the frames are kept. shape: (H, W)."""
+                 shape: tuple[int, int], tracks: list[dict[int, int]] | None = None
+                 ) -> People:
+    """Tracks from per-frame detections (`link_tracks`, unless `tracks` are given); the
+    `max_people` most prominent of those seen in at least `MIN_TRACK_SHARE` of the frames
+    are kept. shape: (H, W)."""
     n = len(dets)
-    tracks = link_tracks(dets, times_s)
+    tracks = link_tracks(dets, times_s) if tracks is None else tracks
     long = [tr for tr in tracks if len(tr) >= max(2, MIN_TRACK_SHARE * n)]
     area = [sum(int(dets[i][b].mask.sum()) for i, b in tr.items()) for tr in long]
     order = np.argsort(area)[::-1]
@@ -229,9 +327,10 @@ def track_people(dets: list[list[Detection]], times_s: np.ndarray, max_people: i
 def detect_people(frames: Frames, max_people: int, min_visible: float,
                   progress: Callable[[float], None] | None = None,
                   search: int | None = None) -> People:
-    """Everyone in the video: `frame_people` on every sampled frame (looking for up to
-    `search` people, default max_people + 1 so that those left out can be counted), then
-    `track_people`. min_visible: share of landmarks that must be seen."""
+    """Everyone in the video, tracked: per sampled frame `crop_frame` (each track on its
+    own crop, then iterative masking of the rest for newcomers; looking for up to `search`
+    people, default max_people + 1 so that those left out can be counted) with the
+    `Linker`, then `track_people`. min_visible: share of landmarks that must be seen."""
     os.environ.setdefault("GLOG_minloglevel", "2")
     import mediapipe as mp
 
@@ -239,15 +338,19 @@ def detect_people(frames: Frames, max_people: int, min_visible: float,
     dets = []
     h, w = frames.images[0].shape[:2]
     fg = np.zeros((len(frames.images), h, w), np.uint8)
+    link = Linker()
     with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
                                 enable_segmentation=True) as pose, \
             mp.solutions.selfie_segmentation.SelfieSegmentation(model_selection=1) as seg:
         for i, img in enumerate(frames.images):
-            dets.append(frame_people(pose, img, search, min_visible))
+            t = float(frames.times_s[i])
+            found, given = crop_frame(pose, img, link, t, search, min_visible)
+            link.step(i, t, found, given)
+            dets.append(found)
             fg[i] = np.asarray(seg.process(img).segmentation_mask) > FOREGROUND
             if progress:
                 progress((i + 1) / len(frames.images))
-    people = track_people(dets, frames.times_s, max_people, (h, w))
+    people = track_people(dets, frames.times_s, max_people, (h, w), link.tracks)
     people.foreground = fg
     return people
 

@@ -84,3 +84,24 @@ def test_pixels_two_masks_claim_go_to_the_nearer_skeleton():
     # A keeps its own side, B gets its side back from A's spilled mask
     assert sa.mask[:, :300].sum() == spill.mask[:, :300].sum()
     assert not sa.mask[:, 400:].any() and sb.mask[:, 400:].sum() == b.mask[:, 400:].sum()
+
+
+def test_a_crop_detection_stays_with_its_track():
+    """Where the motion alone would hand two people's detections to the wrong tracks (they
+    are where the other was predicted), the crop tracker's {detection: track} wins, within
+    the motion gate."""
+    from worker.perception.people import Linker
+
+    link = Linker()
+    a, b = _detection(300, 200, 300), _detection(420, 200, 300)
+    link.step(0, 0.0, [a, b])
+    link.step(1, 0.1, [_detection(310, 200, 300), _detection(410, 200, 300)])
+    # frame 2: each near where the other track predicts
+    swapped = [_detection(405, 200, 300), _detection(325, 200, 300)]
+    free = Linker()
+    free.step(0, 0.0, [a, b])
+    free.step(1, 0.1, [_detection(310, 200, 300), _detection(410, 200, 300)])
+    free.step(2, 0.2, swapped)
+    assert free.tracks[0][2] == 1 and free.tracks[1][2] == 0  # by motion
+    link.step(2, 0.2, swapped, given={0: 0, 1: 1})
+    assert link.tracks[0][2] == 0 and link.tracks[1][2] == 1 and len(link.tracks) == 2
