@@ -161,6 +161,24 @@ def init_root(world: np.ndarray, xy: np.ndarray, cam: Camera, torso_m: float,
     return rv, tr
 
 
+@dataclass
+class FitProblem:
+    """One person's body fit, set up but not run: the model, its energy and its stages.
+
+    energy(stage) -> (total, terms), stage 0 the root alone, 1 everything, 2 the polish;
+    plan: `run_adam`'s (stage, steps, parameters, learning rate) per stage; info: what
+    `fit` returns beside the model (torso_m, flips, targets); subset: the vertices the
+    energy skins; posed: after each energy call, "vertices" (T, S, 3) metres of the
+    subset as posed there (with their gradients), for terms between people."""
+
+    model: BodyModel
+    energy: Callable[[int], tuple[torch.Tensor, dict]]
+    plan: list[tuple[int, int, list[torch.Tensor], float]]
+    info: dict
+    subset: body.VertexSubset
+    posed: dict[str, torch.Tensor]
+
+
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
         config: FitConfig = CONFIG, progress: Callable[[float], None] | None = None,
         ) -> tuple[BodyModel, dict]:
@@ -168,6 +186,15 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     back for the front, `keypoints.facing_flips`). Returns the fitted model and a dict:
     energy terms per stage, torso_m, flips (T,) bool, targets (keypoints (T, 23, 2) px,
     confidences (T, 23)). used: (T,) indices of the fitted frames among the sampled."""
+    prob = fit_problem(frames, per, used, cam, config)
+    history = run_adam(prob.plan, prob.energy, progress)
+    return prob.model, {"energy": history} | prob.info
+
+
+def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
+                config: FitConfig = CONFIG) -> FitProblem:
+    """`fit`'s model, energy and stages for the used frames, not run (the multi_person job
+    sums several people's energies in one optimisation, `worker.fitting.people`)."""
     torch.manual_seed(0)
     iters, lrs = config.iters, config.lr
     times = torch.tensor(frames.times_s[used], dtype=torch.float32)
@@ -209,7 +236,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     R_cam = torch.tensor(cam.R, dtype=torch.float32)
     subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
     torso = torch.tensor([5, 6, 11, 12])
-    history = []
+    posed: dict[str, torch.Tensor] = {}
 
     # the targets' constant parts: torso-only confidences for stage 0, MediaPipe's limb
     # directions and their confidences
@@ -219,6 +246,7 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
 
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
         out = model.forward_subset(subset)
+        posed["vertices"] = out["vertices"]
         kp = subset.keypoints(out["vertices"])
         uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
@@ -257,9 +285,8 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     plan = [(0, iters[0], [model.root, model.transl], lrs[0]),
             (1, iters[1], list(model.parameters()), lrs[1]),
             (2, iters[2], list(model.parameters()), lrs[2])]
-    history += run_adam(plan, energy, progress)
-    return model, {"energy": history, "torso_m": torso_m, "flips": flips,
-                   "targets": (xy_np, conf_np)}
+    return FitProblem(model, energy, plan, {"torso_m": torso_m, "flips": flips,
+                                             "targets": (xy_np, conf_np)}, subset, posed)
 
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
