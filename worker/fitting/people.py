@@ -12,11 +12,15 @@ lie on it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+import torch
 
+from worker.body import model as body
 from worker.body.avatar import Avatar
+from worker.perception.instances import InFront
 
 MAX_SLIDE = 0.25  # a person's distance changes by at most this share
 MAX_TILT_DEG = 30.0  # people leaning further from anny's up do not give the floor
@@ -111,3 +115,111 @@ def fill_gaps(av: Avatar, frame_indices: np.ndarray, max_gap: int) -> Avatar:
     return replace(av, bone_poses=poses, sample_indices=want,
                    frame_indices=np.asarray(frame_indices, np.int64)[want],
                    frame_offsets=None)
+
+
+@dataclass(frozen=True)
+class JointWeights:
+    """Weights of the terms between people in their joint fit (`fit_jointly`)."""
+
+    interpenetration: float = 0.02
+    """Per frame, the squared depth (in `interpenetration.MARGIN_M`) of one person's
+    vertices inside the other's capsules, summed over vertices (both ways)."""
+    depth_order: float = 1.0
+    """Per frame where the masks say who is in front, the squared amount (in
+    `DEPTH_MARGIN_M`) by which the one behind is not `DEPTH_MARGIN_M` farther where the two
+    overlap."""
+
+
+DEPTH_MARGIN_M = 0.05  # the one behind is at least this much farther where they overlap
+
+
+def fit_jointly(problems: list, stages: tuple[int, ...], used: list[np.ndarray], cam,
+                weights: JointWeights = JointWeights(), in_front: list[InFront] = (),
+                steps: tuple[int, ...] | None = None,
+                progress: Callable[[float], None] | None = None) -> list[dict[str, float]]:
+    """Several people's monocular fits (`worker.fitting.monocular.fit_problem`, one
+    `FitProblem` each) run as one optimisation: the sum of their energies, plus from stage
+    1 on the interpenetration term between every two people (`interpenetration`) on the
+    frames both are fitted in, and the depth order the masks show (`in_front`). The
+    problems' models are updated in place.
+
+    stages: which of the problems' stages run (e.g. (0, 1) for the first fit, (2,) for the
+    refit against the instance masks); steps: Adam steps per stage run (default the
+    problems' own); used: per person (T_k,) the sampled frames of their model's frames.
+    Returns each stage's last energy terms (per person suffixed _k, and the shared ones)."""
+    from worker.fitting.interpenetration import capsule_radii, penetration
+    from worker.fitting.optimise import run_adam
+
+    P = len(problems)
+    slot = [{int(i): t for t, i in enumerate(u)} for u in used]
+    pairs = []
+    for a in range(P):
+        for b in range(a + 1, P):
+            common = sorted(set(slot[a]) & set(slot[b]))
+            if common:
+                pairs.append((a, b, [slot[a][i] for i in common], [slot[b][i] for i in common]))
+    radii = []
+    for p in problems:
+        m = p.model.m
+        with torch.no_grad():
+            rest = m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1),
+                     phenotype_kwargs=p.model.phenotype()[None])
+            kp = body.keypoint_regressor()(rest)
+        radii.append(torch.tensor(capsule_radii(rest["vertices"][0].numpy(), kp[0].numpy()),
+                                  dtype=torch.float32))
+    order = [(o, slot[o.front][o.frame], slot[o.back][o.frame],
+              torch.as_tensor(o.overlap)) for o in in_front
+             if o.frame in slot[o.front] and o.frame in slot[o.back]]
+    n_pair_frames = max(1, sum(len(ta) for _, _, ta, _ in pairs))
+
+    def energy(stage: int) -> tuple[torch.Tensor, dict]:
+        total = torch.zeros(())
+        terms: dict[str, torch.Tensor] = {}
+        for k, p in enumerate(problems):
+            e, t = p.energy(stage)
+            total = total + e
+            terms |= {f"{name}_{k}": v for name, v in t.items()}
+        if stage == 0:
+            return total, terms
+        verts = [p.posed["vertices"] for p in problems]
+        kps = [p.subset.keypoints(v) for p, v in zip(problems, verts, strict=True)]
+        surf = [v[:, p.subset.surface] for p, v in zip(problems, verts, strict=True)]
+        if pairs and weights.interpenetration:
+            pen = sum(penetration(surf[a][ta], kps[b][tb], radii[b]).sum()
+                      + penetration(surf[b][tb], kps[a][ta], radii[a]).sum()
+                      for a, b, ta, tb in pairs) / n_pair_frames
+            terms["interpenetration"] = pen
+            total = total + weights.interpenetration * pen
+        if order and weights.depth_order:
+            eo = torch.zeros(())
+            for o, tf, tb, mask in order:
+                zf = _overlap_depth(surf[o.front][tf], cam, mask)
+                zb = _overlap_depth(surf[o.back][tb], cam, mask)
+                if zf is not None and zb is not None:
+                    eo = eo + (torch.relu(zf - zb + DEPTH_MARGIN_M) / DEPTH_MARGIN_M) ** 2
+            eo = eo / len(order)
+            terms["depth_order"] = eo
+            total = total + weights.depth_order * eo
+        return total, terms
+
+    plan = []
+    for j, s in enumerate(stages):
+        st = problems[0].plan[s]
+        n = st[1] if steps is None else steps[j]
+        plan.append((s, n, [q for p in problems for q in p.plan[s][2]], st[3]))
+    return run_adam(plan, energy, progress)
+
+
+def _overlap_depth(vertices: torch.Tensor, cam, overlap: torch.Tensor) -> torch.Tensor | None:
+    """Mean camera depth (metres) of the vertices (S, 3) that project into the overlap
+    pixels (H, W) bool, or None when none does."""
+    pix, z = cam.project_torch(vertices)
+    h, w = overlap.shape
+    with torch.no_grad():
+        x = pix[:, 0].round().long().clamp(0, w - 1)
+        y = pix[:, 1].round().long().clamp(0, h - 1)
+        inside = overlap[y, x]
+    if not inside.any():
+        return None
+    return z[inside].mean()
+

@@ -22,6 +22,32 @@ from worker.body.avatar import Avatar
 from worker.render.raster import rasterize
 
 REACH = 0.03  # share of the longer image side a foreground pixel may be from a body
+MIN_OVERLAP = 0.02  # share of the smaller body's pixels two bodies must share to be ordered
+DECISIVE = 0.3  # the masks say who is in front when one holds this much more of the overlap
+
+
+@dataclass(frozen=True)
+class InFront:
+    """One frame's depth order of two people as the masks show it: `front` is in front
+    of `back` in sampled frame `frame` over the pixels `overlap` (H, W) bool where both
+    fitted bodies are rendered (the masks give most of them to the one in front)."""
+
+    front: int
+    back: int
+    frame: int
+    overlap: np.ndarray
+
+
+def observed_front(a: int, b: int, overlap: np.ndarray, observed: list[np.ndarray | None]
+                   ) -> int | None:
+    """Who of people a and b the masks (per person (H, W) or None) put in front over the
+    overlap pixels (H, W) bool of their rendered bodies: the one holding `DECISIVE` more
+    of them (someone not detected holds none), else None."""
+    share = [0.0 if observed[k] is None else float((observed[k][overlap] > 0).mean())
+             for k in (a, b)]
+    if abs(share[0] - share[1]) < DECISIVE:
+        return None
+    return a if share[0] > share[1] else b
 
 
 @dataclass
@@ -29,11 +55,16 @@ class Instances:
     """visible: (P, N, H, W) uint8, 1 where person k is the one seen in sampled frame i.
     hidden: (P, N, H, W) uint8, 1 where person k's fitted body is behind another's.
     order: per pair of people, how often the first is in front where they overlap
-        (``{"pair": [a, b], "frames": n, "a_in_front": share or None}``)."""
+        (``{"pair": [a, b], "frames": n, "a_in_front": share or None}``), the frames where
+        the masks say who is (``"observed_frames"``) and the share of those where the
+        fitted bodies agree (``"agree"``, None without any).
+    in_front: every frame's observed order where the masks are decisive (`observed_front`),
+        for the fit to act on."""
 
     visible: np.ndarray
     hidden: np.ndarray
     order: list[dict]
+    in_front: list[InFront]
 
     def fit_masks(self) -> np.ndarray:
         """(P, N, H, W) uint8: what each person's silhouette terms aim at, their visible
@@ -93,6 +124,8 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
     visible = np.zeros((P, N, H, W), np.uint8)
     hidden = np.zeros((P, N, H, W), np.uint8)
     overlaps: dict[tuple[int, int], list[float]] = {}
+    agree: dict[tuple[int, int], list[bool]] = {}
+    in_front: list[InFront] = []
     for i in range(N):
         depths: list[np.ndarray | None] = []
         for k, av in enumerate(avatars):
@@ -113,15 +146,24 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
                     continue
                 both = np.isfinite(depths[a]) & np.isfinite(depths[b])
                 if both.any():
-                    overlaps.setdefault((a, b), []).append(
-                        float((depths[a][both] < depths[b][both]).mean()))
+                    a_front = float((depths[a][both] < depths[b][both]).mean())
+                    overlaps.setdefault((a, b), []).append(a_front)
+                    smaller = min(np.isfinite(depths[a]).sum(), np.isfinite(depths[b]).sum())
+                    seen = observed_front(a, b, both, obs) \
+                        if both.sum() >= MIN_OVERLAP * smaller else None
+                    if seen is not None:
+                        in_front.append(InFront(seen, b if seen == a else a, i, both))
+                        agree.setdefault((a, b), []).append((a_front > 0.5) == (seen == a))
     order = []
     for a in range(P):
         for b in range(a + 1, P):
             s = overlaps.get((a, b), [])
+            g = agree.get((a, b), [])
             order.append({"pair": [a, b], "frames": len(s),
-                          "a_in_front": round(float(np.mean(s)), 3) if s else None})
-    return Instances(visible, hidden, order)
+                          "a_in_front": round(float(np.mean(s)), 3) if s else None,
+                          "observed_frames": len(g),
+                          "agree": round(float(np.mean(g)), 3) if g else None})
+    return Instances(visible, hidden, order, in_front)
 
 
 def visible_iou(av: Avatar, t: int, mask: np.ndarray, hidden: np.ndarray,
