@@ -184,13 +184,13 @@ def fit_jointly(problems: list, stages: tuple[int, ...], used: list[np.ndarray],
         verts = [p.posed["vertices"] for p in problems]
         kps = [p.subset.keypoints(v) for p, v in zip(problems, verts, strict=True)]
         surf = [v[:, p.subset.surface] for p, v in zip(problems, verts, strict=True)]
-        if pairs and weights.interpenetration:
+        if pairs:  # measured always, acted on with its weight
             pen = sum(penetration(surf[a][ta], kps[b][tb], radii[b]).sum()
                       + penetration(surf[b][tb], kps[a][ta], radii[a]).sum()
                       for a, b, ta, tb in pairs) / n_pair_frames
             terms["interpenetration"] = pen
             total = total + weights.interpenetration * pen
-        if order and weights.depth_order:
+        if order:
             eo = torch.zeros(())
             for o, tf, tb, mask in order:
                 zf = _overlap_depth(surf[o.front][tf], cam, mask)

@@ -47,6 +47,7 @@ MIN_TRACK_SHARE = 0.25  # tracks found in fewer of the frames are glimpses, not 
 BONE_WIDTH = 0.03  # bones drawn this thick (share of the body size) to split masks
 FOREGROUND = 0.5  # selfie-segmentation confidence of a person pixel
 CROP_SCALE = 1.6  # a track's crop side over its body size
+CROP_MAX_GAP_S = 0.25  # a track last seen longer ago is looked for in the whole frame
 
 
 @dataclass(frozen=True)
@@ -257,11 +258,12 @@ def link_tracks(dets: list[list[Detection]], times_s: np.ndarray) -> list[dict[i
 
 def crop_frame(pose, img: np.ndarray, link: Linker, t: float, search: int,
                min_visible: float) -> tuple[list[Detection], dict[int, int]]:
-    """One frame by per-person crop tracking: each live track (the largest first) looks
-    for its person with Pose on a square crop around its predicted position
-    (`CROP_SCALE` x its size, seen at `CROP_SIDE` px), with everyone found before it in
-    this frame painted grey; a detection its own track's motion gate admits is that
-    track's. Then the rest of the frame, everyone
+    """One frame by per-person crop tracking: each track seen in the last
+    `CROP_MAX_GAP_S` (the largest first; a prediction over a longer gap is too loose to
+    aim a crop) looks for its person with Pose on a square crop around its predicted
+    position (`CROP_SCALE` x its size, seen at `CROP_SIDE` px), with everyone found before
+    it in this frame painted grey; a detection its own track's motion gate admits, and
+    that no other live track explains better, is that track's. Then the rest of the frame, everyone
     found painted out, is searched by iterative masking for people not tracked (entering,
     or lost). Returns the detections
     (masks split, `split_masks`) and {detection: track} for the crop ones."""
@@ -272,13 +274,18 @@ def crop_frame(pose, img: np.ndarray, link: Linker, t: float, search: int,
     found: list[Detection] = []
     given: dict[int, int] = {}
     live = sorted(link.live(t), key=lambda k: -link.state[k][-1][2])
-    for k in live[:search]:
+    recent = [k for k in live if t - link.state[k][-1][0] <= CROP_MAX_GAP_S]
+    for k in recent[:search]:
         guess, _, size = link.predict(k, t)
         side = CROP_SCALE * size
         got = crop_pose(pose, work, guess[0] - side / 2, guess[1] - side / 2, side,
                         CROP_SIDE, w, h)
         d = _accept(got, painted, min_visible)
-        if d is None or not np.isfinite(link.fits(k, t, d)):
+        if d is None:
+            continue
+        cost = link.fits(k, t, d)
+        # somebody else's track explains it better: the crop held the wrong person
+        if not np.isfinite(cost) or any(link.fits(j, t, d) < cost for j in live if j != k):
             continue
         given[len(found)] = k
         found.append(d)
