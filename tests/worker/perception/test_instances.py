@@ -45,7 +45,10 @@ def test_each_pixel_goes_to_the_nearer_body(pair):
     assert iou[0, 0] > 0.95 and iou[1, 1] > 0.9, iou  # measured 0.99 and 0.96
     # B is behind A where they overlap, A behind nobody
     assert inst.hidden[1].sum() > 0 and inst.hidden[0].sum() == 0
-    assert inst.order == [{"pair": [0, 1], "frames": 4, "a_in_front": 1.0}]
+    # the masks say so in every frame, and the fitted bodies agree
+    assert inst.order == [{"pair": [0, 1], "frames": 4, "a_in_front": 1.0,
+                           "observed_frames": 4, "agree": 1.0}]
+    assert [(o.front, o.back) for o in inst.in_front] == [(0, 1)] * 4
     # the hidden pixels are not scored: B's own fit scores well on what is visible
     none = np.zeros_like(inst.hidden[1, 0])
     scored = visible_iou(fb, 0, inst.visible[1, 0], inst.hidden[1, 0])
