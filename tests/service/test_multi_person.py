@@ -22,8 +22,8 @@ pytestmark = pytest.mark.real
 CLIP = REAL / "clips_3dpw" / "multi_person_demo.mp4"
 OPTIONS = {"kind": "multi_person", "max_frames": 8, "texture_size": 512}
 # Measured on this 2-core machine with OPTIONS (`doppel run`, README's multi_person job):
-# held-out IoU per person 0.896 and 0.891; soles 7.7 and -8.3 mm from the shared floor
-# (62 and -46 mm before the slide); 8 of 8 frames found for both.
+# held-out IoU per person 0.910 and 0.924 (0.896 and 0.891 before the joint fit and its
+# refit); soles 8.5 and -11.2 mm from the shared floor; 8 of 8 frames found for both.
 FLOORS = {"iou_held_out": 0.85, "sole_to_floor_mm": 40.0}
 ARTIFACTS = {"person_0.glb", "person_1.glb", "scene.glb", "people.json", "overlay.mp4",
              "texture_0.png", "texture_1.png", "metrics.json", "keypoints.json",
