@@ -2,6 +2,12 @@
 surface scored against the true one with seed 001 Table 2's measures (P2S, Chamfer; and
 normal consistency), for each clothed-surface method and for the naked fitted body.
 
+Two alignments, both reported: seed 001's (Sec. 4.2.1: ICP registration to the ground
+truth; here after scaling by height, `metrics.align_height_rigid`; keys ``*_icp``) and
+the stricter seed 000 one the video cases use (height scale + translation only, no
+rotation; keys without a suffix). A photo's limbs are checked on the clothed mesh
+(`worker.implicit.limbs`; ``limbs_missing``).
+
 The stages up to the body fit run once per photo; each method continues from their state.
 """
 
@@ -25,6 +31,7 @@ from api_schemas.kinds import JobKind
 from doppel.settings import Settings
 from worker.bench.scores import SURFACE_SAMPLES, GroundTruth, joint_scores, surface_scores
 from worker.context import JobContext
+from worker.implicit.limbs import limb_scores
 from worker.pipeline import PIPELINES, finish, run_stages
 from worker.stages.state import need
 
@@ -38,6 +45,58 @@ def _reporter(out: Path, label: str):
     return BenchReporter(out, label)
 
 
+def _photo_runs(photo: Path, label: str, out: Path, settings: Settings,
+                methods: Sequence[str], texture_size: int, until: str | None):
+    """One photo through the image pipeline: the shared stages once, then each method.
+    Yields ("fitted body", shared state, prefix seconds, metrics, warnings) and then per
+    method (method, its final state or None, its seconds all in, metrics, warnings or
+    the error's last line); a failure of the shared stages yields ("failed", None, 0, {},
+    error) and stops."""
+    pipe = PIPELINES[JobKind.image]
+    n = len(PREFIX)
+    base = ImageOptions(texture_size=texture_size)
+    wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
+    ctx = JobContext(label, base, [photo], wd, settings, _reporter(out / "shared", label))
+    ctx.plan = [(s.name, s.weight) for s in pipe.stages]
+    try:
+        shared = run_stages(ctx, pipe.stages[:n], pipe.start(base))
+    except Exception:  # noqa: BLE001 - a failed run is a row of the table
+        yield "failed", None, 0.0, {}, traceback.format_exc().strip().splitlines()[-1]
+        return
+    finally:
+        shutil.rmtree(wd, ignore_errors=True)
+    prefix_s = sum(v["wall_s"] for v in ctx.metrics["stages"].values())
+    yield "fitted body", shared, prefix_s, ctx.metrics, list(ctx.warnings)
+    for method in methods:
+        opts = ImageOptions(texture_size=texture_size, method=method, until=until)
+        wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
+        mctx = JobContext(label, opts, [photo], wd, settings,
+                          _reporter(out / method, f"{label}/{method}"))
+        mctx.metrics = copy.deepcopy(ctx.metrics)
+        mctx.warnings = list(ctx.warnings)
+        mctx.plan = ctx.plan
+        state = dataclasses.replace(shared, options=opts)
+        try:
+            t0 = time.perf_counter()
+            state = run_stages(mctx, pipe.plan(opts)[n:], state, first=n)
+            tail = time.perf_counter() - t0
+            finish(mctx, prefix_s + tail)  # metrics.json beside the artifacts
+        except Exception:  # noqa: BLE001
+            yield method, None, 0.0, mctx.metrics, traceback.format_exc().strip().splitlines()[-1]
+            continue
+        finally:
+            shutil.rmtree(wd, ignore_errors=True)
+        yield method, state, round(prefix_s + tail, 2), mctx.metrics, list(mctx.warnings)
+
+
+def _method_row(label: str, method: str, metrics: dict, warnings: list[str]) -> dict:
+    row: dict[str, Any] = {"case": label, "method": method, "kind": "image"}
+    row["stages_s"] = {k: v["wall_s"] for k, v in metrics["stages"].items()}
+    row["peak_rss_mb"] = max(v["peak_rss_mb"] for v in metrics["stages"].values())
+    row["warnings"] = warnings
+    return row
+
+
 def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                    methods: Sequence[str] = METHODS, texture_size: int = 256,
                    surface_samples: int = SURFACE_SAMPLES, until: str | None = None
@@ -46,80 +105,123 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
     (a method whose stage cannot run, e.g. the implicit one without weights, gives a
     failed row), scored. Returns one row per photo and method plus one for the naked
     fitted body ("fitted body"); surface scores in mm (Chamfer and normal consistency over
-    `surface_samples` area samples a mesh), runtime in s. until: the methods' last stage
-    (e.g. "clothed shape": no texture or export), all when None."""
+    `surface_samples` area samples a mesh) under both alignments, runtime in s, the limb
+    check. until: the methods' last stage (e.g. "clothed shape": no texture or export),
+    all when None."""
     name = info.get("case", case_dir.name)
-    pipe = PIPELINES[JobKind.image]
-    n = len(PREFIX)
     rows: list[dict[str, Any]] = []
     for clip in info["clips"]:
         label = f"{name}/{clip['name']}"
         truth = GroundTruth.load(case_dir, clip)
-        inp = [case_dir / clip["inputs"][0]]
-        base = ImageOptions(texture_size=texture_size)
-        wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
-        ctx = JobContext(label, base, inp, wd, settings,
-                         _reporter(out / clip["name"] / "shared", label))
-        ctx.plan = [(s.name, s.weight) for s in pipe.stages]
-        try:
-            shared = run_stages(ctx, pipe.stages[:n], pipe.start(base))
-        except Exception:  # noqa: BLE001 - a failed run is a row of the table
-            rows.append({"case": label, "method": "failed", "kind": "image",
-                         "error": traceback.format_exc().strip().splitlines()[-1]})
-            continue
-        finally:
-            shutil.rmtree(wd, ignore_errors=True)
-        naked = need(shared.avatar, "fitted body")
-        prefix_s = sum(v["wall_s"] for v in ctx.metrics["stages"].values())
-        row = {"case": label, "method": "fitted body", "kind": "image",
-               "runtime_s": prefix_s}
-        row |= surface_scores(naked, truth, [0], with_offsets=False, samples=surface_samples)
-        row |= joint_scores(naked, truth)
-        rows.append(row)
-        for method in methods:
-            opts = ImageOptions(texture_size=texture_size, method=method, until=until)
-            wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
-            mctx = JobContext(label, opts, inp, wd, settings,
-                              _reporter(out / clip["name"] / method, f"{label}/{method}"))
-            mctx.metrics = copy.deepcopy(ctx.metrics)
-            mctx.plan = ctx.plan
-            state = dataclasses.replace(shared, options=opts)
-            try:
-                t0 = time.perf_counter()
-                state = run_stages(mctx, pipe.plan(opts)[n:], state, first=n)
-                tail = time.perf_counter() - t0
-                finish(mctx, prefix_s + tail)  # metrics.json beside the artifacts
-            except Exception:  # noqa: BLE001
-                err = traceback.format_exc().strip().splitlines()[-1]
-                rows.append({"case": label, "method": f"{method}: failed", "kind": "image",
-                             "error": err})
+        naked = None
+        for method, state, secs, metrics, extra in _photo_runs(
+                case_dir / clip["inputs"][0], label, out / clip["name"], settings, methods,
+                texture_size, until):
+            if state is None:
+                tag = "failed" if method == "failed" else f"{method}: failed"
+                rows.append({"case": label, "method": tag, "kind": "image", "error": extra})
                 continue
-            finally:
-                shutil.rmtree(wd, ignore_errors=True)
+            if method == "fitted body":
+                naked = need(state.avatar, "fitted body")
+                row = {"case": label, "method": "fitted body", "kind": "image",
+                       "runtime_s": secs}
+                row |= surface_scores(naked, truth, [0], with_offsets=False,
+                                      samples=surface_samples)
+                row |= _icp(surface_scores(naked, truth, [0], with_offsets=False,
+                                           samples=surface_samples, rigid=True))
+                row |= joint_scores(naked, truth)
+                rows.append(row)
+                continue
             av = need(state.avatar, "avatar")
-            s = {"case": label, "method": method, "kind": "image",
-                 "runtime_s": round(prefix_s + tail, 2)}
-            s |= surface_scores(av, truth, [0], samples=surface_samples)
-            s["stages_s"] = {k: v["wall_s"] for k, v in mctx.metrics["stages"].items()}
-            s["peak_rss_mb"] = max(v["peak_rss_mb"] for v in mctx.metrics["stages"].values())
-            s["warnings"] = list(mctx.warnings)
-            rows.append(s)
+            row = _method_row(label, method, metrics, extra) | {"runtime_s": secs}
+            row |= surface_scores(av, truth, [0], samples=surface_samples)
+            row |= _icp(surface_scores(av, truth, [0], samples=surface_samples, rigid=True))
+            row |= limb_scores(av, naked)
+            rows.append(row)
     (out / "scores.json").parent.mkdir(parents=True, exist_ok=True)
     (out / "scores.json").write_text(json.dumps(rows, indent=1, allow_nan=True))
     return rows
 
 
+def run_photos(photos: Sequence[Path], out: Path, settings: Settings,
+               methods: Sequence[str] = METHODS, texture_size: int = 256
+               ) -> list[dict[str, Any]]:
+    """Real photos (no ground truth) through the whole image pipeline, once per method:
+    per photo and method whether it gave an avatar (error: why not), the silhouette IoU of
+    the naked body and of the clothed mesh against the photo's person mask, the pieces the
+    cleanup dropped, the limb check, the glTF validator's errors, warnings and runtime.
+    Writes ``photos.json`` under `out`."""
+    from worker.implicit.reconstruct import mask_iou
+
+    rows: list[dict[str, Any]] = []
+    for photo in photos:
+        naked = mask = None
+        for method, state, secs, metrics, extra in _photo_runs(
+                Path(photo), Path(photo).name, out / Path(photo).stem, settings, methods,
+                texture_size, None):
+            if state is None:
+                rows.append({"case": Path(photo).name, "method": method, "error": extra})
+                continue
+            if method == "fitted body":
+                naked = need(state.avatar, "fitted body")
+                mask = need(state.perception, "perception").masks[0]
+                rows.append({"case": Path(photo).name, "method": method, "runtime_s": secs,
+                             "iou": mask_iou(naked, mask), "warnings": extra})
+                continue
+            av = need(state.avatar, "avatar")
+            val = (metrics.get("export") or {}).get("validation") or {}
+            row = _method_row(Path(photo).name, method, metrics, extra)
+            row |= {"runtime_s": secs, "iou": mask_iou(av, mask),
+                    "dropped_faces": metrics["clothed_shape"].get("dropped_faces", 0),
+                    "glb_errors": sum(int(v.get("errors", 1)) for v in val.values()),
+                    "glb_validated": bool(val)}
+            row |= limb_scores(av, naked)
+            rows.append(row)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "photos.json").write_text(json.dumps(rows, indent=1, allow_nan=True))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m worker.bench.image PHOTO... --out DIR``: real photos, no ground truth."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("photos", nargs="+", type=Path)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    a = ap.parse_args(argv)
+    for r in run_photos(a.photos, a.out, Settings(), a.methods):
+        keep = ("case", "method", "error", "runtime_s", "iou", "dropped_faces",
+                "limbs_missing", "limbs_missing_names", "components", "glb_errors",
+                "warnings")
+        print(json.dumps({k: r[k] for k in keep if k in r}), flush=True)
+
+
+def _icp(scores: dict) -> dict:
+    """The seed 001 (rigid ICP) surface scores under their ``*_icp`` keys."""
+    return {f"{k}_icp": scores[k] for k in ("p2s_mm", "chamfer_mm", "normal_consistency")}
+
+
+MEANS = ("p2s_mm", "chamfer_mm", "normal_consistency", "p2s_mm_icp", "chamfer_mm_icp",
+         "normal_consistency_icp", "runtime_s", "limbs_missing")
+
+
 def method_means(rows: Sequence[dict[str, Any]], case: str) -> list[dict[str, Any]]:
-    """One row per method: the mean of its photos' scores (p2s_mm, chamfer_mm,
-    normal_consistency, runtime_s), named `case`."""
+    """One row per method: the mean of its photos' scores (`MEANS`; limbs_missing: the
+    sum over the photos), named `case`."""
     out = []
     for method in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == method]
         row: dict[str, Any] = {"case": case, "method": method, "kind": "image",
                                "photos": len(mine)}
-        for k in ("p2s_mm", "chamfer_mm", "normal_consistency", "runtime_s"):
+        for k in MEANS:
             vals = [r[k] for r in mine if isinstance(r.get(k), int | float)]
             if vals:
-                row[k] = float(np.mean(vals))
+                row[k] = float(np.sum(vals) if k == "limbs_missing" else np.mean(vals))
         out.append(row)
     return out
+
+
+if __name__ == "__main__":
+    main()

@@ -231,6 +231,62 @@ def align_height_translation(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
     return al
 
 
+@dataclass
+class RigidAlignment:
+    """pred_aligned = scale * rotation @ (pred - pred_center) + translation.
+
+    scale: unitless; rotation: (3, 3); pred_center, translation: (3,) metres.
+    """
+
+    scale: float
+    rotation: np.ndarray
+    pred_center: np.ndarray
+    translation: np.ndarray
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform prediction points (..., 3) metres into the ground truth frame."""
+        p = np.asarray(points, dtype=np.float64) - self.pred_center
+        return self.scale * p @ self.rotation.T + self.translation
+
+
+def align_height_rigid(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
+                       gt_faces: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0),
+                       iterations: int = 40, trim: float = 0.9, tol: float = 1e-7,
+                       max_points: int = 3000) -> RigidAlignment:
+    """Seed 001 Sec. 4.2.1 ("we use the iterative nearest point algorithm to register the
+    results with the ground truth"): ICP under rotation and translation. The seed's
+    methods predict in the ground truth's normalised scale (the photo is rendered from it);
+    a metric fit from one photo has no such scale, so the prediction is first scaled by
+    height as in `align_height_translation` and the scale is then kept.
+
+    pred_vertices: (N, 3) metres; gt_vertices (V, 3) metres, gt_faces (F, 3); up: (3,) the
+    vertical axis. trim: share of closest pairs used per step; max_points: ICP runs on an
+    evenly strided subset of at most this many prediction points.
+    """
+    start = align_height_translation(pred_vertices, gt_vertices, gt_faces, up,
+                                     iterations=iterations, trim=trim,
+                                     max_points=max_points)
+    al = RigidAlignment(start.scale, np.eye(3), start.pred_center, start.translation.copy())
+    pred = np.asarray(pred_vertices, dtype=np.float64)
+    surf = Surface(np.asarray(gt_vertices, np.float64), np.asarray(gt_faces))
+    sub = pred[:: max(1, int(np.ceil(len(pred) / max_points)))]
+    for _ in range(iterations):
+        p = al.apply(sub)
+        q, d, _ = surf.closest(p)
+        keep = d <= np.quantile(d, trim)
+        pk, qk = p[keep], q[keep]
+        mp, mq = pk.mean(0), qk.mean(0)
+        U, _, Vt = np.linalg.svd((pk - mp).T @ (qk - mq))
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        R = Vt.T @ D @ U.T  # best rotation taking pk about mp onto qk about mq
+        # p' = R (p - mp) + mq, composed with p = s R0 (x - c) + t0
+        al.rotation = R @ al.rotation
+        al.translation = R @ (al.translation - mp) + mq
+        if np.linalg.norm(mq - mp) < tol and abs(np.trace(R) - 3) < tol:
+            break
+    return al
+
+
 def aligned_point_to_surface(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
                              gt_faces: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0),
                              region_faces: np.ndarray | None = None) -> float:

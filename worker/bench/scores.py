@@ -113,9 +113,11 @@ def surface_distances(vertices_a: np.ndarray, faces_a: np.ndarray, vertices_b: n
 
 def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
                    naked_truth: bool = False, samples: int = SURFACE_SAMPLES,
-                   with_offsets: bool = True) -> dict:
+                   with_offsets: bool = True, rigid: bool = False) -> dict:
     """Mean P2S (avatar vertices -> true surface), Chamfer (mm) and normal consistency over
-    the avatar frames `frames`, each aligned to the truth by height + translation ICP.
+    the avatar frames `frames`, each aligned to the truth by height + translation ICP
+    (seed 000), or with rigid True by height + rotation-and-translation ICP (seed 001,
+    `metrics.align_height_rigid`).
 
     The avatar's surface is what it shows in the frame (`avatar.posed(t)`: body + D + the
     frame's refinement, whichever exist; with_offsets False: the fitted naked body alone,
@@ -128,7 +130,8 @@ def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
         s = int(avatar.frame_indices[t])
         gv, gf = truth.mesh(s, naked=naked_truth)
         pv = avatar.camera.to_camera(avatar.posed(int(t), with_offsets=with_offsets))
-        al = M.align_height_translation(pv, gv, gf, up=truth.up)
+        al = (M.align_height_rigid if rigid else M.align_height_translation)(pv, gv, gf,
+                                                                             up=truth.up)
         pa = al.apply(pv)
         a, b, c = surface_distances(pa, avatar.faces, gv, gf, samples)
         p2s.append(a)

@@ -1,9 +1,13 @@
 """Training data for the implicit network: random clothed anny subjects of the bench's
-kind (`worker.bench.subjects`: phenotypes, garments, static poses) photographed from
-random directions all around, with the true clothed surface's occupancy at points near it.
+kind (`worker.bench.subjects`: phenotypes, skin tones, garments with the bench's
+patterns, static poses with random joint turns) rendered as the bench renders its photos
+(`worker.bench.appearance`: shading, backgrounds, noise) from random directions all
+around, with the true clothed surface's occupancy at points near it.
 
-The network's inputs come from the naked body of the same pose (standing in for the
-fitted one, moved by a small random shift as a fit is off) and the rendered person mask.
+The network's inputs come from the photo, its person mask and a stand-in for the fitted
+body: the naked body in a slightly different pose (each joint turned by up to
+`FIT_TURN_DEG`), scaled by up to `FIT_SCALE` and shifted by up to `FIT_SHIFT_M`, as a
+one-photo fit is off.
 Occupancy: inside the clothed body surface (the body pushed out by the garments'
 thickness), or within `SHELL_M` of a garment sheet (skirts, dresses, hair).
 """
@@ -15,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from worker.bench import appearance as A
 from worker.bench import motion as Mo
 from worker.bench import subjects as S
 from worker.bench.metrics import Surface
@@ -25,30 +30,57 @@ from worker.render.raster import rasterize, vertex_normals
 SIZE = (256, 384)  # photo width, height (the bench's small preset)
 POINTS = 4000  # occupancy samples per photo
 SHELL_M = 0.012  # a garment sheet's half thickness for occupancy, metres
-FIT_SHIFT_M = 0.02  # the stand-in fit is moved by up to this much per axis, metres
+FIT_SHIFT_M = 0.03  # the stand-in fit is moved by up to this much per axis, metres
+FIT_SCALE = 0.03  # ... scaled about its centre by up to this share
+FIT_TURN_DEG = 6.0  # ... each joint turned by about this much (normal, per axis)
+POSE_TURN_DEG = 10.0  # the true pose: each limb joint turned by about this much
+PATTERNS = ("solid", "solid", "stripes", "checker", "dots", "print")
+LIMB_JOINTS = ("upperarm01", "lowerarm01", "upperleg01", "lowerleg01", "spine01", "neck01")
 TOPS = ("top", "long_top", "loose_top")
 BOTTOMS = ("trousers", "shorts", "skirt")
 
 
+def _colours(rng: np.random.Generator) -> tuple[tuple[int, int, int], ...]:
+    return tuple(tuple(int(c) for c in rng.integers(20, 240, 3)) for _ in range(2))
+
+
 def random_subject(rng: np.random.Generator, name: str) -> S.Subject:
-    """A random person: phenotype uniform in 0.1..0.9 (height 0.2..0.8), a top and a
-    bottom (or a dress), sometimes long hair; thicknesses as the bench's cast (5-30 mm)."""
+    """A random person: phenotype uniform in 0.1..0.9 (height 0.2..0.8), a skin tone, a
+    top and a bottom (or a dress) each with a random pattern and colours, sometimes long
+    hair; thicknesses as the bench's cast (5-30 mm)."""
     ph = tuple(np.round(rng.uniform(0.1, 0.9, 6), 3).tolist())
     ph = (*ph[:4], float(np.round(rng.uniform(0.2, 0.8), 3)), ph[5])
-    col = tuple(int(c) for c in rng.integers(20, 240, 3))
+    skin = tuple(int(c) for c in np.array([224, 172, 140]) * rng.uniform(0.35, 1.1))
+    skin = tuple(min(255, c) for c in skin)
     if rng.random() < 0.2:
-        garments = [S.Garment("dress", float(rng.uniform(0.005, 0.012)), "solid", (col,),
+        garments = [S.Garment("dress", float(rng.uniform(0.005, 0.012)),
+                              str(rng.choice(PATTERNS)), _colours(rng),
                               length=float(rng.uniform(0.3, 0.6)))]
     else:
         top = str(rng.choice(TOPS))
         bot = str(rng.choice(BOTTOMS))
-        garments = [S.Garment(top, float(rng.uniform(0.005, 0.03)), "solid", (col,)),
-                    S.Garment(bot, float(rng.uniform(0.005, 0.018)), "solid", (col,),
+        garments = [S.Garment(top, float(rng.uniform(0.005, 0.03)), str(rng.choice(PATTERNS)),
+                              _colours(rng)),
+                    S.Garment(bot, float(rng.uniform(0.005, 0.018)),
+                              str(rng.choice(PATTERNS)), _colours(rng),
                               length=float(rng.uniform(0.3, 0.6)))]
     if rng.random() < 0.3:
-        garments.append(S.Garment("long_hair", 0.015, "solid", ((60, 35, 20),),
+        hair = tuple(int(c) for c in rng.integers(15, 120, 3))
+        garments.append(S.Garment("long_hair", 0.015, "solid", (hair,),
                                   length=float(rng.uniform(0.3, 0.7))))
-    return S.Subject(name, ph, tuple(garments))
+    return S.Subject(name, ph, tuple(garments), skin)
+
+
+def turn_joints(poses: np.ndarray, bones: list[int], sigma_deg: float,
+                rng: np.random.Generator) -> np.ndarray:
+    """A copy of poses (1, J, 4, 4) with the rotations of `bones` each turned by a random
+    rotation (its rotation vector normal, `sigma_deg` degrees per axis)."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.array(poses, np.float64, copy=True)
+    R = Rotation.from_rotvec(np.radians(rng.normal(0, sigma_deg, (len(bones), 3)))).as_matrix()
+    out[0, bones, :3, :3] = R @ out[0, bones, :3, :3]
+    return out
 
 
 @dataclass
@@ -63,23 +95,38 @@ class Sample:
 
 def photos(subject: S.Subject, views: int, rng: np.random.Generator, seed: int = 0
            ) -> list[Sample]:
-    """`views` photos of `subject`, each in a random static pose from a random direction."""
+    """`views` photos of `subject`, each in a random static pose (limb joints turned at
+    random) from a random direction, under a random light, on a random background."""
     tpl = S.build_template(subject, seed)
     m = S.body_model()
     rig = Mo.Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
+    limbs = [i for i, b in enumerate(m.bone_labels) if b.split(".")[0] in LIMB_JOINTS]
+    body_bones = [i for i, b in enumerate(m.bone_labels) if i > 0 and "finger" not in b
+                  and b.split(".")[0] not in S.HEAD_BONES]
     out = []
     for _ in range(views):
         pose = Mo.static_pose(rig, str(rng.choice(Mo.STATIC_POSES)))
-        fr = tpl.pose(pose)[0]
+        pose = turn_joints(pose, limbs, POSE_TURN_DEG, rng)
+        fr, stand = tpl.pose(np.concatenate([pose, turn_joints(pose, body_bones, FIT_TURN_DEG,
+                                                               rng)]))
         lift = np.array([0.0, 0.0, -fr.naked[:, 2].min()])
-        naked, clothed = fr.naked + lift, fr.clothed + lift
+        clothed = fr.clothed + lift
         a = np.radians(rng.uniform(-180, 180))
         dist, height = rng.uniform(2.8, 3.5), rng.uniform(0.9, 1.5)
         eye = np.array([dist * np.sin(a), -dist * np.cos(a), height])
         cam = look_at_camera(eye, [0.0, 0.0, 0.85], *SIZE, fov_y_deg=rng.uniform(36, 48))
-        mask = rasterize(clothed, fr.faces, cam).mask
+        frags = rasterize(clothed, fr.faces, cam)
+        light = A.Lighting(tuple(rng.uniform([-1, -1.5, 0.3], [1, -0.3, 1.5]).tolist()),
+                           float(rng.uniform(0.25, 0.5)))
+        bg = A.background(str(rng.choice(["wall", "image"])), *SIZE, int(rng.integers(1 << 30)))
+        col = A.shade(frags, tpl, clothed, fr.faces, cam, light)
+        photo = A.finish(np.where(frags.mask[..., None], col, bg), int(rng.integers(1 << 30)))
+        mask = frags.mask
+        naked = stand.naked + lift
+        c = naked.mean(0)
+        naked = c + (naked - c) * (1 + rng.uniform(-FIT_SCALE, FIT_SCALE))
         fit = cam.to_camera(naked + rng.uniform(-FIT_SHIFT_M, FIT_SHIFT_M, 3))
-        sc = make_scene(fit, tpl.body_faces, tpl.rest, cam.K, mask)
+        sc = make_scene(fit, tpl.body_faces, tpl.rest, cam.K, mask, photo)
         pts, occ = occupancy_samples(cam.to_camera(clothed), fr.faces, len(tpl.rest),
                                      tpl.body_faces, sc, rng)
         out.append(Sample(sc, pts, occ))

@@ -1,6 +1,10 @@
 """What the implicit network sees of one photo: pixel-aligned inputs (a square crop of the
-person mask and of the fitted body's own silhouette) and voxel-aligned ones (a semantic
-voxel grid of the fitted body), over a box around the body in camera coordinates.
+person mask, the fitted body's own silhouette, the photo's colours inside the mask and the
+fitted body's rendered normals) and voxel-aligned ones (a semantic voxel grid of the
+fitted body), over a box around the body in camera coordinates.
+
+Seed 001 feeds a normal map predicted from the photo; no such predictor is kept here, so
+the normal channels are the fitted body's own (its surface orientation under the mask).
 
 Camera coordinates throughout (metres; x right, y down, z forward; `K` the intrinsics).
 """
@@ -14,22 +18,24 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from worker.render.camera import Camera
-from worker.render.raster import rasterize, vertex_normals
+from worker.render.raster import interpolate_vertex, rasterize, vertex_normals
 
 GRID = 32  # semantic voxels per axis
 CROP = 128  # pixels of the square image crop the network sees
 MARGIN_M = 0.15  # the box reaches this far past the fitted body, metres
 SDF_SCALE_M = 0.1  # signed distances are given in units of this, clipped to +-1
 VOXEL_CHANNELS = 5  # inside, signed distance, rest-pose x y z (the semantic code)
-IMAGE_CHANNELS = 2  # person mask, fitted body's silhouette
+IMAGE_CHANNELS = 8  # person mask, body silhouette, RGB in the mask, body normals x y z
 
 
 @dataclass
 class Scene:
     """One photo as the network sees it.
 
-    image: (2, CROP, CROP) float32 0..1, the person mask and the body's silhouette on the
-        crop; crop: (x0, y0, side) pixels of the crop in the photo.
+    image: (8, CROP, CROP) float32 on the crop: the person mask and the body's silhouette
+        (0..1), the photo's RGB (0..1) inside the mask (0 outside), the fitted body's
+        camera-frame unit normals (x, y, z; 0 off the body).
+    crop: (x0, y0, side) pixels of the crop in the photo.
     grid: (5, G, G, G) float32 semantic voxels indexed [c, z, y, x] over the box lo..hi.
     lo, hi: (3,) float64 the box, camera coordinates, metres.
     K: (3, 3) intrinsics. body: (V, 3) the fitted body's vertices, camera coordinates;
@@ -75,16 +81,21 @@ class Scene:
 
 
 def make_scene(body: np.ndarray, faces: np.ndarray, rest: np.ndarray, K: np.ndarray,
-               mask: np.ndarray) -> Scene:
+               mask: np.ndarray, photo: np.ndarray) -> Scene:
     """The scene of one photo. body: (V, 3) the fitted body's vertices, camera
     coordinates; faces: (F, 3); rest: (V, 3) the same vertices in the rest pose (anny
-    world, metres); K: (3, 3); mask: (H, W) the person mask of the photo."""
+    world, metres); K: (3, 3); mask: (H, W) the person mask of the photo; photo: (H, W, 3)
+    uint8 RGB."""
     body = np.asarray(body, np.float64)
     normals = vertex_normals(body, faces).astype(np.float64)
     lo, hi = body.min(0) - MARGIN_M, body.max(0) + MARGIN_M
     h, w = mask.shape
     cam = Camera(K, np.eye(3), np.zeros(3), w, h)
-    sil = rasterize(body, faces, cam).mask
+    frags = rasterize(body, faces, cam)
+    sil = frags.mask
+    nmap = interpolate_vertex(frags, faces, normals)  # (H, W, 3), 0 off the body
+    inside = (mask > 0).astype(np.float32)
+    rgb = np.asarray(photo, np.float32) / 255.0 * inside[..., None]
     # the crop: the square around the box's projection (its near face is the widest)
     corners = np.array([[x, y, lo[2]] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     pc = corners @ np.asarray(K).T
@@ -93,8 +104,10 @@ def make_scene(body: np.ndarray, faces: np.ndarray, rest: np.ndarray, K: np.ndar
     x0, y0 = c - side / 2
     s = CROP / side
     M = np.array([[s, 0, -x0 * s], [0, s, -y0 * s]], np.float32)
-    img = np.stack([cv2.warpAffine(m.astype(np.float32), M, (CROP, CROP),
-                                   flags=cv2.INTER_AREA) for m in (mask > 0, sil)])
+    layers = [inside, sil.astype(np.float32), *np.moveaxis(rgb, 2, 0),
+              *np.moveaxis(nmap, 2, 0)]
+    img = np.stack([cv2.warpAffine(np.ascontiguousarray(m, np.float32), M, (CROP, CROP),
+                                   flags=cv2.INTER_AREA) for m in layers])
     r = np.asarray(rest, np.float64)
     rc = (r - r.mean(0)) / (np.abs(r - r.mean(0)).max() + 1e-9)
     sc = Scene(img.astype(np.float32), (float(x0), float(y0), side), np.zeros(0), lo, hi,

@@ -1,5 +1,6 @@
 """The implicit occupancy network (seed 001 Sec. 3, small): a tiny CNN over the image
-crop gives pixel-aligned features, a tiny 3D CNN over the fitted body's semantic voxel
+crop (the person mask, the photo's colours in it, the fitted body's silhouette and
+normals) gives pixel-aligned features, a tiny 3D CNN over the fitted body's semantic voxel
 grid gives voxel-aligned features, and an MLP maps both (plus the body's signed distance
 and the depth) to the occupancy logit of a point."""
 
@@ -37,7 +38,7 @@ class ImplicitNet(nn.Module):
 
     def encode(self, image: torch.Tensor, grid: torch.Tensor) -> tuple[torch.Tensor,
                                                                         torch.Tensor]:
-        """Feature maps: image (B, 2, S, S) -> (B, 8, S/4, S/4); grid (B, 5, G, G, G) ->
+        """Feature maps: image (B, 8, S, S) -> (B, 8, S/4, S/4); grid (B, 5, G, G, G) ->
         (B, 8, G, G, G)."""
         return self.image(image), self.voxels(grid)
 
@@ -62,3 +63,26 @@ def load(path: Path = WEIGHTS) -> ImplicitNet:
     state = torch.load(path, map_location="cpu", weights_only=True)
     net.load_state_dict(state["model"] if "model" in state else state)
     return net.eval()
+
+
+def widen_from(net: ImplicitNet, path: Path) -> list[str]:
+    """Start `net` from the weights at `path` of a network that saw fewer image channels
+    (the first ones of ours, in the same order): the image CNN's first filters get zeros
+    for the new channels, so the start computes what the old network did. Returns the
+    names of the widened tensors."""
+    old = torch.load(path, map_location="cpu", weights_only=True)
+    old = old.get("model", old)
+    new = net.state_dict()
+    widened = []
+    for k, v in old.items():
+        if v.shape != new[k].shape:
+            if v.dim() != 4 or v.shape[1] > new[k].shape[1] or v.shape[0] != new[k].shape[0]:
+                raise ValueError(f"{k}: {tuple(v.shape)} does not widen to "
+                                 f"{tuple(new[k].shape)}")
+            w = torch.zeros_like(new[k])
+            w[:, :v.shape[1]] = v
+            v = w
+            widened.append(k)
+        new[k] = v
+    net.load_state_dict(new)
+    return widened

@@ -1,7 +1,10 @@
 """The implicit clothed surface of one photo: the network's occupancy over a grid around
-the fitted body, marching cubes, the largest component, then an `Avatar` that keeps the
-fitted body's skeleton and pose, with the new mesh skinned by anny's weights (carried over
-from the body), unposed to the rest pose, and given a front/back UV atlas."""
+the fitted body, joined with the body's core (its inside deeper than `CORE_DEPTH_M`, so
+no limb of the body can break off or go missing: seed 001's failure mode of pixel-only
+methods, and what the largest-component cleanup did to one real photo's limb), marching
+cubes, the largest component, then an `Avatar` that keeps the fitted body's skeleton and
+pose, with the new mesh skinned by anny's weights (carried over from the body), unposed
+to the rest pose, and given a front/back UV atlas."""
 
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ from worker.implicit.mesh import (
 from worker.implicit.net import ImplicitNet
 
 CHUNK = 65536  # points per network call
+CORE_DEPTH_M = 0.015  # the body's inside deeper than this is always occupied, metres
+CORE_LEVEL = 0.75  # ... with at least this occupancy (above the 0.5 surface level)
 
 
 @dataclass
@@ -41,14 +46,17 @@ class Result:
 
 
 @torch.no_grad()
-def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, resolution: int
+def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.ndarray,
+                   resolution: int, with_core: bool = True
                    ) -> tuple[np.ndarray, np.ndarray, float]:
     """The network's occupancy probability on a grid over the box around the fitted body
-    (frame 0, camera coordinates), `resolution` cells along its longest side. Returns
+    (frame 0, camera coordinates), `resolution` cells along its longest side; mask (H, W)
+    the person mask, photo (H, W, 3) uint8 RGB; with_core: the body's core (inside deeper
+    than `CORE_DEPTH_M`) at least `CORE_LEVEL`. Returns
     (probabilities (X, Y, Z) float32 indexed [x, y, z], the first sample (3,), spacing m)."""
     cam = naked.camera
     body = cam.to_camera(naked.posed(0, with_offsets=False))
-    sc = make_scene(body, naked.faces, naked.rest_vertices, cam.K, mask)
+    sc = make_scene(body, naked.faces, naked.rest_vertices, cam.K, mask, photo)
     ext = sc.hi - sc.lo
     h = float(ext.max() / resolution)
     axes = [sc.lo[a] + h * (np.arange(int(np.ceil(ext[a] / h)) + 1)) for a in range(3)]
@@ -56,17 +64,22 @@ def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, resolution
     pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
     maps = net.encode(torch.from_numpy(sc.image)[None], torch.from_numpy(sc.grid)[None])
     out = np.empty(len(pts), np.float32)
+    core = np.empty(len(pts), bool)
     for s in range(0, len(pts), CHUNK):
         gc, uv, extra = (torch.from_numpy(x)[None] for x in sc.point_inputs(pts[s:s + CHUNK]))
         out[s:s + CHUNK] = torch.sigmoid(net.decode(maps, gc, uv, extra))[0].numpy()
+        core[s:s + CHUNK] = sc.body_sdf(pts[s:s + CHUNK])[0] < -CORE_DEPTH_M
+    if with_core:
+        out[core] = np.maximum(out[core], CORE_LEVEL)
     return out.reshape(X.shape), sc.lo, h
 
 
-def reconstruct(net: ImplicitNet, naked: Avatar, mask: np.ndarray, resolution: int
-                ) -> Result:
-    """The clothed avatar from the fitted body `naked` (one frame) and the photo's person
-    mask (H, W)."""
-    occ, lo, h = occupancy_grid(net, naked, mask, resolution)
+def reconstruct(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.ndarray,
+                resolution: int, with_core: bool = True) -> Result:
+    """The clothed avatar from the fitted body `naked` (one frame), the photo's person
+    mask (H, W) and the photo (H, W, 3) uint8 RGB; with_core False: the network's
+    occupancy alone (no body core)."""
+    occ, lo, h = occupancy_grid(net, naked, mask, photo, resolution, with_core)
     v_cam, f_all = marching_cubes(occ, lo, h)
     v_cam, f = largest_component(v_cam, f_all)
     cam = naked.camera

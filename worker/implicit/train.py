@@ -6,14 +6,15 @@ network never sees them) are photographed `--views` times each and cached, one f
 subject, under `--cache` (so generating resumes where it stopped). The training then
 resumes from `--cache`/checkpoint.pt when there is one, saves a checkpoint every
 `CHECKPOINT_EVERY` steps, and stops after `--steps` steps or `--minutes`. At the end the
-weights go to `--out`/weights.pt and the numbers to `--out`/weights.json: occupancy IoU on
-the training and held-out points, beside the IoU of the fitted body alone (its inside).
+weights go to `--out`/weights.pt and the numbers to `--out`/weights.json
+(`worker.training.write_report`): occupancy IoU on the training and held-out points,
+beside the IoU of the fitted body alone (its inside). The checkpoint is tied to the
+network's shape: delete it after changing `worker.implicit.net`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -24,15 +25,23 @@ from torch.nn import functional as F
 
 from worker.implicit import data
 from worker.implicit.net import WEIGHTS, ImplicitNet
+from worker.implicit.net import widen_from as net_widen
+from worker.training import write_report
 
+DATA_VERSION = 2  # bumped when what a cached photo holds changes (2: RGB, normals, fit errors)
 CHECKPOINT_EVERY = 200
 BATCH = 4  # photos per step
 BATCH_POINTS = 2048  # points per photo per step
 
 
+def cache_path(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
+    """Where one subject's cached photos live."""
+    return cache / f"v{DATA_VERSION}_{split}_{seed}_{i:04d}_{views}.npz"
+
+
 def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
     """Cache one subject's photos (their network inputs, point inputs and occupancy)."""
-    path = cache / f"{split}_{seed}_{i:04d}_{views}.npz"
+    path = cache_path(cache, split, seed, i, views)
     if path.exists():
         return path
     rng = np.random.default_rng([seed + (1000 if split == "held" else 0), i])
@@ -52,17 +61,17 @@ def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path
 
 def load_split(cache: Path, split: str, seed: int, count: int, views: int,
                deadline: float) -> dict[str, torch.Tensor]:
-    """The split's photos stacked (generated first where not cached; stops generating at
-    `deadline`, time.monotonic())."""
+    """The split's photos stacked (generated first where not cached; after `deadline`,
+    time.monotonic(), only the cached subjects are loaded)."""
     parts = []
     for i in range(count):
-        if time.monotonic() > deadline and parts:
-            print(f"{split}: out of time after {i} subjects", flush=True)
-            break
+        if (time.monotonic() > deadline and parts
+                and not cache_path(cache, split, seed, i, views).exists()):
+            continue
         with np.load(subject_file(cache, split, seed, i, views)) as z:
             parts.append({k: z[k] for k in z.files})
-        if (i + 1) % 10 == 0:
-            print(f"{split}: {i + 1}/{count} subjects", flush=True)
+        if len(parts) % 10 == 0:
+            print(f"{split}: {len(parts)} subjects loaded (of {i + 1})", flush=True)
     return {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in parts[0]}
 
 
@@ -106,19 +115,28 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--minutes", type=float, default=25.0, help="wall-clock limit, all in")
-    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--generate-minutes", type=float, default=None,
+                    help="stop generating training subjects after this (default 0.6 of "
+                         "--minutes); cached ones still load")
+    ap.add_argument("--lr", type=float, default=2e-3, help="the start; cosine decay to 5 %%")
+    ap.add_argument("--init", type=Path, default=None,
+                    help="start from these weights (of a network with fewer image "
+                         "channels: widened with zeros, see net.widen_from)")
     a = ap.parse_args(argv)
+    started = time.perf_counter()
     t0 = time.monotonic()
     deadline = t0 + 60 * a.minutes
     torch.manual_seed(a.seed)
     a.cache.mkdir(parents=True, exist_ok=True)
     held = load_split(a.cache, "held", a.seed, a.held_subjects, a.views, deadline)
-    train = load_split(a.cache, "train", a.seed, a.train_subjects, a.views,
-                       t0 + 0.6 * (deadline - t0))
+    gen_m = 0.6 * a.minutes if a.generate_minutes is None else a.generate_minutes
+    train = load_split(a.cache, "train", a.seed, a.train_subjects, a.views, t0 + 60 * gen_m)
     gen_s = time.monotonic() - t0
     net = ImplicitNet()
+    if a.init is not None:
+        print("widened from", a.init, net_widen(net, a.init), flush=True)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
-    ckpt = a.cache / "checkpoint.pt"
+    ckpt = a.cache / f"checkpoint_v{DATA_VERSION}.pt"
     step = 0
     if ckpt.exists():
         state = torch.load(ckpt, map_location="cpu", weights_only=True)
@@ -132,6 +150,8 @@ def main(argv: list[str] | None = None) -> None:
     while step < a.steps and time.monotonic() < deadline:
         b = torch.randint(n, (BATCH,), generator=g)
         p = torch.randint(npts, (BATCH, BATCH_POINTS), generator=g)
+        for group in opt.param_groups:  # cosine from lr to 5 % of it over --steps
+            group["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * step / a.steps)))
         logit = net(train["image"][b], train["grid"][b], _pick(train["gc"], b, p),
                     _pick(train["uv"], b, p), _pick(train["extra"], b, p))
         loss = F.binary_cross_entropy_with_logits(logit, torch.gather(train["occ"][b], 1,
@@ -159,8 +179,7 @@ def main(argv: list[str] | None = None) -> None:
     }
     a.out.mkdir(parents=True, exist_ok=True)
     torch.save({"model": net.state_dict()}, a.out / "weights.pt")
-    (a.out / "weights.json").write_text(json.dumps(report, indent=1) + "\n")
-    print(json.dumps(report, indent=1), flush=True)
+    write_report(a.out / "weights.pt", report, started)
 
 
 if __name__ == "__main__":

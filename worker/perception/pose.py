@@ -234,15 +234,17 @@ def fully_in_view(landmarks: np.ndarray, size: tuple[int, int], margin: float = 
     seen = (p[:, 0, 3] > VISIBLE) & (np.maximum(p[:, 3, 3], p[:, 4, 3]) > VISIBLE)
     return np.all(inside, axis=1) & seen
 
-GHOST_SHARE = 0.5  # share of a second pose's landmarks on the painted-out first person
+GHOST_SHARE = 0.5  # share of a second pose's landmarks (or of its person mask) on the
+# painted-out first person: above it, the second "person" is the first one's ghost
 
 
 def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
     """How many of `probes` frames show a second person: the tracked person is painted
     grey (dilated mask) and a fresh single-image Pose looks again; a second detection
-    counts when most of its landmarks are visible, most of them lie off the painted region
-    (MediaPipe finds a "person" in the grey silhouette itself) and it is at least a third
-    the size of the first."""
+    counts when most of its landmarks are visible, most of them and most of its own person
+    mask lie off the painted region (MediaPipe finds a "person" in the grey silhouette
+    itself, its landmarks at times just past the painted edge, as on a photo of somebody
+    upside down in a tree) and it is at least a third the size of the first."""
     import mediapipe as mp
 
     idx = np.flatnonzero(per.found)
@@ -250,7 +252,8 @@ def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
         return 0
     pick = idx[np.linspace(0, len(idx) - 1, min(probes, len(idx))).round().astype(int)]
     hits = 0
-    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1) as pose:
+    with mp.solutions.pose.Pose(static_image_mode=True, model_complexity=1,
+                                enable_segmentation=True) as pose:
         for i in pick:
             img = frames.images[i].copy()
             m = cv2.dilate(per.masks[i], np.ones((25, 25), np.uint8)) > 0
@@ -270,6 +273,10 @@ def other_people(frames: Frames, per: Perception, probes: int = 3) -> int:
             ys = np.clip(second[:, 1].astype(int), 0, h - 1)
             if m[ys, xs].mean() > GHOST_SHARE:
                 continue
+            if res.segmentation_mask is not None:
+                seg = res.segmentation_mask > 0.5
+                if (seg & m).sum() > GHOST_SHARE * max(int(seg.sum()), 1):
+                    continue
             if _bbox_area(second) >= _bbox_area(first) / 3:
                 hits += 1
     return hits

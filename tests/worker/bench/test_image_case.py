@@ -1,6 +1,7 @@
 """The bench's single-image case: a rendered photo through the image pipeline with the
 shipped implicit weights, scored against its true clothed surface beside the naked fitted
-body; the implicit mesh is one closed piece, wound outwards."""
+body under both alignments (seed 000's strict one and seed 001's ICP); the implicit mesh
+is one closed piece, wound outwards, with every limb of the body."""
 
 from __future__ import annotations
 
@@ -32,6 +33,9 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
     for r in rows:
         assert 0 < r["p2s_mm"] < P2S_CEILING_MM and 0 < r["chamfer_mm"] < P2S_CEILING_MM
         assert 0.5 < r["normal_consistency"] <= 1
+        # ICP under rotation too starts where the strict alignment ends: no worse
+        assert 0 < r["p2s_mm_icp"] <= r["p2s_mm"] + 1.0
+    assert imp["limbs_missing"] == 0 and imp["components"] == 1, imp["limb_coverage"]
     assert imp["p2s_mm"] < body["p2s_mm"]  # the clothed surface is nearer the truth
     metrics = json.loads((tmp_path / "out" / "image_00" / "implicit" / "metrics.json")
                          .read_text())

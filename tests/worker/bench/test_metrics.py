@@ -104,6 +104,19 @@ def test_alignment_only_uses_translation(body):
     assert M.aligned_point_to_surface(pred, v, f) > 3.0
 
 
+def test_the_seed_001_alignment_also_undoes_a_turn(body):
+    v, f = body
+    th = np.radians(8)  # about the vertical axis, the turn a one-photo fit gets wrong
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    pred = 1.05 * (v - v.mean(0)) @ R.T + [0.2, 0.1, -0.3]
+    al = M.align_height_rigid(pred, v, f)
+    assert al.scale == pytest.approx(1 / 1.05, rel=1e-6)
+    assert np.abs(al.apply(pred) - v).max() < 3e-3
+    strict = M.align_height_translation(pred, v, f)
+    p2s = [M.point_to_surface_mean(a.apply(pred[::5]), v, f) for a in (al, strict)]
+    assert p2s[0] < 0.5 < 3.0 < p2s[1]
+
+
 def test_mpjpe_and_pa_mpjpe_on_known_transforms():
     rng = np.random.default_rng(0)
     gt = rng.normal(size=(5, 17, 3)) * 0.3

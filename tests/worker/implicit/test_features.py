@@ -38,7 +38,9 @@ def _scene():
     K = np.array([[400.0, 0, 160], [0, 400.0, 120], [0, 0, 1]])
     mask = np.zeros((240, 320), np.uint8)
     mask[60:180, 100:220] = 1
-    return make_scene(body, f, v, K, mask), body
+    photo = np.zeros((240, 320, 3), np.uint8)
+    photo[..., 0] = 200  # red everywhere: only the part inside the mask is seen
+    return make_scene(body, f, v, K, mask, photo), body
 
 
 def test_the_semantic_voxels_and_the_signed_distance_of_a_sphere():
@@ -49,6 +51,15 @@ def test_the_semantic_voxels_and_the_signed_distance_of_a_sphere():
     sil = sc.image[1]
     ys, xs = np.nonzero(sil > 0.5)
     assert abs(xs.mean() - CROP / 2) < 3 and abs(ys.mean() - CROP / 2) < 3
+    # the colours are the photo's inside the mask, black outside it
+    inside = sc.image[0] > 0.99
+    assert np.allclose(sc.image[2][inside], 200 / 255, atol=1e-3)
+    assert np.all(sc.image[2][sc.image[0] < 0.01] == 0) and np.all(sc.image[3:5] == 0)
+    # the body's normals: unit on the body, facing the camera (negative z), zero off it
+    on = sil > 0.99
+    n = sc.image[5:8][:, on]
+    assert np.allclose(np.linalg.norm(n, axis=0), 1, atol=0.05) and (n[2] < 0).all()
+    assert np.all(sc.image[5:8][:, sil < 0.01] == 0)
     # inside voxels: the sphere's volume share of the box (4/3 pi r^3 / box volume)
     box = np.prod(sc.hi - sc.lo)
     share = 4 / 3 * np.pi * 0.3**3 / box

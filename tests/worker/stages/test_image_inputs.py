@@ -65,3 +65,17 @@ def test_a_webp_photo_of_one_person(tmp_path):
     assert state.perception.found.tolist() == [True]
     assert ctx.metrics["perception"]["visible_landmarks"] >= 30
     assert not ctx.metrics["perception"]["another_person"] and not ctx.warnings
+
+
+@real
+def test_somebody_upside_down_in_a_tree_is_one_person_and_two_side_by_side_are_two(tmp_path):
+    # the painted-out person's ghost on this photo once passed for a second person
+    tree = REAL / "photos_icon" / "959c4c726a69901ce71b93a9242ed900.png"
+    ctx, _ = run_until(tree, tmp_path / "tree")
+    assert not ctx.metrics["perception"]["another_person"], ctx.warnings
+    img = cv2.imread(str(STANDING))
+    path = tmp_path / "two.png"
+    cv2.imwrite(str(path), np.concatenate([img, img[:, ::-1]], 1))  # a second, mirrored
+    ctx, _ = run_until(path, tmp_path / "two")
+    assert ctx.metrics["perception"]["another_person"]
+    assert any("several people" in w for w in ctx.warnings)
