@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import pickle
 import shutil
 import tempfile
 import time
@@ -46,20 +47,29 @@ def _reporter(out: Path, label: str):
 
 
 def _photo_runs(photo: Path, label: str, out: Path, settings: Settings,
-                methods: Sequence[str], texture_size: int, until: str | None):
+                methods: Sequence[str], texture_size: int, until: str | None,
+                fits: Path | None = None):
     """One photo through the image pipeline: the shared stages once, then each method.
     Yields ("fitted body", shared state, prefix seconds, metrics, warnings) and then per
     method (method, its final state or None, its seconds all in, metrics, warnings or
     the error's last line); a failure of the shared stages yields ("failed", None, 0, {},
-    error) and stops."""
+    error) and stops. fits: a folder keeping the shared stages' results per photo (a
+    pickle), reused when there (to compare methods without refitting on a slow box)."""
     pipe = PIPELINES[JobKind.image]
     n = len(PREFIX)
     base = ImageOptions(texture_size=texture_size)
     wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
     ctx = JobContext(label, base, [photo], wd, settings, _reporter(out / "shared", label))
     ctx.plan = [(s.name, s.weight) for s in pipe.stages]
+    kept = None if fits is None else fits / f"{label.replace('/', '_')}.pkl"
     try:
-        shared = run_stages(ctx, pipe.stages[:n], pipe.start(base))
+        if kept is not None and kept.exists():
+            shared, ctx.metrics, ctx.warnings = pickle.loads(kept.read_bytes())
+        else:
+            shared = run_stages(ctx, pipe.stages[:n], pipe.start(base))
+            if kept is not None:
+                kept.parent.mkdir(parents=True, exist_ok=True)
+                kept.write_bytes(pickle.dumps((shared, ctx.metrics, ctx.warnings)))
     except Exception:  # noqa: BLE001 - a failed run is a row of the table
         yield "failed", None, 0.0, {}, traceback.format_exc().strip().splitlines()[-1]
         return
@@ -99,15 +109,15 @@ def _method_row(label: str, method: str, metrics: dict, warnings: list[str]) -> 
 
 def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                    methods: Sequence[str] = METHODS, texture_size: int = 256,
-                   surface_samples: int = SURFACE_SAMPLES, until: str | None = None
-                   ) -> list[dict[str, Any]]:
+                   surface_samples: int = SURFACE_SAMPLES, until: str | None = None,
+                   fits: Path | None = None) -> list[dict[str, Any]]:
     """Every photo of the case through the image pipeline, once per method in `methods`
     (a method whose stage cannot run, e.g. the implicit one without weights, gives a
     failed row), scored. Returns one row per photo and method plus one for the naked
     fitted body ("fitted body"); surface scores in mm (Chamfer and normal consistency over
     `surface_samples` area samples a mesh) under both alignments, runtime in s, the limb
     check. until: the methods' last stage (e.g. "clothed shape": no texture or export),
-    all when None."""
+    all when None. fits: see `_photo_runs`."""
     name = info.get("case", case_dir.name)
     rows: list[dict[str, Any]] = []
     for clip in info["clips"]:
@@ -116,7 +126,7 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
         naked = None
         for method, state, secs, metrics, extra in _photo_runs(
                 case_dir / clip["inputs"][0], label, out / clip["name"], settings, methods,
-                texture_size, until):
+                texture_size, until, fits):
             if state is None:
                 tag = "failed" if method == "failed" else f"{method}: failed"
                 rows.append({"case": label, "method": tag, "kind": "image", "error": extra})
@@ -144,13 +154,13 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
 
 
 def run_photos(photos: Sequence[Path], out: Path, settings: Settings,
-               methods: Sequence[str] = METHODS, texture_size: int = 256
-               ) -> list[dict[str, Any]]:
+               methods: Sequence[str] = METHODS, texture_size: int = 256,
+               fits: Path | None = None) -> list[dict[str, Any]]:
     """Real photos (no ground truth) through the whole image pipeline, once per method:
     per photo and method whether it gave an avatar (error: why not), the silhouette IoU of
     the naked body and of the clothed mesh against the photo's person mask, the pieces the
     cleanup dropped, the limb check, the glTF validator's errors, warnings and runtime.
-    Writes ``photos.json`` under `out`."""
+    Writes ``photos.json`` under `out`. fits: see `_photo_runs`."""
     from worker.implicit.reconstruct import mask_iou
 
     rows: list[dict[str, Any]] = []
@@ -158,7 +168,7 @@ def run_photos(photos: Sequence[Path], out: Path, settings: Settings,
         naked = mask = None
         for method, state, secs, metrics, extra in _photo_runs(
                 Path(photo), Path(photo).name, out / Path(photo).stem, settings, methods,
-                texture_size, None):
+                texture_size, None, fits):
             if state is None:
                 rows.append({"case": Path(photo).name, "method": method, "error": extra})
                 continue
@@ -189,9 +199,12 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("photos", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--methods", nargs="+", default=list(METHODS))
+    ap.add_argument("--methods", nargs="*", default=list(METHODS),
+                    help="none: the body fits only")
+    ap.add_argument("--fits", type=Path, default=None,
+                    help="keep (and reuse) each photo's body fit in this folder")
     a = ap.parse_args(argv)
-    for r in run_photos(a.photos, a.out, Settings(), a.methods):
+    for r in run_photos(a.photos, a.out, Settings(), a.methods, fits=a.fits):
         keep = ("case", "method", "error", "runtime_s", "iou", "dropped_faces",
                 "limbs_missing", "limbs_missing_names", "components", "glb_errors",
                 "warnings")
@@ -205,6 +218,13 @@ def _icp(scores: dict) -> dict:
 
 MEANS = ("p2s_mm", "chamfer_mm", "normal_consistency", "p2s_mm_icp", "chamfer_mm_icp",
          "normal_consistency_icp", "runtime_s", "limbs_missing")
+
+
+def paper_row(case: str) -> dict[str, Any]:
+    """Seed 001 Table 2's own numbers (its method with details, on its own data; the unit
+    is not stated, read here as cm as PIFu's are, so x10 in mm), beside ours."""
+    return {"case": case, "method": "seed 001 Table 2 (its data; cm read)", "kind": "image",
+            "p2s_mm_icp": 42.0, "chamfer_mm_icp": 29.9}
 
 
 def method_means(rows: Sequence[dict[str, Any]], case: str) -> list[dict[str, Any]]:

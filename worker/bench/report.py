@@ -2,7 +2,9 @@
 
 A score dict holds any of these keys (missing ones print as "-"):
     case (str), method (str), p2s_mm (seed 000 Table 4.1: mean point-to-surface, mm, after
-    height scaling + translation ICP), chamfer_mm, normal_consistency, mpjpe_mm and
+    height scaling + translation ICP), chamfer_mm, normal_consistency, p2s_mm_icp and
+    chamfer_mm_icp (seed 001 Table 2: the same after ICP under rotation too, the
+    single-image case), limbs_missing (body parts a clothed mesh lost), mpjpe_mm and
     pa_mpjpe_mm (seed 002 Table 1: pelvis-relative MPJPE, mm), head_p2s_mm, head_chamfer_mm,
     head_local_p2s_mm and head_video_p2s_mm (the head aligned on its own, in the body video
     and in the head video, `worker.bench.parts`), hands_video_p2s_mm (each hand rigidly
@@ -24,6 +26,9 @@ COLUMNS: tuple[tuple[str, str, float, int], ...] = (
     ("P2S mm [000 T4.1]", "p2s_mm", 1.0, 1),
     ("CD mm", "chamfer_mm", 1.0, 1),
     ("NC", "normal_consistency", 1.0, 3),
+    ("P2S mm, ICP [001 T2]", "p2s_mm_icp", 1.0, 1),
+    ("CD mm, ICP", "chamfer_mm_icp", 1.0, 1),
+    ("Limbs lost", "limbs_missing", 1.0, 0),
     ("MPJPE mm [002 T1]", "mpjpe_mm", 1.0, 1),
     ("PA-MPJPE mm", "pa_mpjpe_mm", 1.0, 1),
     ("Head P2S cm [004 T1]", "head_p2s_mm", 0.1, 2),

@@ -455,11 +455,11 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             scores.append({"case": name, "method": f"not supported ({kind})", "kind": kind})
             continue
         if kind == "image":  # every photo, each clothed-surface method and the naked body
-            from worker.bench.image import method_means, run_image_case
+            from worker.bench.image import method_means, paper_row, run_image_case
 
             rows = run_image_case(case_dir, info, out / name, settings)
             failures += sum(r["method"].endswith("failed") for r in rows)
-            scores += method_means(rows, name)
+            scores += [*method_means(rows, name), paper_row(name)]
             timings += [(f"{r['case']}/{r['method']}", r) for r in rows if "stages_s" in r]
             continue
         if kind == "parts":  # the parts job and the monocular one on the same body video

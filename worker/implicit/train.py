@@ -65,13 +65,14 @@ def load_split(cache: Path, split: str, seed: int, count: int, views: int,
     time.monotonic(), only the cached subjects are loaded)."""
     parts = []
     for i in range(count):
-        if (time.monotonic() > deadline and parts
-                and not cache_path(cache, split, seed, i, views).exists()):
+        if time.monotonic() > deadline and not cache_path(cache, split, seed, i, views).exists():
             continue
         with np.load(subject_file(cache, split, seed, i, views)) as z:
             parts.append({k: z[k] for k in z.files})
         if len(parts) % 10 == 0:
             print(f"{split}: {len(parts)} subjects loaded (of {i + 1})", flush=True)
+    if not parts:
+        raise SystemExit(f"{split}: no subjects cached under {cache} and no time to make any")
     return {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in parts[0]}
 
 
@@ -118,7 +119,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--generate-minutes", type=float, default=None,
                     help="stop generating training subjects after this (default 0.6 of "
                          "--minutes); cached ones still load")
-    ap.add_argument("--lr", type=float, default=2e-3, help="the start; cosine decay to 5 %%")
+    ap.add_argument("--lr", type=float, default=2e-3,
+                    help="the start; cosine decay to 5 %% over --steps or the run's time")
     ap.add_argument("--init", type=Path, default=None,
                     help="start from these weights (of a network with fewer image "
                          "channels: widened with zeros, see net.widen_from)")
@@ -144,14 +146,18 @@ def main(argv: list[str] | None = None) -> None:
         opt.load_state_dict(state["optimizer"])
         step = int(state["step"])
         print(f"resumed at step {step}", flush=True)
+    start = evaluate(net.eval(), held) if step == 0 else None  # the start's held-out IoU
+    net.train()
     g = torch.Generator().manual_seed(a.seed + step)
     n, npts = train["occ"].shape
     t_train = time.monotonic()
     while step < a.steps and time.monotonic() < deadline:
         b = torch.randint(n, (BATCH,), generator=g)
         p = torch.randint(npts, (BATCH, BATCH_POINTS), generator=g)
-        for group in opt.param_groups:  # cosine from lr to 5 % of it over --steps
-            group["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * step / a.steps)))
+        # cosine from lr to 5 % of it over --steps, or over this run's time when it ends first
+        done = max(step / a.steps, (time.monotonic() - t_train) / max(deadline - t_train, 1))
+        for group in opt.param_groups:
+            group["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(done, 1.0))))
         logit = net(train["image"][b], train["grid"][b], _pick(train["gc"], b, p),
                     _pick(train["uv"], b, p), _pick(train["extra"], b, p))
         loss = F.binary_cross_entropy_with_logits(logit, torch.gather(train["occ"][b], 1,
@@ -172,6 +178,7 @@ def main(argv: list[str] | None = None) -> None:
         "train_subjects": int(n // a.views), "held_out_subjects": int(len(held["occ"]) //
                                                                       a.views),
         "train": evaluate(net, train), "held_out": evaluate(net, held),
+        "held_out_at_start": start, "init": None if a.init is None else str(a.init.name),
         "generate_s": round(gen_s, 1), "train_s": round(time.monotonic() - t_train, 1),
         "machine": "2-core shared CPU, 1 torch thread",
         "command": " ".join(["python -m worker.implicit.train",
