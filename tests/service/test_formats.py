@@ -14,6 +14,7 @@ import httpx
 import numpy as np
 import pytest
 
+from tests.helpers.browser import chromium
 from tests.helpers.glb import (
     accessor,
     animated_locals,
@@ -290,10 +291,8 @@ def test_three_vrm_loads_the_vrm(job):
     and every humanoid bone; at rest the avatar stands in VRM's T-pose (arms along X,
     soles at Y = 0), and the capture played by three.js moves the .vrm's surface as it
     moves avatar.glb's (A-pose rest)."""
-    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
-
-    if not CHROMIUM.exists() or not THREE_VRM.is_dir():
-        pytest.skip("Chromium or tools/vrm missing (scripts/setup.sh)")
+    if not THREE_VRM.is_dir():
+        pytest.skip("tools/vrm missing (scripts/setup.sh)")
     _, _, out = job
     body = json.loads((out / "body.json").read_text())
     files = {"/avatar.vrm": out / "avatar.vrm", "/avatar.glb": out / "avatar.glb"}
@@ -312,18 +311,14 @@ def test_three_vrm_loads_the_vrm(job):
                                      content_type="text/javascript")
         return route.fulfill(status=404, body="")
 
-    with playwright_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page()
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.route("http://vrm.test/**", serve)
-            page.goto(f"http://vrm.test/?frames={body['frames']}&fps={body['fps']}")
-            page.wait_for_function("window.result !== undefined", timeout=120_000)
-            res = page.evaluate("window.result")
-        finally:
-            browser.close()
+    with chromium() as browser:
+        page = browser.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.route("http://vrm.test/**", serve)
+        page.goto(f"http://vrm.test/?frames={body['frames']}&fps={body['fps']}")
+        page.wait_for_function("window.result !== undefined", timeout=120_000)
+        res = page.evaluate("window.result")
     assert "error" not in res and not errors, (res.get("error"), errors)
     assert res["meta"] == "1" and res["license"] == "https://vrm.dev/licenses/1.0/"
     from worker.export.vrm import ANNY_BONES, REQUIRED
@@ -353,23 +348,15 @@ def test_three_vrm_loads_the_vrm(job):
 
 def test_job_page_offers_every_format(job, api):
     """The job page lists the four formats first, each with the tools that open it."""
-    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
-
-    if not CHROMIUM.exists():
-        pytest.skip("Chromium missing (scripts/setup.sh)")
     done, arts, _ = job
-    with playwright_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page()
-            page.goto(f"{api.url}/jobs/{done['id']}")
-            page.wait_for_selector('button[data-artifact="avatar.vrm"]', timeout=60_000)
-            order = page.eval_on_selector_all("button.download",
-                                              "bs => bs.map(b => b.dataset.artifact)")
-            notes = page.eval_on_selector_all(
-                ".format-note", "ns => ns.map(n => [n.dataset.format, n.textContent])")
-        finally:
-            browser.close()
+    with chromium() as browser:
+        page = browser.new_page()
+        page.goto(f"{api.url}/jobs/{done['id']}")
+        page.wait_for_selector('button[data-artifact="avatar.vrm"]', timeout=60_000)
+        order = page.eval_on_selector_all("button.download",
+                                          "bs => bs.map(b => b.dataset.artifact)")
+        notes = page.eval_on_selector_all(
+            ".format-note", "ns => ns.map(n => [n.dataset.format, n.textContent])")
     formats = ["avatar.glb", "avatar.fbx", "motion.bvh", "avatar.vrm"]
     assert order[:4] == formats and sorted(order) == sorted(arts)
     notes = dict(notes)

@@ -12,6 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.helpers.browser import chromium
 from tests.servers import REAL, wait_state
 from tests.service.test_jobs import submit
 from tests.worker.export.test_gltf import load
@@ -92,57 +93,49 @@ def test_the_job_page_shows_everyone_and_each_person(job, api):
     """Chromium on the job page: the viewer starts on the scene with both people, the
     picker swaps in each person's own avatar (fewer vertices, still animated) and back, and
     every artifact has its download button."""
-    from tests.service.test_web import CHROMIUM, CHROMIUM_ARGS, playwright_api
-
-    if not CHROMIUM.exists():
-        pytest.skip("Chromium missing (scripts/setup.sh)")
     done, arts, _ = job
-    with playwright_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page()
-            errors: list[str] = []
-            page.on("console", lambda m: m.type == "error" and errors.append(m.text))
-            page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
-            page.goto(f"{api.url}/jobs/{done['id']}")
-            page.wait_for_selector('#viewer[data-state="ready"]', timeout=90_000)
-            picker = page.eval_on_selector_all(
-                "#person-picker button", "bs => bs.map(b => [b.dataset.artifact, "
-                "b.textContent, b.getAttribute('aria-pressed')])")
-            assert picker == [["scene.glb", "Everyone", "true"],
-                              ["person_0.glb", "Person 1", "false"],
-                              ["person_1.glb", "Person 2", "false"]], picker
+    with chromium() as browser:
+        page = browser.new_page()
+        errors: list[str] = []
+        page.on("console", lambda m: m.type == "error" and errors.append(m.text))
+        page.on("pageerror", lambda e: errors.append(f"uncaught: {e}"))
+        page.goto(f"{api.url}/jobs/{done['id']}")
+        page.wait_for_selector('#viewer[data-state="ready"]', timeout=90_000)
+        picker = page.eval_on_selector_all(
+            "#person-picker button", "bs => bs.map(b => [b.dataset.artifact, "
+            "b.textContent, b.getAttribute('aria-pressed')])")
+        assert picker == [["scene.glb", "Everyone", "true"],
+                          ["person_0.glb", "Person 1", "false"],
+                          ["person_1.glb", "Person 2", "false"]], picker
 
-            def shown() -> tuple[str, int, bool]:
-                page.wait_for_selector('#viewer[data-state="ready"]', timeout=60_000)
-                return page.evaluate("() => { const b = document.querySelector('#viewer');"
-                                     " return [b.dataset.artifact, b.viewer.vertices,"
-                                     " b.viewer.hasAnimation]; }")
+        def shown() -> tuple[str, int, bool]:
+            page.wait_for_selector('#viewer[data-state="ready"]', timeout=60_000)
+            return page.evaluate("() => { const b = document.querySelector('#viewer');"
+                                 " return [b.dataset.artifact, b.viewer.vertices,"
+                                 " b.viewer.hasAnimation]; }")
 
-            scene = shown()
-            assert scene[0] == "scene.glb" and scene[2]
-            counts = []
-            for name in ("person_0.glb", "person_1.glb"):
-                page.click(f'#person-picker button[data-artifact="{name}"]')
-                page.wait_for_selector(f'#viewer[data-artifact="{name}"][data-state="ready"]',
-                                       timeout=60_000)
-                one = shown()
-                assert one[0] == name and one[2], one
-                assert page.get_attribute(f'#person-picker button[data-artifact="{name}"]',
-                                          "aria-pressed") == "true"
-                counts.append(one[1])
-            assert sum(counts) == scene[1] and all(c > 0 for c in counts), (counts, scene)
-            page.click("#play")  # the controls act on the person now shown
-            assert page.get_attribute("#play", "aria-pressed") == "true"
-            page.click('#person-picker button[data-artifact="scene.glb"]')
-            page.wait_for_selector('#viewer[data-artifact="scene.glb"][data-state="ready"]',
+        scene = shown()
+        assert scene[0] == "scene.glb" and scene[2]
+        counts = []
+        for name in ("person_0.glb", "person_1.glb"):
+            page.click(f'#person-picker button[data-artifact="{name}"]')
+            page.wait_for_selector(f'#viewer[data-artifact="{name}"][data-state="ready"]',
                                    timeout=60_000)
-            assert shown()[1] == scene[1]
-            offered = page.eval_on_selector_all("button.download",
-                                                "bs => bs.map(b => b.dataset.artifact)")
-            assert sorted(offered) == sorted(arts), offered
-        finally:
-            browser.close()
+            one = shown()
+            assert one[0] == name and one[2], one
+            assert page.get_attribute(f'#person-picker button[data-artifact="{name}"]',
+                                      "aria-pressed") == "true"
+            counts.append(one[1])
+        assert sum(counts) == scene[1] and all(c > 0 for c in counts), (counts, scene)
+        page.click("#play")  # the controls act on the person now shown
+        assert page.get_attribute("#play", "aria-pressed") == "true"
+        page.click('#person-picker button[data-artifact="scene.glb"]')
+        page.wait_for_selector('#viewer[data-artifact="scene.glb"][data-state="ready"]',
+                               timeout=60_000)
+        assert shown()[1] == scene[1]
+        offered = page.eval_on_selector_all("button.download",
+                                            "bs => bs.map(b => b.dataset.artifact)")
+        assert sorted(offered) == sorted(arts), offered
     assert not errors, errors
 
 

@@ -23,19 +23,15 @@ import pytest
 from api_schemas.jobs import JOB_OPTIONS, JobKind
 from api_schemas.kinds import AVAILABLE_KINDS
 from service.keys import hash_token
+from tests.helpers.browser import chromium
 from tests.helpers.glb import accessor, animated_locals, world_matrices
 from tests.helpers.glb import load as load_glb
 from tests.helpers.jobs import QUICK, submit
 from tests.servers import REAL, Api, wait_state
 
 pytestmark = pytest.mark.real
-playwright_api = pytest.importorskip("playwright.sync_api")
+pytest.importorskip("playwright.sync_api")  # the whole module drives a browser
 
-CHROMIUM = Path("/usr/bin/chromium")
-# the flags of the field notes: headless, no sandbox (root in a container), SwiftShader WebGL
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-quic", "--enable-unsafe-swiftshader"]
 # fast but a whole avatar: ~25-30 s on this CPU with one torch thread
 FAST = {"max_frames": "10", "texture_size": "512"}
 PHONE = {"width": 390, "height": 844}
@@ -45,12 +41,8 @@ TERMINAL = {"succeeded", "failed", "cancelled"}
 
 @pytest.fixture(scope="module")
 def browser():
-    if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} missing: scripts/setup.sh installs it (apt-get install chromium)")
-    with playwright_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
