@@ -276,9 +276,7 @@ def align_height_rigid(pred_vertices: np.ndarray, gt_vertices: np.ndarray,
         keep = d <= np.quantile(d, trim)
         pk, qk = p[keep], q[keep]
         mp, mq = pk.mean(0), qk.mean(0)
-        U, _, Vt = np.linalg.svd((pk - mp).T @ (qk - mq))
-        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-        R = Vt.T @ D @ U.T  # best rotation taking pk about mp onto qk about mq
+        R, _ = best_rotation(pk - mp, qk - mq)  # taking pk about mp onto qk about mq
         # p' = R (p - mp) + mq, composed with p = s R0 (x - c) + t0
         al.rotation = R @ al.rotation
         al.translation = R @ (al.translation - mp) + mq
@@ -313,18 +311,25 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray, root: int | None = None) -> float:
     return float(np.nanmean(err) * MM)
 
 
+def best_rotation(p0: np.ndarray, g0: np.ndarray) -> tuple[np.ndarray, float]:
+    """Kabsch: the rotation R (3, 3) with R @ p ~ g for centred point sets p0, g0 (N, 3),
+    no reflection; and the sum of the singular values it keeps (Umeyama's scale is that
+    over the squared norm of p0)."""
+    U, S, Vt = np.linalg.svd(p0.T @ g0)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
+    return (U @ D @ Vt).T, float(np.trace(np.diag(S) @ D))
+
+
 def procrustes(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """Similarity transform (Umeyama) of pred (J, 3) onto gt (J, 3); returns aligned pred."""
     p = np.asarray(pred, dtype=np.float64)
     g = np.asarray(gt, dtype=np.float64)
     mp, mg = p.mean(0), g.mean(0)
     p0, g0 = p - mp, g - mg
-    U, S, Vt = np.linalg.svd(p0.T @ g0)
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ D @ Vt  # p0 @ R ~ g0
-    s = np.trace(np.diag(S) @ D) / max((p0 ** 2).sum(), 1e-300)
-    return s * p0 @ R + mg
+    R, kept = best_rotation(p0, g0)
+    s = kept / max((p0 ** 2).sum(), 1e-300)
+    return s * p0 @ R.T + mg
 
 
 def pa_mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:

@@ -11,12 +11,11 @@ the cleanup dropped, or that the occupancy left out, has none near it.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from worker.body.avatar import Avatar
 from worker.body.parts import PARTS, vertex_parts
+from worker.implicit.mesh import vertex_components
 
 REACH_M = 0.06  # a body vertex is covered by clothed-mesh vertices this close, metres
 KEPT_SHARE = 0.5  # share of a part's body vertices that must be covered
@@ -47,11 +46,8 @@ def part_coverage(clothed: Avatar, body: Avatar) -> dict[str, float]:
 def components(faces: np.ndarray, vertices: int) -> int:
     """Connected components (by shared vertices) of a mesh with `vertices` vertices and
     faces (F, 3), counting only vertices some face uses."""
-    f = np.asarray(faces)
-    a = coo_matrix((np.ones(2 * len(f)), (np.r_[f[:, 0], f[:, 1]], np.r_[f[:, 1], f[:, 2]])),
-                   shape=(vertices, vertices))
-    _, label = connected_components(a, directed=False)
-    return int(len(np.unique(label[np.unique(f)])))
+    _, label = vertex_components(faces, vertices)
+    return int(len(np.unique(label[np.unique(faces)])))
 
 
 def limb_scores(clothed: Avatar, body: Avatar) -> dict:

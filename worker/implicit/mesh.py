@@ -32,14 +32,22 @@ def marching_cubes(occupancy: np.ndarray, lo: np.ndarray, spacing: float,
     return v, np.ascontiguousarray(f[:, ::-1]).astype(np.int64)
 
 
+def vertex_components(faces: np.ndarray, vertices: int) -> tuple[int, np.ndarray]:
+    """Connected components by shared vertices of a mesh of `vertices` vertices and faces
+    (F, 3): their count (a vertex no face uses is one of its own) and each vertex's
+    label (V,)."""
+    rows = np.repeat(np.arange(len(faces)), 3)
+    a = sp.csr_matrix((np.ones(len(rows)), (rows, np.asarray(faces).ravel())),
+                      shape=(len(faces), vertices))
+    return connected_components(a.T @ a, directed=False)
+
+
 def largest_component(vertices: np.ndarray, faces: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
     """The connected component (by shared vertices) with the most faces; vertices
     renumbered, unused ones dropped."""
     n = len(vertices)
-    rows = np.repeat(np.arange(len(faces)), 3)
-    a = sp.csr_matrix((np.ones(len(rows)), (rows, faces.ravel())), shape=(len(faces), n))
-    k, label = connected_components(a.T @ a, directed=False)
+    k, label = vertex_components(faces, n)
     if k > 1:
         best = np.bincount(label[faces[:, 0]]).argmax()
         faces = faces[label[faces[:, 0]] == best]
