@@ -16,9 +16,11 @@ from worker.export import validate
 
 pytestmark = pytest.mark.real
 
-# Floors measured on this machine kind (issue notes): held-out IoU 0.90 on the
-# self-rotation clip with the default options, 0.856 on the walk (40 frames sampled, 20 of
-# them the walker, in profile); the walk shows one side only, so less texture is seen.
+# Floors measured on this machine kind (issue notes): held-out IoU 0.892 on the
+# self-rotation clip with 24 of its 53 frames (0.90 with all of them), 0.856 on the walk
+# (40 frames sampled, 20 of them the walker, in profile); the walk shows one side only, so
+# less texture is seen. Both run on few frames and a 512 px texture to keep the suite
+# short; the walk skips the frame refinement, which the self-rotation clip runs.
 # Ceilings on the body fit, about 1.5 x what it measured on the shared 2-core box (one
 # torch thread): keypoint error p90 9.2 px and joint jitter 10.6 mm/frame on the
 # self-rotation clip, 6.3 px and 5.7 mm/frame on the walk.
@@ -31,8 +33,9 @@ ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.
 
 
 @pytest.mark.parametrize("clip, options", [
-    ("real", {"kind": "monocular"}),
-    ("walk", {"kind": "monocular", "max_frames": 40}),
+    ("real", {"kind": "monocular", "max_frames": 24, "texture_size": 512}),
+    ("walk", {"kind": "monocular", "max_frames": 40, "texture_size": 512,
+              "frame_refinement": False}),
 ])
 def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
     path = clips[clip]
@@ -72,7 +75,9 @@ def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
     cs = metrics["consensus_shape"]
     # metrics.json says which clothing solver ran (the default: classical) and how long
     assert cs["solver"] == "classical" and cs["iterations"] >= 1, cs
-    assert metrics["frame_refinement"]["solver"] == "classical"
+    refinement = options.get("frame_refinement", True)
+    if refinement:
+        assert metrics["frame_refinement"]["solver"] == "classical"
     floor = FLOORS[clip]
     assert cs["held_out_frames"] and cs["iou_held_out"] >= floor["iou_held_out"], cs
     assert metrics["texture"]["texels_seen_share"] > floor["texels_seen"]
@@ -80,7 +85,8 @@ def test_avatar_through_the_service(client, clips, clip, options, tmp_path):
     # the p90 is a tail: above the mean (measured 1.4 x), under its measured ceiling
     assert bf["keypoint_error_px_mean"] < bf["keypoint_error_px_p90"] < ceil["keypoint_p90_px"]
     assert 0 < bf["joint_jitter_mm_per_frame"] < ceil["jitter_mm"], bf
-    for stage in ("body fit", "consensus shape", "frame refinement", "texture", "export"):
+    stages = ("body fit", "consensus shape", "frame refinement", "texture", "export")
+    for stage in stages if refinement else stages[:2] + stages[3:]:
         assert metrics["stages"][stage]["wall_s"] > 0
     assert job["metrics"]["iou_held_out"] == pytest.approx(cs["iou_held_out"], abs=1e-4)
     if clip == "walk":  # the tracker hands over to the man on the box once the walker left
