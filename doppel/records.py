@@ -206,11 +206,16 @@ class Records:
         self._release(keys=[idem_key(owner, key)], args=[job_id])
 
     # --- liveness and cancel ------------------------------------------------------
+    @staticmethod
+    def alive_key(job_id: str) -> str:
+        """The key a running job's heartbeat keeps alive (see `worker.beat`)."""
+        return P + "alive:" + job_id
+
     def beat(self, job_id: str, ttl_s: int) -> None:
-        self.r.set(P + "alive:" + job_id, "1", ex=ttl_s)
+        self.r.set(self.alive_key(job_id), "1", ex=ttl_s)
 
     def alive(self, job_id: str) -> bool:
-        return bool(self.r.exists(P + "alive:" + job_id))
+        return bool(self.r.exists(self.alive_key(job_id)))
 
     def redis_uptime_s(self) -> int:
         """Seconds since the Redis server started."""

@@ -8,11 +8,13 @@ re-queues the job, until the retries run out.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
 import socket
-import threading
+import subprocess
+import sys
 import traceback
 from pathlib import Path
 
@@ -26,6 +28,7 @@ from doppel.queue import records as open_records
 from doppel.records import Records, now_iso
 from doppel.settings import Settings, get_settings
 from doppel.storage import Store, artifact_key, input_key, job_prefix, open_store
+from worker import beat
 from worker.context import JobCancelled, JobContext, Reporter
 from worker.pipeline import run_pipeline
 
@@ -70,28 +73,31 @@ class StoreReporter(Reporter):
 
 
 class Heartbeat:
-    """Beats the job's liveness key from a thread while the job runs."""
+    """Beats the job's liveness key while the job runs: once here, then every `every_s`
+    from a process of its own (`worker.beat`), which a stage holding the GIL cannot
+    starve."""
 
     def __init__(self, recs: Records, job_id: str, every_s: float, ttl_s: int) -> None:
         self.recs, self.job_id, self.every_s, self.ttl_s = recs, job_id, every_s, ttl_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True, name="heartbeat")
-
-    def _loop(self) -> None:
-        while not self._stop.wait(self.every_s):
-            try:
-                self.recs.beat(self.job_id, self.ttl_s)
-            except redis.RedisError:
-                log.warning("heartbeat of %s failed", self.job_id)
+        self._proc: subprocess.Popen | None = None
 
     def __enter__(self) -> Heartbeat:
         self.recs.beat(self.job_id, self.ttl_s)
-        self._thread.start()
+        config = {"connection": beat.connection_settings(self.recs.r),
+                  "key": self.recs.alive_key(self.job_id), "every_s": self.every_s,
+                  "ttl_s": self.ttl_s, "parent": os.getpid()}
+        self._proc = subprocess.Popen([sys.executable, "-m", "worker.beat", json.dumps(config)],
+                                      stdin=subprocess.DEVNULL)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
+        if self._proc is not None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
 
 
 def worker_name() -> str:
