@@ -131,9 +131,11 @@ def run_stages(ctx: JobContext, stages: Sequence[Stage[S]], state: S, first: int
     timings = ctx.metrics.setdefault("stages", {})
     for i, stage in enumerate(stages):
         ctx.begin_stage(first + i)
+        cpu0 = time.process_time()  # CPU seconds too: on a shared box wall time swings
         with measure() as m:
             state = stage.run(ctx, state)
         timings[stage.name] = {"wall_s": round(m.wall_s, 3),
+                               "cpu_s": round(time.process_time() - cpu0, 3),
                                "peak_rss_mb": round(m.peak_rss_mb, 1)}
         ctx.reporter.stage_done(stage.name, m.wall_s)
         ctx.progress(1.0, force=True)

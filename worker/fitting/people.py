@@ -147,7 +147,7 @@ def fit_jointly(problems: list, stages: tuple[int, ...], used: list[np.ndarray],
     refit against the instance masks); steps: Adam steps per stage run (default the
     problems' own); used: per person (T_k,) the sampled frames of their model's frames.
     Returns each stage's last energy terms (per person suffixed _k, and the shared ones)."""
-    from worker.fitting.interpenetration import capsule_radii, penetration
+    from worker.fitting.interpenetration import capsule_radii
     from worker.fitting.optimise import run_adam
 
     P = len(problems)
@@ -185,8 +185,8 @@ def fit_jointly(problems: list, stages: tuple[int, ...], used: list[np.ndarray],
         kps = [p.subset.keypoints(v) for p, v in zip(problems, verts, strict=True)]
         surf = [v[:, p.subset.surface] for p, v in zip(problems, verts, strict=True)]
         if pairs:  # measured always, acted on with its weight
-            pen = sum(penetration(surf[a][ta], kps[b][tb], radii[b]).sum()
-                      + penetration(surf[b][tb], kps[a][ta], radii[a]).sum()
+            pen = sum(_penetration(surf[a][ta], kps[b][tb], surf[b][tb], radii[b])
+                      + _penetration(surf[b][tb], kps[a][ta], surf[a][ta], radii[a])
                       for a, b, ta, tb in pairs) / n_pair_frames
             terms["interpenetration"] = pen
             total = total + weights.interpenetration * pen
@@ -208,6 +208,26 @@ def fit_jointly(problems: list, stages: tuple[int, ...], used: list[np.ndarray],
         n = st[1] if steps is None else steps[j]
         plan.append((s, n, [q for p in problems for q in p.plan[s][2]], st[3]))
     return run_adam(plan, energy, progress)
+
+
+def _penetration(vertices: torch.Tensor, keypoints: torch.Tensor, other: torch.Tensor,
+                 radii: torch.Tensor) -> torch.Tensor:
+    """`interpenetration.penetration` of one person's vertices (T, N, 3) in the other's
+    capsules (keypoints (T, 23, 3), radii (C,)), summed over the frames, computed only on
+    the frames where some vertex lies in the box round the other's vertices (T, M, 3)
+    widened by the largest radius: a capsule lies in that box (its keypoints are averages
+    of the other's vertices), so the other frames add nothing. The same value and
+    gradient, without the capsule distances of people apart (they were most of the cost
+    of a joint step)."""
+    from worker.fitting.interpenetration import penetration
+
+    with torch.no_grad():
+        r = radii.max()
+        lo, hi = other.amin(1, keepdim=True) - r, other.amax(1, keepdim=True) + r
+        near = ((vertices >= lo) & (vertices <= hi)).all(-1).any(-1)  # (T,)
+    if not near.any():
+        return vertices.sum() * 0
+    return penetration(vertices[near], keypoints[near], radii).sum()
 
 
 def _overlap_depth(vertices: torch.Tensor, cam, overlap: torch.Tensor) -> torch.Tensor | None:

@@ -54,6 +54,8 @@ def observed_front(a: int, b: int, overlap: np.ndarray, observed: list[np.ndarra
 class Instances:
     """visible: (P, N, H, W) uint8, 1 where person k is the one seen in sampled frame i.
     hidden: (P, N, H, W) uint8, 1 where person k's fitted body is behind another's.
+    rendered: (P, N, H, W) uint8, 1 where person k's fitted body is drawn (whether in
+        front or behind), in the frames they have.
     order: per pair of people, how often the first is in front where they overlap
         (``{"pair": [a, b], "frames": n, "a_in_front": share or None}``), the frames where
         the masks say who is (``"observed_frames"``) and the share of those where the
@@ -63,6 +65,7 @@ class Instances:
 
     visible: np.ndarray
     hidden: np.ndarray
+    rendered: np.ndarray
     order: list[dict]
     in_front: list[InFront]
 
@@ -123,6 +126,7 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
     frame_of = [{int(i): t for t, i in enumerate(av.sample_indices)} for av in avatars]
     visible = np.zeros((P, N, H, W), np.uint8)
     hidden = np.zeros((P, N, H, W), np.uint8)
+    rendered = np.zeros((P, N, H, W), np.uint8)
     overlaps: dict[tuple[int, int], list[float]] = {}
     agree: dict[tuple[int, int], list[bool]] = {}
     in_front: list[InFront] = []
@@ -139,7 +143,8 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
         for k in range(P):
             visible[k, i] = labels == k
             if depths[k] is not None:
-                hidden[k, i] = np.isfinite(depths[k]) & (front != k)
+                rendered[k, i] = np.isfinite(depths[k])
+                hidden[k, i] = rendered[k, i] & (front != k)
         for a in range(P):
             for b in range(a + 1, P):
                 if depths[a] is None or depths[b] is None:
@@ -163,16 +168,23 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
                           "a_in_front": round(float(np.mean(s)), 3) if s else None,
                           "observed_frames": len(g),
                           "agree": round(float(np.mean(g)), 3) if g else None})
-    return Instances(visible, hidden, order, in_front)
+    return Instances(visible, hidden, rendered, order, in_front)
 
 
 def visible_iou(av: Avatar, t: int, mask: np.ndarray, hidden: np.ndarray,
                 refined: bool = False) -> float:
     """IoU of the avatar's silhouette in its frame t with a person mask (H, W), counting
     neither where the person is hidden (H, W) behind somebody else."""
-    r = rasterize(av.posed(t, refined=refined), av.faces, av.camera).mask
+    return masked_iou(rasterize(av.posed(t, refined=refined), av.faces, av.camera).mask,
+                      mask, hidden)
+
+
+def masked_iou(rendered: np.ndarray, mask: np.ndarray, hidden: np.ndarray) -> float:
+    """IoU of a rendered silhouette (H, W) with a person mask (H, W), counting neither
+    where the person is hidden (H, W) behind somebody else (`visible_iou` without the
+    render: `Instances.rendered` has it)."""
     keep = hidden == 0
-    a, b = r & keep, (mask > 0) & keep
+    a, b = (rendered > 0) & keep, (mask > 0) & keep
     union = (a | b).sum()
     return float((a & b).sum() / union) if union else 1.0
 

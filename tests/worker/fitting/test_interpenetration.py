@@ -19,7 +19,7 @@ from worker.fitting.interpenetration import (
     penetration,
     segment_distance,
 )
-from worker.fitting.people import JointWeights, fit_jointly
+from worker.fitting.people import JointWeights, _penetration, fit_jointly
 from worker.perception.instances import InFront
 from worker.perception.pose import Perception
 
@@ -45,6 +45,27 @@ def test_capsules_sit_inside_the_body():
     a, b = capsule_ends(kp)
     inside = (segment_distance(v, a, b) < r).any(-1).float().mean()
     assert float(inside) < 0.5, float(inside)
+
+
+def test_the_joint_fit_measures_penetration_only_where_the_bodies_are_near():
+    """The joint fit's penetration skips the frames where one body lies outside the box of
+    the other (widened by its thickest capsule) and gives the full term's value and
+    gradient on the others."""
+    v, kp = _rest()
+    r = torch.tensor(capsule_radii(v[0].numpy(), kp[0].numpy()), dtype=torch.float32)
+    # frame 0: 10 cm into the other body; frame 1: 2.5 m away
+    shift = torch.tensor([[[0.0, 0.1, 0.0]], [[2.5, 0.0, 0.0]]])
+    a = (v.repeat(2, 1, 1) + shift).requires_grad_()
+    other = v.repeat(2, 1, 1)
+    full = penetration(a, kp.repeat(2, 1, 1), r)
+    assert float(full[0]) > 1000 and float(full[1]) == 0.0
+    culled = _penetration(a, kp.repeat(2, 1, 1), other, r)
+    assert torch.allclose(culled, full.sum())
+    g_culled, = torch.autograd.grad(culled, a)
+    g_full, = torch.autograd.grad(full.sum(), a)
+    assert torch.allclose(g_culled, g_full)
+    apart = _penetration(a[1:], kp, other[1:], r)
+    assert float(apart) == 0.0 and apart.requires_grad
 
 
 def _person(offset: np.ndarray, frames: Frames, cam) -> Perception:

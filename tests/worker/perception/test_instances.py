@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tests.worker.test_texture import synthetic_avatar
-from worker.perception.instances import instance_masks, match_iou, visible_iou
+from worker.perception.instances import instance_masks, masked_iou, match_iou, visible_iou
 from worker.render.raster import rasterize
 
 
@@ -53,6 +53,9 @@ def test_each_pixel_goes_to_the_nearer_body(pair):
     none = np.zeros_like(inst.hidden[1, 0])
     scored = visible_iou(fb, 0, inst.visible[1, 0], inst.hidden[1, 0])
     assert scored > visible_iou(fb, 0, inst.visible[1, 0], none) + 0.1, scored
+    # the bodies as drawn are kept, so the stages score them without drawing them again
+    assert masked_iou(inst.rendered[1, 0], inst.visible[1, 0], inst.hidden[1, 0]) == scored
+    assert (inst.rendered >= inst.hidden).all() and inst.rendered[1].sum() > inst.visible[1].sum()
     # with the depth order reversed (B in front) the masks are wrong
     far = fa.with_root_shifts(np.tile([0.0, 1.6, 0.0], (4, 1)))
     wrong, _ = match_iou(instance_masks([far, fb], observed).visible, truth)
