@@ -298,8 +298,9 @@ def case_multiview(out: Path, p: Preset, seed: int, subjects: list[S.Subject],
             "clips": [clip]}
 
 
-def case_two_people(out: Path, p: Preset, seed: int, subjects: list[S.Subject],
-                    rng: np.random.Generator) -> dict:
+def _two_people(p: Preset, seed: int, subjects: list[S.Subject]
+                ) -> tuple[list[S.Subject], list[_Person], Camera]:
+    """The two-people case's subjects, their walks and the camera."""
     a, b = subjects[3 % len(subjects)], subjects[4 % len(subjects)]
     pa = _person(a, Mo.walking(_rig_with_heads(a), p.frames, 1.0, 0.5, 90.0, (-0.5, 0.0, 0.0)),
                  seed)
@@ -307,11 +308,34 @@ def case_two_people(out: Path, p: Preset, seed: int, subjects: list[S.Subject],
                                (0.5, 0.9, 0.0)), seed + 1)
     cam = _cam_front(p, dist=4.2, height=1.2, target_z=0.8, fov=40.0,
                      size=(p.size[1], p.size[1]))
-    clip = _clip(out, "video", "gt", [pa, pb], {"cam": cam}, A.Lighting(), "image", seed,
+    return [a, b], [pa, pb], cam
+
+
+def case_two_people(out: Path, p: Preset, seed: int, subjects: list[S.Subject],
+                    rng: np.random.Generator) -> dict:
+    subs, people, cam = _two_people(p, seed, subjects)
+    clip = _clip(out, "video", "gt", people, {"cam": cam}, A.Lighting(), "image", seed,
                  p.fps)
     return {"description": "two people walking past each other; the far one is occluded "
-                           "mid-clip", "subjects": [_subject_json(a), _subject_json(b)],
+                           "mid-clip", "subjects": [_subject_json(s) for s in subs],
             "clips": [clip]}
+
+
+def two_people_alone(case_dir: Path) -> list[dict]:
+    """Each person of a generated two-people case (`case_dir`, its case.json's preset and
+    seed) rendered alone: same motion, camera, light and background, clips ``alone_<k>``
+    with their truth under ``gt/alone_<k>``; written on first call (the bench's P2S
+    against the same subject fitted alone, `worker.bench.people.run_alone`), then read
+    from case.json's ``alone_clips``."""
+    info = json.loads((case_dir / "case.json").read_text())
+    if "alone_clips" not in info:
+        p, seed = PRESETS[info["preset"]], int(info["seed"])
+        _, people, cam = _two_people(p, seed, S.default_subjects(seed))
+        info["alone_clips"] = [_clip(case_dir, f"alone_{k}", f"gt/alone_{k}", [person],
+                                     {"cam": cam}, A.Lighting(), "image", seed, p.fps)
+                               for k, person in enumerate(people)]
+        (case_dir / "case.json").write_text(json.dumps(info, indent=1))
+    return info["alone_clips"]
 
 
 def case_part_closeups(out: Path, p: Preset, seed: int, subjects: list[S.Subject],

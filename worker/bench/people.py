@@ -74,6 +74,42 @@ def identity_switches(people, truth: np.ndarray) -> int:
     return switches
 
 
+def run_alone(case_dir: Path, out: Path, settings: Settings, name: str,
+              max_frames: int = 30) -> dict[str, Any]:
+    """Each person of the case alone (`generate.two_people_alone`: same motion, camera and
+    background) through the monocular job without frame refinement, scored by P2S as
+    `score_people` scores them together: ``p2s_mm_alone_person_<q>``."""
+    from worker.bench.generate import two_people_alone
+    from worker.bench.scores import GroundTruth, surface_scores
+    from worker.bench.suite import run_variants
+
+    row: dict[str, Any] = {}
+    for q, clip in enumerate(two_people_alone(case_dir)):
+        run, = run_variants(case_dir / clip["inputs"][0], out / f"alone_{q}", settings,
+                            ["no_refinement"], f"{name}/alone_{q}", shared_prefix=False,
+                            base={"max_frames": max_frames, "texture_size": 512})
+        if run.state is None:
+            row[f"p2s_mm_alone_person_{q}"] = None
+            continue
+        av = run.state.avatar
+        sc = surface_scores(av, GroundTruth.load(case_dir, clip),
+                            spread(av.num_frames, SURFACE_FRAMES))
+        row[f"p2s_mm_alone_person_{q}"] = sc["p2s_mm"]
+    return row
+
+
+def with_alone(row: dict[str, Any], alone: dict[str, Any]) -> dict[str, Any]:
+    """The two-people row with the people's P2S alone and each one's ratio together /
+    alone (``p2s_ratio_vs_alone_person_<q>``; issue 13's target: at most 1.3)."""
+    row = row | alone
+    for key, v in alone.items():
+        q = key.rsplit("_", 1)[1]
+        together = row.get(f"p2s_mm_person_{q}")
+        if v and together is not None:
+            row[f"p2s_ratio_vs_alone_person_{q}"] = round(together / v, 3)
+    return row
+
+
 def run_two_people(case_dir: Path, clip: dict, out: Path, settings: Settings, name: str,
                    max_frames: int = 30) -> dict[str, Any]:
     """The case through the real pipeline, scored (see the module docstring)."""

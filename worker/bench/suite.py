@@ -49,7 +49,7 @@ from api_schemas.kinds import AVAILABLE_KINDS, JobKind
 from doppel.footage import SELF_ROTATION, WALK, find_real
 from doppel.settings import Settings
 from worker.bench import report
-from worker.bench.people import run_two_people
+from worker.bench.people import run_alone, run_two_people, with_alone
 from worker.bench.scores import (
     SURFACE_SAMPLES,
     GroundTruth,
@@ -483,6 +483,8 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             continue
         if kind == "multi_person":
             s = run_two_people(case_dir, clip, out / name / "full", settings, name)
+            if "stages_s" in s:  # each person alone, to compare
+                s = with_alone(s, run_alone(case_dir, out / name, settings, name))
             failures += s["method"].endswith("failed")
             scores.append(s)
             if "stages_s" in s:

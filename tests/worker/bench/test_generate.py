@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from worker.bench import metrics as M
-from worker.bench.generate import CASES, PRESETS, generate, read_ply
+from worker.bench.generate import CASES, PRESETS, generate, read_ply, two_people_alone
 from worker.render import Camera, rasterize, vertex_normals
 
 
@@ -69,6 +69,23 @@ def test_small_preset_writes_every_case(small):
     assert ids[0] == {0, 1, 2}
     far = [int((cv2.imread(str(p), cv2.IMREAD_UNCHANGED) == 2).sum()) for p in masks]
     assert min(far) < 0.6 * max(far)
+
+
+def test_each_of_the_two_people_alone_is_the_same_person_unoccluded(small):
+    """The bench's "same subject fitted alone" clips: each person's mask alone holds all
+    their pixels of the two-people clip, and more only where the other hid them."""
+    case = small[0] / "two_people"
+    clips = two_people_alone(case)
+    assert [c["name"] for c in clips] == ["alone_0", "alone_1"]
+    assert two_people_alone(case) == clips  # rendered once, then read from case.json
+    for k, clip in enumerate(clips):
+        assert len(_frames(case / clip["inputs"][0])) == clip["frames"]
+        for t in (0, clip["frames"] // 2):
+            both = cv2.imread(str(case / "gt" / "masks" / f"frame_{t:04d}.png"),
+                              cv2.IMREAD_UNCHANGED)
+            alone = cv2.imread(str(case / clip["gt_dir"] / "masks" / f"frame_{t:04d}.png"),
+                               cv2.IMREAD_UNCHANGED) > 0
+            assert alone[both == k + 1].all() and not alone[both == 0].any()
 
 
 def test_generation_is_deterministic(small, tmp_path):
