@@ -1,11 +1,19 @@
 """Occlusion-aware instance masks on two rendered anny bodies, one partly behind the other:
 each pixel goes to the nearer body, whatever MediaPipe's masks claimed."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from tests.worker.test_texture import synthetic_avatar
-from worker.perception.instances import instance_masks, masked_iou, match_iou, visible_iou
+from worker.perception.instances import (
+    instance_masks,
+    label_frame,
+    masked_iou,
+    match_iou,
+    visible_iou,
+)
 from worker.render.raster import rasterize
 
 
@@ -54,7 +62,10 @@ def test_each_pixel_goes_to_the_nearer_body(pair):
     scored = visible_iou(fb, 0, inst.visible[1, 0], inst.hidden[1, 0])
     assert scored > visible_iou(fb, 0, inst.visible[1, 0], none) + 0.1, scored
     # the bodies as drawn are kept, so the stages score them without drawing them again
-    assert masked_iou(inst.rendered[1, 0], inst.visible[1, 0], inst.hidden[1, 0]) == scored
+    drawn = rasterize(fb.posed(0, refined=False, with_offsets=False), fb.faces, fb.camera).mask
+    assert (inst.rendered[1, 0] == drawn).all()
+    assert masked_iou(drawn, inst.visible[1, 0], inst.hidden[1, 0]) == \
+        visible_iou(replace(fb, offsets=fb.offsets * 0), 0, inst.visible[1, 0], inst.hidden[1, 0])
     assert (inst.rendered >= inst.hidden).all() and inst.rendered[1].sum() > inst.visible[1].sum()
     # with the depth order reversed (B in front) the masks are wrong
     far = fa.with_root_shifts(np.tile([0.0, 1.6, 0.0], (4, 1)))
@@ -73,3 +84,19 @@ def test_a_person_pose_missed_gets_their_pixels_from_the_foreground(pair):
     iou1, _ = match_iou(with_fg.visible, truth)
     assert iou0[1, 1] < 0.1 and iou1[1, 1] > 0.95, (iou0, iou1)  # measured 0.0 and 1.0
     assert iou1[0, 0] == pytest.approx(iou0[0, 0])  # A's own mask is left as it was
+
+
+def test_a_person_pose_missed_takes_nothing_from_one_it_found():
+    """A body Pose missed (only interpolated) drawn in front of a person it found does not
+    take that person's pixels; it keeps the foreground nobody found claims."""
+    depth_a = np.full((4, 6), np.inf, np.float32)
+    depth_a[:, :3] = 2.0  # A, found: its mask the left half
+    depth_b = np.full((4, 6), np.inf, np.float32)
+    depth_b[:, 2:] = 1.0  # B, missed, drawn in front of A's column 2
+    mask_a = np.zeros((4, 6), np.uint8)
+    mask_a[:, :3] = 1
+    labels, front = label_frame([depth_a, depth_b], [mask_a, None], 0.0,
+                                foreground=np.ones((4, 6), np.uint8))
+    assert (front[:, 2] == 1).all() and (labels[:, :3] == 0).all()
+    assert (labels[:, 3:] == 1).all()
+
