@@ -365,8 +365,9 @@ def test_job_page_offers_every_format(job, api):
     assert "VRM 1.0" in notes["avatar.vrm"]
 
 
-def check_person_files(folder: Path, k: int, body: dict) -> None:
-    """A multi_person job's files of person k (person_<k>.glb, .fbx, .bvh, .vrm in
+def check_person_files(folder: Path, k: int, body: dict,
+                       formats: tuple[str, ...] = ("fbx", "bvh", "vrm")) -> None:
+    """A multi_person job's files of person k (person_<k>.glb and those of `formats` in
     `folder`; body: the person's record in people.json) read back by the tools of this
     module: the PyPI BVH parser against the fitted joints, Blender's FBX importer against
     our skinning of person_<k>.glb, the Khronos validator and VRMC_vrm's humanoid."""
@@ -376,15 +377,17 @@ def check_person_files(folder: Path, k: int, body: dict) -> None:
     labels = body["bones"]["labels"]
     poses = np.asarray(body["bone_poses"]["value"])
     T = len(poses)
-    mocap = bvh.Bvh((folder / f"person_{k}.bvh").read_text())
-    assert mocap.get_joints_names() == labels and mocap.nframes == T
-    for t in range(T):
-        pos = bvh_joint_positions(mocap, t)
-        got = np.array([pos[n] for n in labels]) / BVH_UNITS_PER_METRE
-        assert np.linalg.norm(got - points_to_gltf(poses[t, :, :3, 3]), axis=1).max() < 1e-3
+    if "bvh" in formats:
+        mocap = bvh.Bvh((folder / f"person_{k}.bvh").read_text())
+        assert mocap.get_joints_names() == labels and mocap.nframes == T
+        for t in range(T):
+            pos = bvh_joint_positions(mocap, t)
+            got = np.array([pos[n] for n in labels]) / BVH_UNITS_PER_METRE
+            assert np.linalg.norm(got - points_to_gltf(poses[t, :, :3, 3]),
+                                  axis=1).max() < 1e-3
 
     glb = folder / f"person_{k}.glb"
-    if blender.available():
+    if "fbx" in formats and blender.available():
         rb_path = folder / f"readback_{k}.npz"
         blender.run_script(READBACK, [rb_path, body["fps"], T, ",".join(map(str, range(T))),
                                       folder / f"person_{k}.fbx"])
@@ -397,6 +400,8 @@ def check_person_files(folder: Path, k: int, body: dict) -> None:
                                                                                 t)))
             assert np.linalg.norm(rb["0_posed"][t] - ours, axis=1).max() < 1e-4, (k, t)
 
+    if "vrm" not in formats:
+        return
     vrm_path = folder / f"person_{k}.vrm"
     g, _ = load(vrm_path)
     bones = g.extensions["VRMC_vrm"]["humanoid"]["humanBones"]

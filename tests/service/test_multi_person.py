@@ -21,15 +21,17 @@ from worker.export import validate
 pytestmark = pytest.mark.real
 
 CLIP = REAL / "clips_3dpw" / "multi_person_demo.mp4"
+# FBX (Blender, the slowest export) is left to the one-person format tests: it is the
+# same writer (`worker.stages.export.extra_formats`); the people's BVH and VRM are read back
 OPTIONS = {"kind": "multi_person", "max_frames": 8, "texture_size": 512,
-           "formats": ["glb", "fbx", "bvh", "vrm"]}
+           "formats": ["glb", "bvh", "vrm"]}
 # Measured on this 2-core machine with OPTIONS (`doppel run`, README's multi_person job):
 # held-out IoU per person 0.910 and 0.924 (0.896 and 0.891 before the joint fit and its
 # refit); soles 8.5 and -11.2 mm from the shared floor; 8 of 8 frames found for both.
 FLOORS = {"iou_held_out": 0.85, "sole_to_floor_mm": 40.0}
 ARTIFACTS = {"person_0.glb", "person_1.glb", "scene.glb", "people.json", "overlay.mp4",
              "texture_0.png", "texture_1.png", "metrics.json", "keypoints.json",
-             "preview.png"} | {f"person_{k}.{f}" for k in (0, 1) for f in ("fbx", "bvh", "vrm")}
+             "preview.png"} | {f"person_{k}.{f}" for k in (0, 1) for f in ("bvh", "vrm")}
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +46,7 @@ def job(api, worker, tmp_path_factory) -> tuple[dict, dict[str, dict], Path]:
         arts = {a["name"]: a for a in
                 c.get(f"/v1/jobs/{done['id']}/artifacts").json()["items"]}
         for name in ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json",
-                     "people.json", "person_0.fbx", "person_0.bvh", "person_0.vrm"):
+                     "people.json", "person_0.bvh", "person_0.vrm"):
             if name in arts:
                 (out / name).write_bytes(c.get(arts[name]["url"]).content)
     return done, arts, out
@@ -54,7 +56,7 @@ def test_two_people_through_the_service(job):
     done, arts, out = job
     assert ARTIFACTS <= set(arts), sorted(arts)
     names = ("person_0.glb", "person_1.glb", "scene.glb", "metrics.json", "people.json",
-             "person_0.fbx", "person_0.bvh", "person_0.vrm")
+             "person_0.bvh", "person_0.vrm")
     files = {name: out / name for name in names}
     metrics = json.loads(files["metrics.json"].read_text())
 
@@ -71,12 +73,11 @@ def test_two_people_through_the_service(job):
     assert len(scene.skins) == 2 and len(scene.animations) == 1
     one, _ = load(files["person_0.glb"])
     assert len(one.meshes) == 1 and len(one.skins) == 1
-    # each person's FBX, BVH and VRM (issue 20), read back by Blender, a BVH parser and the
-    # validator
+    # a person's BVH and VRM (issue 20), read back by a BVH parser and the validator
     from tests.service.test_formats import check_person_files
 
     people = json.loads(files["people.json"].read_text())["people"]
-    check_person_files(out, 0, people[0])
+    check_person_files(out, 0, people[0], ("bvh", "vrm"))
 
     # one floor: nobody's soles far off it after the slide
     for p in metrics["body_fit"]["per_person"]:
