@@ -58,14 +58,14 @@ def test_the_joint_fit_measures_penetration_only_where_the_bodies_are_near():
     a = (v.repeat(2, 1, 1) + shift).requires_grad_()
     other = v.repeat(2, 1, 1)
     full = penetration(a, kp.repeat(2, 1, 1), r)
-    assert float(full[0]) > 1000 and float(full[1]) == 0.0
+    assert float(full[0].detach()) > 1000 and float(full[1].detach()) == 0.0
     culled = _penetration(a, kp.repeat(2, 1, 1), other, r)
     assert torch.allclose(culled, full.sum())
     g_culled, = torch.autograd.grad(culled, a)
     g_full, = torch.autograd.grad(full.sum(), a)
     assert torch.allclose(g_culled, g_full)
     apart = _penetration(a[1:], kp, other[1:], r)
-    assert float(apart) == 0.0 and apart.requires_grad
+    assert float(apart.detach()) == 0.0 and apart.requires_grad
 
 
 def _person(offset: np.ndarray, frames: Frames, cam) -> Perception:
