@@ -8,7 +8,11 @@ Energy (seed 002's skeleton-driven fit, with anny in place of SMPL):
   shape term: the skeleton is the same person in every frame);
 - reprojection: confidence-weighted Geman-McClure of the keypoints in every fit view (px,
   over a scale of 5 % of the image side);
-- silhouette: the body's vertices project inside every fit view's person mask;
+- silhouette: the body's vertices project inside every fit view's person mask, and the
+  mask's boundary is covered (each boundary point near some projected vertex): the first
+  alone lets a body too thin or a limb left down sit inside the mask;
+- each view's reprojection and silhouette terms weighted by its measured reliability: its
+  detections' agreement with the triangulated skeleton (`view_reliability`);
 - interpenetration: the hands and feet keep out of the torso (a capsule from pelvis to
   neck, per frame);
 - the pose prior of `worker.body.prior`, a pull of the phenotype to the mean, temporal
@@ -57,9 +61,12 @@ class FitWeights:
     bones: float = 0.2
     """Squared difference of anny's segment lengths to the median triangulated ones, in
     squared 2 cm."""
-    sil: float = 0.3
+    sil: float = 25.0
     """Squared distance outside each view's mask of the projected vertices, in 2 % of the
-    silhouette map's side, averaged over views."""
+    silhouette map's side, averaged over views. With `cover`, the silhouettes weigh more
+    than the triangulated joints: on the real Pose2Sim capture (cam04 held out, 6 frames)
+    sil = cover = 0.3 / 1.5 / 4 / 10 / 25 / 60 gave held-out IoU 0.621 / 0.640 / 0.671 /
+    0.715 / 0.746 / 0.735 (issue 18)."""
     prior: float = 0.01
     """The pose prior (`worker.body.prior.pose_energy` of the config's solver)."""
     accel: float = 20.0
@@ -70,6 +77,9 @@ class FitWeights:
     """Squared distance of the phenotype from the average (0.5 in every dimension)."""
     penetration: float = 0.5
     """Squared depth (in 2 cm) of the wrists and ankles inside the pelvis-neck capsule."""
+    cover: float = 25.0
+    """Geman-McClure distance of each mask boundary point to its nearest projected vertex,
+    over 5 % of the silhouette map's side, in squared 2 % of it, averaged over views."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,11 @@ class FitConfig:
     joints unpulled)."""
     solver: str = "classical"
     """The pose prior (`worker.body.prior.pose_energy`): "classical" or "learned"."""
+    boundary_points: int = 160
+    """Mask boundary points per view and frame for the cover term."""
+    reliability_px: float = 0.01
+    """A view's median reprojection residual against the skeleton, as a share of the
+    image's longer side, at which its weight halves (`view_reliability`)."""
 
 
 CONFIG = FitConfig()
@@ -127,6 +142,20 @@ def _fill(skeleton: np.ndarray) -> np.ndarray:
         near = ok[np.abs(np.arange(T)[:, None] - ok[None]).argmin(1)]
         s[:, j] = s[near, j]
     return s
+
+
+def view_reliability(cams: list[Camera], xy: np.ndarray, conf: np.ndarray,
+                     skeleton: np.ndarray, scale_px: float) -> np.ndarray:
+    """(C,) weights, mean 1: each view's say in the fit from how well its detections xy
+    (C, T, 23, 2) px, conf (C, T, 23), agree with the triangulated skeleton (T, 23, 3):
+    1 / (1 + (median residual / scale_px)^2), normalised. A view whose calibration or
+    detections are off pulls less."""
+    from worker.multiview.skeleton import reprojection_px
+
+    _, med = reprojection_px(cams, skeleton, xy, conf)
+    med = np.where(np.isfinite(med), med, np.nanmax(med) if np.isfinite(med).any() else 1.0)
+    w = 1.0 / (1.0 + (med / scale_px) ** 2)
+    return w / w.mean()
 
 
 def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
@@ -167,6 +196,12 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         np.zeros_like(silhouette.resize_mask(masks[c, t].astype(np.uint8), s), np.float32)
         for t in range(T)] for c in range(C)]))
     seen_t = torch.tensor(seen, dtype=torch.float32)
+    bnd, bnd_ok = zip(*(silhouette.boundary_samples(masks[c].astype(np.uint8), np.arange(T),
+                                                    s, config.boundary_points)
+                        for c in range(C)), strict=True)
+    bnd_ok = [b * seen_t[c][:, None] for c, b in enumerate(bnd_ok)]
+    vw = torch.tensor(view_reliability(cams, xy, conf, skeleton,
+                                       config.reliability_px * max(W, H)), dtype=torch.float32)
     pose_prior = prior.pose_energy(config.solver)
     sub = torch.arange(0, m.template_vertices.shape[-2], 7)
     torso = torch.tensor([5, 6, 11, 12])
@@ -184,19 +219,27 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
             uv, _ = cam.project_torch(kp)
             r2 = ((uv - xy_t[c]) ** 2).sum(-1)
             cc = conf_t[c] if stage else conf_t[c] * torch.isin(torch.arange(23), torso)
-            e2d = e2d + (cc * gmof(r2, sigma)).sum() / (cc.sum() + 1e-6) / sigma**2 / C
+            e2d = e2d + vw[c] * (cc * gmof(r2, sigma)).sum() / (cc.sum() + 1e-6) \
+                / sigma**2 / C
         terms = {"joints3d": e3d, "kp2d": e2d}
         total = e3d + wt.kp2d * e2d
         if stage:
             L = segment_lengths(kp)
             ebone = ((L - Lt) ** 2 * Lok).sum(-1).mean() / 0.02**2
             v = out["vertices"][:, sub]
-            esil = kp.new_zeros(())
+            esil, ecov = kp.new_zeros(()), kp.new_zeros(())
             for c, cam in enumerate(cams):
                 pv, _ = cam.project_torch(v)
                 d2 = (silhouette.sample(dist[c], pv * s) ** 2).mean(-1)  # (T,)
-                esil = esil + (seen_t[c] * d2).sum() / (seen_t[c].sum() + 1e-6) / (
+                esil = esil + vw[c] * (seen_t[c] * d2).sum() / (seen_t[c].sum() + 1e-6) / (
                     SIL_SIDE * 0.02) ** 2 / C
+                cand = pv * s
+                with torch.no_grad():  # the nearest vertex per boundary point
+                    nn = torch.cdist(bnd[c], cand).argmin(-1)
+                near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd[c]
+                        ).norm(dim=-1)
+                ecov = ecov + vw[c] * (bnd_ok[c] * gmof(near**2, 0.05 * SIL_SIDE)).sum() / (
+                    bnd_ok[c].sum() + 1e-6) / (SIL_SIDE * 0.02) ** 2 / C
             eprior = pose_prior(model.rv)
             j = out["bone_poses"][:, :, :3, 3]
             eacc = ((j[2:] - 2 * j[1:-1] + j[:-2]) ** 2).sum(-1).mean() if T > 2 \
@@ -211,9 +254,10 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
                  ).clamp(0, 1)
             dcap = (p - (a[:, None] + h[..., None] * ab[:, None])).norm(dim=-1)
             epen = (torch.relu(TORSO_RADIUS_M - dcap) ** 2).mean() / 0.02**2
-            terms |= {"bones": ebone, "sil": esil, "prior": eprior, "accel": eacc,
+            terms |= {"bones": ebone, "sil": esil, "cover": ecov, "prior": eprior, "accel": eacc,
                       "pheno": epheno, "penetration": epen}
-            total = total + wt.bones * ebone + wt.sil * esil + wt.prior * eprior \
+            total = total + wt.bones * ebone + wt.sil * esil + wt.cover * ecov \
+                + wt.prior * eprior \
                 + wt.accel * eacc + wt.pheno * epheno + wt.penetration * epen
         return total, terms
 
@@ -248,7 +292,8 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         history.append({k: float(v.detach()) for k, v in terms.items()})
     if progress:
         progress(1.0)
-    return model, {"energy": history, "lbfgs_kept": kept}
+    return model, {"energy": history, "lbfgs_kept": kept,
+                   "view_weights": [round(float(x), 3) for x in vw]}
 
 
 def view_scores(avatar: Avatar, cams: list[Camera], xy: np.ndarray, conf: np.ndarray,

@@ -1,4 +1,4 @@
-"""The multi-view body fit's root initialisation from a triangulated skeleton."""
+"""The multi-view body fit: the root from a triangulated skeleton, the views' weights."""
 
 from __future__ import annotations
 
@@ -29,3 +29,16 @@ def test_root_from_a_turned_skeleton():
     np.testing.assert_allclose(Rf @ hip + tr[0], (sk[0, 11] + sk[0, 12]) / 2, atol=1e-9)
     L = segment_lengths(torch.tensor(sk)).numpy()
     np.testing.assert_allclose(L, segment_lengths(torch.tensor(kp[None])).numpy(), atol=1e-9)
+
+
+def test_a_view_that_disagrees_with_the_skeleton_weighs_less():
+    from tests.helpers.rigs import ring
+    from worker.fitting.multiview import view_reliability
+
+    cams = list(ring(4).values())
+    X = np.random.default_rng(0).normal([0, 0, 1.0], [0.2, 0.2, 0.5], (3, 23, 3))
+    xy = np.stack([c.project(X)[0] for c in cams])
+    xy[2] += 20.0  # view 2 is 28 px off everywhere (a calibration that is off)
+    w = view_reliability(cams, xy, np.ones(xy.shape[:-1]), X, 6.4)
+    assert np.isclose(w.mean(), 1.0)
+    assert w[2] < 0.1 * w[0] and np.allclose(w[[0, 1, 3]], w[0])

@@ -6,6 +6,11 @@ scorer (`worker.multiview.view_scorer`) sets each view's say. A calibration that
 belong to the views shows here: the views' detections do not meet in 3D, and the job
 fails with ``inconsistent_calibration``.
 
+A fit view whose left and right labels disagree with the others (MediaPipe swaps the sides
+of a person seen from behind) has them exchanged first (`unswap`; a held-out view against
+the fit views' skeleton, so that it is scored on the same labels): counted per view in
+``left_right_swapped`` (frame x group).
+
 Returns the state with ``skeleton`` (`Skeleton`) and adds ``metrics["triangulation"]``
 (reprojection error in px on the fit views and, for a held-out view, on it). A view's
 detection in a frame that does not meet the triangulated person (its tracker followed a
@@ -38,6 +43,8 @@ from worker.multiview.skeleton import (
     other_person,
     reprojection_px,
     triangulate,
+    unswap,
+    unswap_against,
     view_targets,
 )
 from worker.stages.multiview.state import MultiviewState, Skeleton
@@ -52,6 +59,10 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     side = max(cams[0].width, cams[0].height)
     fit_idx = np.flatnonzero(fit)
     tau = INLIER_SHARE * side
+    # the fit views' left/right labels made to agree before anything is triangulated
+    swaps = np.zeros((len(cams), len(fitted), 2), bool)
+    xy[fit_idx], conf[fit_idx], swaps[fit_idx] = unswap(
+        [cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], AGREEMENT_RADIUS * tau)
     X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
     ctx.progress(0.5)
     # the calibration check first, on every detection: a wrong calibration would make
@@ -90,6 +101,10 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     refined["reprojection_px_median_as_calibrated"] = {
         n: round(float(e), 2) for n, e in zip(names, med_calibrated, strict=True)}
     ctx.progress(0.65)
+    held = np.flatnonzero(~fit)
+    if len(held):  # a held-out view's labels against the fit views' skeleton, to score it
+        xy[held], conf[held], swaps[held] = unswap_against(
+            [cams[i] for i in held], X, xy[held], conf[held], AGREEMENT_RADIUS * tau)
     other = other_person(cams, X, xy, conf, AGREEMENT_RADIUS * tau)
     found_again = 0
     if other.any():  # the tracker followed somebody else: look for the person themselves
@@ -133,6 +148,8 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "frames_of_another_person": {n: int(k) for n, k in zip(names, other.sum(1),
                                                                 strict=True)},
         "frames_found_again": found_again,
+        "left_right_swapped": {n: int(k) for n, k in zip(names, swaps.sum((1, 2)),
+                                                          strict=True)},
         "camera_refinement": refined,
     }
     return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
