@@ -17,11 +17,12 @@ from worker.export import validate
 
 CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
 # Bounds around what this machine kind measured on the real capture with these options (6
-# frames, cam04 held out, no deformation; issue 18: held-out naked-body IoU 0.589 against
-# MediaPipe's mask, fit-view triangulation reprojection 26.8 px mean at 725x1280): a floor
-# and a ceiling with some room.
-HELD_OUT_IOU_FLOOR = 0.55
-REPROJECTION_PX_CEILING = 32.0
+# frames, cam04 held out, no deformation; issue 18, session 7: held-out naked-body IoU 0.746
+# against MediaPipe's mask (0.589 before the views' left/right labels were made to agree
+# and the silhouettes weighed more), fit-view triangulation reprojection 11.8 px mean at
+# 725x1280 (26.8 px before)): a floor and a ceiling with some room.
+HELD_OUT_IOU_FLOOR = 0.70
+REPROJECTION_PX_CEILING = 16.0
 
 
 def post(client, paths, options: dict):
@@ -72,6 +73,8 @@ def test_real_capture_through_the_service(client, tmp_path):
     assert [v["held_out"] for v in pv.values()] == [False, False, False, True]
     assert pv["cam04"]["mask_iou"] == bf["mask_iou_per_view"]["cam04"]
     assert tri["joints_triangulated_share"] > 0.8
+    # MediaPipe swaps cam02's sides in 3 of these 6 frames (both groups): put back
+    assert tri["left_right_swapped"]["cam02"] >= 4, tri["left_right_swapped"]
     assert tri["reprojection_px_fit_views"] < REPROJECTION_PX_CEILING
     assert bf["views_held_out"] == ["cam04"]
     assert bf["mask_iou_held_out"] > HELD_OUT_IOU_FLOOR

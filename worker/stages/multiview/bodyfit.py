@@ -4,7 +4,8 @@ frame, against the triangulated skeleton and every fit view at once
 
 Returns the state with ``avatar`` (T fitted frames, offsets zero, the camera the first fit
 view's); adds ``metrics["body_fit"]`` with the silhouette IoU and keypoint reprojection
-error per view, fit views and held-out view apart.
+error per view, fit views and held-out view apart, and each fit view's weight in the fit
+(``view_weights``: its agreement with the triangulated skeleton).
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
                                                frames.source_fps),
         "energy": info["energy"],
         "lbfgs_polish_kept": info["lbfgs_kept"],
+        "view_weights": dict(zip([names[i] for i in idx], info["view_weights"], strict=True)),
     }
     ctx.progress(1.0)
     return replace(state, avatar=avatar)
