@@ -133,6 +133,9 @@ class MonocularOptions(_Formats, _Options):
                                   "is the result).")
     frame_refinement: bool = Field(True, description="Fit the surface to every frame's outline "
                                    "too, for the per-frame meshes (slower).")
+    wrinkles: bool = Field(False, description="Add the clothes' folds from the surface "
+                           "directions a network reads off the frames, on a finer mesh "
+                           "(slower; the files get four times the triangles).")
     clothing_solver: Literal["classical", "learned"] = Field(
         "classical", description='How the clothes are shaped from the outlines: '
         '"classical" (a step-by-step fit of the outlines) or "learned" (a network trained '

@@ -36,6 +36,7 @@ STAGES: dict[JobKind, tuple[StageSpec, ...]] = {
         StageSpec("body fit"),
         StageSpec("consensus shape", switch="consensus_shape"),
         StageSpec("frame refinement", switch="frame_refinement"),
+        StageSpec("wrinkles", switch="wrinkles"),
         StageSpec("texture"),
         StageSpec("export"),
     ),

@@ -79,6 +79,7 @@ PIPELINES: dict[JobKind, Pipeline[Any]] = {
         "body fit": (monocular.bodyfit.run, 0.37),
         "consensus shape": (monocular.shape.run, 0.19),
         "frame refinement": (monocular.refine.run, 0.25),
+        "wrinkles": (monocular.wrinkles.run, 0.1),
         "texture": (monocular.texture.run, 0.04),
         "export": (monocular.export.run, 0.10),
     }),
