@@ -38,6 +38,7 @@ from worker.wrinkles.subdivide import subdivide
 
 ITERATIONS = 40
 REVISIT = 20
+DETAIL_SIGMA = 0.02  # `detail_target`'s blur, a share of the person's height in pixels
 FRAMES = 6  # frames whose estimated normals drive the displacements (`from_frames`)
 LR = 0.02  # Adam's step on the unbounded parameter (h = MAX_MM tanh(u)): ~0.3 mm
 MAX_MM = 15.0
@@ -98,14 +99,36 @@ def _seen(x_cam: np.ndarray, faces: np.ndarray, av: Avatar, valid: np.ndarray,
     return corners[keep], bary[keep], target[keep]
 
 
+def detail_target(estimated: np.ndarray, valid: np.ndarray, own: np.ndarray,
+                  sigma_px: float) -> np.ndarray:
+    """Only the estimate's detail, on the mesh's own normals: (H, W, 3) float32 unit,
+    normalise(own + estimated - blur(estimated)), the blur Gaussian with `sigma_px` taken
+    over `valid` (H, W) only (normalised convolution). estimated, own: (H, W, 3) unit
+    camera-frame normal maps."""
+    import cv2
+
+    w = valid.astype(np.float32)
+    k = int(2 * round(3 * sigma_px) + 1)
+    num = cv2.GaussianBlur(estimated * w[..., None], (k, k), sigma_px)
+    den = cv2.GaussianBlur(w, (k, k), sigma_px)[..., None]
+    low = num / np.maximum(den, 1e-6)
+    out = own + (estimated - low)
+    norm = np.linalg.norm(out, axis=-1, keepdims=True)
+    return (out / np.maximum(norm, 1e-6) * valid[..., None]).astype(np.float32)
+
+
 def wrinkles(av: Avatar, frames: np.ndarray, normals: list[np.ndarray],
              valid: list[np.ndarray], iterations: int = ITERATIONS,
-             progress: Callable[[float], None] | None = None) -> WrinkleResult:
+             progress: Callable[[float], None] | None = None,
+             detail_sigma: float | None = None) -> WrinkleResult:
     """Fit the displacements h (module docstring).
 
     av: the avatar on the mesh to displace (its camera fixed, its frames' offsets kept);
     frames: (K,) avatar frame indices used; normals: K maps (H, W, 3) float32 of the
-    estimated unit camera-frame normals; valid: K (H, W) bool, where they hold."""
+    estimated unit camera-frame normals; valid: K (H, W) bool, where they hold.
+    detail_sigma: when given, the targets keep only the estimates' detail finer than this
+    share of the person's height in pixels, on the mesh's own normals (`detail_target`):
+    the estimator's broad errors left out."""
     t0 = time.perf_counter()
     faces_np = np.asarray(av.faces, np.int64)
     V = len(av.rest_vertices)
@@ -121,6 +144,15 @@ def wrinkles(av: Avatar, frames: np.ndarray, normals: list[np.ndarray],
         dirs.append(torch.tensor(np.einsum("vij,vj->vi", A[:, :, :3], n_rest) @ R.T,
                                  dtype=torch.float64))
     faces = torch.as_tensor(faces_np)
+    if detail_sigma is not None:
+        from worker.normals.data import normal_map
+
+        normals = list(normals)
+        for k in range(len(frames)):
+            own, _ = normal_map(av.camera.to_world(x0[k].numpy()), faces_np, av.camera)
+            rows = np.nonzero(valid[k].any(1))[0]
+            height = float(rows.max() - rows.min() + 1) if len(rows) else 1.0
+            normals[k] = detail_target(normals[k], valid[k], own, detail_sigma * height)
     lap = laplacian(faces_np, V).double()
     u = torch.zeros(V, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([u], lr=LR)
@@ -193,7 +225,9 @@ class FrameWrinkles:
 
 def from_frames(av: Avatar, images: list[np.ndarray], masks: np.ndarray,
                 found: np.ndarray | None = None, frames: int = FRAMES,
-                progress: Callable[[float], None] | None = None) -> FrameWrinkles:
+                progress: Callable[[float], None] | None = None,
+                detail_sigma: float | None = None, iterations: int = ITERATIONS
+                ) -> FrameWrinkles:
     """The wrinkle stage on a coarse avatar: the normals estimated on up to `frames`
     frames spread over the usable ones, the avatar subdivided, then `wrinkles`.
 
@@ -210,5 +244,6 @@ def from_frames(av: Avatar, images: list[np.ndarray], masks: np.ndarray,
     t1 = time.perf_counter()
     fine = subdivide(av)
     t2 = time.perf_counter()
-    res = wrinkles(fine, used, [n for n, _ in est], [v for _, v in est], progress=progress)
+    res = wrinkles(fine, used, [n for n, _ in est], [v for _, v in est], iterations,
+                   progress, detail_sigma)
     return FrameWrinkles(res, used, t1 - t0, t2 - t1)

@@ -27,7 +27,8 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     frames = need(state.frames, "frames")
     per = need(state.perception, "perception")
     t0 = time.perf_counter()
-    fw = from_frames(av, frames.images, per.masks, per.found, progress=ctx.progress)
+    fw = from_frames(av, frames.images, per.masks, per.found, progress=ctx.progress,
+                     iterations=ITERATIONS)
     res = fw.result
     mm = np.abs(res.h) * 1000
     ctx.metrics["wrinkles"] = {
