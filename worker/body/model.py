@@ -88,15 +88,62 @@ def sparse_keypoints() -> tuple[torch.Tensor, torch.Tensor]:
     return top, picked / picked.sum(1, keepdim=True)
 
 
-def lbs_torch(rest_vertices: torch.Tensor, bone_weights: torch.Tensor,
-              bone_transforms: torch.Tensor) -> torch.Tensor:
-    """Linear blend skinning in torch (differentiable), one matrix product over all bones.
+class _SparseLbs(torch.autograd.Function):
+    """Linear blend skinning with fixed sparse weights: v[t, s] = (sum_b W[s, b] A[b, t])
+    [x_s; 1] for bone transforms A (B, T, 3, 4) flattened to (B, T * 12), rest points x
+    (S, 3) and W a scipy CSR (S, B); differentiable in A and x. Written out by hand:
+    autograd's bmm for the blend's gradient cost 0.1 s a call on 53 frames."""
 
-    rest_vertices: (S, 3) metres; bone_weights: (S, B) dense weights (rows sum to 1);
-    bone_transforms: (T, B, 4, 4), each bone's pose times the inverse of its rest pose.
-    Returns (T, S, 3) metres."""
-    blend = torch.einsum("sb,tbij->tsij", bone_weights, bone_transforms[..., :3, :])
-    return (blend[..., :3] * rest_vertices[:, None, :]).sum(-1) + blend[..., 3]
+    @staticmethod
+    def forward(ctx, a: torch.Tensor, x: torch.Tensor, w, wt) -> torch.Tensor:
+        S, T = x.shape[0], a.shape[1] // 12
+        blend = torch.from_numpy(w @ a.detach().contiguous().numpy()).reshape(S, T * 3, 4)
+        hom = torch.cat([x.detach(), torch.ones(S, 1)], 1)
+        ctx.save_for_backward(blend, hom)
+        ctx.wt = wt
+        return (blend[..., :3] * hom[:, None, :3]).sum(-1) + blend[..., 3]  # (S, T * 3)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None, None]:
+        blend, hom = ctx.saved_tensors
+        S = len(hom)
+        g_blend = g[:, :, None] * hom[:, None, :]  # (S, T * 3, 4)
+        g_a = torch.from_numpy(ctx.wt @ g_blend.reshape(S, -1).numpy())
+        g_x = (blend[..., :3] * g[:, :, None]).sum(1)
+        return g_a, g_x, None, None
+
+
+_SUBSET_WEIGHTS: dict[bytes, tuple] = {}
+
+
+def subset_weights(vertex_ids: torch.Tensor) -> tuple:
+    """anny's skinning weights of some vertices (S,) int64 as scipy CSR float32 (S, B), with
+    the transpose (cached per subset, a few at a time). A vertex moves with 2.5 of anny's
+    104 bones on average, so this is about 40 times fewer products than the dense
+    weights."""
+    import scipy.sparse as sp
+
+    key = vertex_ids.numpy().tobytes()
+    hit = _SUBSET_WEIGHTS.get(key)
+    if hit is None:
+        w = sp.csr_matrix(model().dense_vertex_bone_weights[vertex_ids].numpy()
+                          .astype(np.float32))
+        if len(_SUBSET_WEIGHTS) >= 8:
+            _SUBSET_WEIGHTS.pop(next(iter(_SUBSET_WEIGHTS)))
+        hit = _SUBSET_WEIGHTS[key] = (w, w.T.tocsr())
+    return hit
+
+
+def lbs_sparse(rest_vertices: torch.Tensor, weights: tuple,
+               bone_transforms: torch.Tensor) -> torch.Tensor:
+    """Linear blend skinning in torch (differentiable in the points and the transforms),
+    with the weights as `subset_weights` gives them: only the non-zero weights multiply
+    (a dense einsum over all bones took 0.3 s forward and back on 53 frames; this a fifth).
+    rest_vertices: (S, 3) metres; bone_transforms: (T, B, 4, 4) over all of anny's bones,
+    each bone's pose times the inverse of its rest pose. Returns (T, S, 3) metres."""
+    T, B = bone_transforms.shape[:2]
+    a = bone_transforms[..., :3, :].permute(1, 0, 2, 3).reshape(B, T * 12)
+    return _SparseLbs.apply(a, rest_vertices, *weights).reshape(-1, T, 3).permute(1, 0, 2)
 
 
 def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
@@ -116,9 +163,7 @@ def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
     rest_sub = rest["rest_vertices"][0, vertex_ids]
     if offsets is not None:
         rest_sub = rest_sub + offsets
-    weights = m.dense_vertex_bone_weights[vertex_ids]
-    bones = torch.nonzero(weights.abs().sum(0)).flatten()  # the bones moving these vertices
-    verts = lbs_torch(rest_sub, weights[:, bones], transforms[:, bones])
+    verts = lbs_sparse(rest_sub, subset_weights(vertex_ids), transforms)
     return {"vertices": verts,
             "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
             "rest_bone_poses": rest["rest_bone_poses"]}

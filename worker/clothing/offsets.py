@@ -91,6 +91,29 @@ def laplacian(faces: np.ndarray, n: int) -> torch.Tensor:
                                    (n, n), check_invariants=False).coalesce()
 
 
+class _MatVec(torch.autograd.Function):
+    """y = A x for a fixed scipy CSR matrix A (n, n) and x (n,) float32, differentiable in
+    x (the gradient is A^T g). torch's COO `sparse.mm` took 9 ms a call on anny's
+    Laplacian (and its backward more); scipy's CSR product takes well under 1 ms."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, a: sp.csr_matrix, at: sp.csr_matrix) -> torch.Tensor:
+        ctx.at = at
+        return torch.from_numpy(a @ x.detach().numpy())
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        return torch.from_numpy(ctx.at @ g.detach().numpy()), None, None
+
+
+def scipy_csr(a: torch.Tensor) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """A torch sparse COO matrix (n, m) as scipy CSR float32, with its transpose."""
+    a = a.coalesce()
+    i, j = a.indices().numpy()
+    m = sp.csr_matrix((a.values().numpy().astype(np.float32), (i, j)), shape=tuple(a.shape))
+    return m, m.T.tocsr()
+
+
 def mirror_map(rest: np.ndarray) -> np.ndarray:
     """(V,) index of each vertex's left-right mirror (x -> -x) in the rest mesh."""
     flipped = rest * np.array([-1.0, 1.0, 1.0])
@@ -173,6 +196,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     n_obs = sum(len(t[0]) for t in tensors) or 1
     mir = torch.tensor(mirror) if mirror is not None else None
     d_prior = torch.tensor(d0, dtype=torch.float32)
+    lap_a, lap_at = scipy_csr(lap)
     opt = torch.optim.LBFGS([d], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
@@ -183,7 +207,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
             uv, _ = cam.project_torch(base + dd[v, None] * dirn)
             e = e + (((uv - y) / diag) ** 2).sum()
         e = e / n_obs * weights.data
-        lap_d = torch.sparse.mm(lap, dd[:, None])[:, 0]
+        lap_d = _MatVec.apply(dd, lap_a, lap_at)
         e = e + weights.laplacian * (lap_d**2).sum()
         if mir is not None:
             e = e + weights.symmetry * ((dd - dd[mir]) ** 2).sum()

@@ -271,8 +271,7 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
             # the mask's boundary is covered: each boundary point near some vertex
             cand = pv[:, ::2] * s
-            with torch.no_grad():  # the nearest vertex per boundary point; grads via gather
-                nn = torch.cdist(bnd, cand).argmin(-1)
+            nn = nearest(bnd, cand)  # grads flow through the gather below
             near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
             ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
                 SIL_SIDE * 0.02) ** 2
@@ -291,6 +290,16 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             (2, iters[2], list(model.parameters()), lrs[2])]
     return FitProblem(model, energy, plan, {"torso_m": torso_m, "flips": flips,
                                              "targets": (xy_np, conf_np)}, subset, posed)
+
+
+def nearest(points: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
+    """(T, N) int64: per frame the index of the candidate (T, M, 2) nearest each point
+    (T, N, 2); a k-d tree per frame (`torch.cdist` then argmin took 0.1 s a call on 53
+    frames of the real GIF; this a tenth of that)."""
+    from scipy.spatial import cKDTree
+
+    p, c = points.detach().numpy(), cand.detach().numpy()
+    return torch.from_numpy(np.stack([cKDTree(c[t]).query(p[t])[1] for t in range(len(p))]))
 
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
