@@ -138,6 +138,10 @@ class MonocularOptions(_Formats, _Options):
         '"classical" (a step-by-step fit of the outlines) or "learned" (a network trained '
         "on synthetic clothed people: one step, about twice as fast, it also fills in the "
         "parts no frame shows; on real video its outlines match less well so far).")
+    outline_side: int | None = Field(
+        None, ge=64, le=4096, description="Compare the clothes' outlines with the video's at "
+        "most this many pixels on the longer side (faster on large videos, a little less "
+        "exact); empty: at the video's own size.")
     fps: float | None = Field(None, gt=0, le=1000, description="For a zip of frames that is a "
                               "video: its frame rate. Without it, a zip of images (or several "
                               "photos) is taken as photos around the person, not a video.")

@@ -46,13 +46,29 @@ def keypoint_regressor():
     return anny.KeypointsRegressor.coco(model())
 
 
+def skin_matrix(skin_indices: np.ndarray, skin_weights: np.ndarray, num_bones: int):
+    """The skinning weights (V, K) of `skin_indices` / `skin_weights` as a scipy CSR
+    matrix (V, num_bones) float64 without the zero weights (anny's vertices have 9 slots
+    but 2.5 bones on average): blending by it is a third of the time of gathering a
+    transform per slot."""
+    import scipy.sparse as sp
+
+    V, K = skin_indices.shape
+    w = np.asarray(skin_weights, np.float64).ravel()
+    keep = w != 0
+    rows = np.repeat(np.arange(V), K)[keep]
+    return sp.csr_matrix((w[keep], (rows, np.asarray(skin_indices).ravel()[keep])),
+                         shape=(V, num_bones))
+
+
 def skin_transforms(skin_indices: np.ndarray, skin_weights: np.ndarray,
                     bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
     """(V, 4, 4) float64 blended skinning transform of every vertex (rest -> posed), the
     matrices `lbs` applies. skin_indices, skin_weights: (V, K); bone_poses,
     rest_bone_poses: (B, 4, 4) world transforms of the bones (one frame)."""
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
-    return np.einsum("vk,vkij->vij", np.asarray(skin_weights, np.float64), rel[skin_indices])
+    W = skin_matrix(skin_indices, skin_weights, len(rel))
+    return np.asarray(W @ rel.reshape(len(rel), 16)).reshape(-1, 4, 4)
 
 
 def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,
@@ -66,11 +82,12 @@ def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.nd
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
     single = rel.ndim == 3
     rel = rel[None] if single else rel
-    hom = np.concatenate([rest_vertices, np.ones((len(rest_vertices), 1))], 1)
-    out = np.zeros((rel.shape[0], len(rest_vertices), 3))
-    for k in range(skin_indices.shape[1]):
-        m = rel[:, skin_indices[:, k]]  # (T, V, 4, 4)
-        out += skin_weights[None, :, k, None] * np.einsum("tvij,vj->tvi", m[..., :3, :], hom)
+    T, B = rel.shape[:2]
+    W = skin_matrix(skin_indices, skin_weights, B)
+    M = np.asarray(W @ rel[:, :, :3, :].transpose(1, 0, 2, 3).reshape(B, T * 12))
+    M = M.reshape(-1, T, 3, 4)  # (V, T, 3, 4)
+    x = np.asarray(rest_vertices, np.float64)
+    out = np.einsum("vtij,vj->tvi", M[..., :3], x) + M[..., 3].transpose(1, 0, 2)
     return (out[0] if single else out).astype(np.float32)
 
 

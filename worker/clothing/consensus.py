@@ -49,26 +49,28 @@ def ious(av: Avatar, masks: np.ndarray, frames: np.ndarray, refined: bool) -> li
 def consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
               progress: Callable[[float], None] | None = None, rounds: int = ROUNDS,
               polish_after: tuple[int, ...] = POLISH_AFTER,
-              weights: offsets.OffsetWeights = WEIGHTS) -> Avatar:
+              weights: offsets.OffsetWeights = WEIGHTS, sil_side: int | None = None) -> Avatar:
     """The avatar with its consensus offsets D ((V, 3) metres, rest pose) fitted to the
     silhouettes of its key frames `keys`. After the rounds in `polish_after`, every
     frame's root translation is refit to its own silhouette with the clothed shape so far
     (`polish_translation`), so the returned avatar's bone poses differ too; `av` itself is
-    not changed. masks: (N, H, W) per sampled frame."""
+    not changed. masks: (N, H, W) per sampled frame; sil_side: silhouettes matched at most
+    this many pixels on the longer side (`offsets.working_scale`; None: full size)."""
     normals = vertex_normals(av.rest_vertices, av.faces).astype(np.float64)
     reg = offsets.regions(av.rest_vertices, av.faces)
     lap = offsets.laplacian(av.faces, len(av.rest_vertices))
     mirror = offsets.mirror_map(av.rest_vertices)
     d = np.zeros(len(av.rest_vertices))
     max_px = MAX_MATCH_SHARE * max(av.camera.width, av.camera.height)
+    scale = offsets.working_scale(av.camera, sil_side)
     for r in range(rounds):
         obs = [offsets.observe(av, int(t), av.rest_vertices, d, normals,
-                               masks[av.sample_indices[t]], max_px) for t in keys]
+                               masks[av.sample_indices[t]], max_px, scale=scale) for t in keys]
         d = offsets.solve(obs, d, reg.free, lap, mirror, av, weights)
         if r in polish_after:
             rest = av.rest_vertices + d[:, None] * normals
             shifts = np.stack([polish_translation(av, t, rest, masks[av.sample_indices[t]],
-                                                  max_px) for t in range(av.num_frames)])
+                                                  max_px, scale) for t in range(av.num_frames)])
             av = av.with_root_shifts(shifts)
         if progress:
             progress((r + 1) / rounds)
@@ -120,13 +122,14 @@ def learned_consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
 
 
 def polish_translation(av: Avatar, t: int, rest: np.ndarray, mask: np.ndarray,
-                       max_px: float) -> np.ndarray:
+                       max_px: float, scale: float = 1.0) -> np.ndarray:
     """The root shift (3,) metres, anny world, that makes frame t of the clothed rest mesh
     `rest` (V, 3) match the frame's silhouette `mask` (H, W): Algorithm 1 correspondences
     (at most `max_px` long), Gauss-Newton on a 3D shift, clipped to
-    `POLISH_MAX_SHIFT_M`. Zero when fewer than 20 vertices found a match."""
+    `POLISH_MAX_SHIFT_M`. Zero when fewer than 20 vertices found a match. scale: the
+    silhouettes matched at this share of the frame's size (`offsets.observe`)."""
     zero = np.zeros(len(rest))
-    obs = offsets.observe(av, t, rest, zero, np.zeros_like(rest), mask, max_px)
+    obs = offsets.observe(av, t, rest, zero, np.zeros_like(rest), mask, max_px, scale=scale)
     if len(obs.vertices) < 20:
         return np.zeros(3)
     cam = av.camera

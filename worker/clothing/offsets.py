@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -20,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
+from worker.render.camera import Camera
 from worker.render.raster import coverage, vertex_normals
 
 
@@ -149,23 +151,52 @@ class Observation:
     direction: np.ndarray
 
 
+def working_scale(camera: Camera, side: int | None) -> float:
+    """The scale (<= 1) at which `observe` matches silhouettes seen by `camera` for at most
+    `side` pixels on the longer side (None: 1, the frame's own size). On the real GIF
+    (512 px) the consensus and frame refinement at 384 px held out IoU 0.9003 and 0.9311
+    against 0.9020 and 0.9371 at 512, at 256 px 0.8959 and 0.9232: the rasterizer's time
+    grows with the pixels, and it was half those stages' time."""
+    return 1.0 if side is None else min(1.0, side / max(camera.width, camera.height))
+
+
+def scale_mask(mask: np.ndarray, s: float) -> np.ndarray:
+    """(round(H s), round(W s)) bool: the mask (H, W) averaged down by s <= 1 (area
+    resampling, so pixel centres stay where `Camera.scaled` puts them), over half
+    covered."""
+    if s >= 1.0:
+        return np.asarray(mask) > 0
+    h, w = mask.shape
+    small = cv2.resize((np.asarray(mask) > 0).astype(np.float32), (round(w * s), round(h * s)),
+                       interpolation=cv2.INTER_AREA)
+    return small >= 0.5
+
+
 def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normals: np.ndarray,
-            mask: np.ndarray, max_px: float, stride: int = 2) -> Observation:
+            mask: np.ndarray, max_px: float, stride: int = 2, scale: float = 1.0
+            ) -> Observation:
     """Render frame t of the rest mesh `base_rest` (V, 3) plus offsets d (V,) along
-    `normals`, and match its silhouette boundary to the person mask (Algorithm 1)."""
+    `normals`, and match its silhouette boundary to the person mask (Algorithm 1).
+    scale: match at this share of the frame's size (`working_scale`; the misaligned
+    pixels then on a grid of stride * scale pixels, at least 1); the targets are in the
+    frame's pixels. max_px: longest match, frame pixels."""
     from worker.body.model import lbs
 
     av = avatar
     rest = base_rest.astype(np.float64) + d[:, None] * normals
     posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
     dirs = lbs_directions(normals, av, t)
-    fid = coverage(posed, av.faces, av.camera, closed=True)
+    cam = av.camera.scaled(scale) if scale < 1.0 else av.camera
+    fid = coverage(posed, av.faces, cam, closed=True)
     rendered = fid >= 0
-    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera, fid)
-    tgt = silhouette.misaligned(rendered, mask, stride)
+    vid, src = silhouette.boundary_vertices(posed, av.faces, cam, fid)
+    tgt = silhouette.misaligned(rendered, scale_mask(mask, scale),
+                                max(1, round(stride * scale)))
     k, y = silhouette.correspondences(src, tgt)
-    keep = np.linalg.norm(src[k] - y, axis=1) < max_px
+    keep = np.linalg.norm(src[k] - y, axis=1) < max_px * scale
     k, y = k[keep], y[keep]
+    if scale < 1.0:  # back to the frame's pixels (u = (u' + 0.5) / scale - 0.5)
+        y = ((y + 0.5) / scale - 0.5).astype(np.float32)
     v = vid[k]
     return Observation(v, y, posed[v] - d[v, None] * dirs[v], dirs[v])
 

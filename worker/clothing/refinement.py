@@ -21,19 +21,24 @@ BOUNDS = (-0.03, 0.05)  # metres around D
 
 
 def refine(av: Avatar, masks: np.ndarray, progress: Callable[[float], None] | None = None,
-           weights: offsets.OffsetWeights = WEIGHTS) -> np.ndarray:
+           weights: offsets.OffsetWeights = WEIGHTS, sil_side: int | None = None
+           ) -> np.ndarray:
     """Per-frame offsets (T, V, 3) float32 metres, rest pose, on top of D, each fitted to
-    its frame's silhouette. masks: (N, H, W) per sampled frame (``av.sample_indices``)."""
+    its frame's silhouette. masks: (N, H, W) per sampled frame (``av.sample_indices``);
+    sil_side: silhouettes matched at most this many pixels on the longer side
+    (`offsets.working_scale`; None: full size)."""
     base = av.clothed_rest
     normals = vertex_normals(base, av.faces).astype(np.float64)
     reg = offsets.regions(av.rest_vertices, av.faces)
     lap = offsets.laplacian(av.faces, len(base))
     max_px = MAX_MATCH_SHARE * max(av.camera.width, av.camera.height)
+    scale = offsets.working_scale(av.camera, sil_side)
     out = np.zeros((av.num_frames, len(base), 3), np.float32)
     for t in range(av.num_frames):
         d = np.zeros(len(base))
         for _ in range(ROUNDS):
-            obs = offsets.observe(av, t, base, d, normals, masks[av.sample_indices[t]], max_px)
+            obs = offsets.observe(av, t, base, d, normals, masks[av.sample_indices[t]], max_px,
+                                  scale=scale)
             d = offsets.solve([obs], d, reg.free, lap, None, av, weights, iters=SOLVER_ITERS,
                               bounds=BOUNDS)
         out[t] = d[:, None] * normals

@@ -172,8 +172,9 @@ class FitProblem:
     energy(stage) -> (total, terms), stage 0 the root alone, 1 everything, 2 the polish;
     plan: `run_adam`'s (stage, steps, parameters, learning rate) per stage; info: what
     `fit` returns beside the model (torso_m, flips, targets); subset: the vertices the
-    energy skins; posed: after each energy call, "vertices" (T, S, 3) metres of the
-    subset as posed there (with their gradients), for terms between people."""
+    energy skins from stage 1 on (stage 0 skins only the keypoints' support); posed: after
+    each energy call of stage 1 or 2, "vertices" (T, S, 3) metres of the subset as posed
+    there (with their gradients), for terms between people."""
 
     model: BodyModel
     energy: Callable[[int], tuple[torch.Tensor, dict]]
@@ -239,6 +240,7 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     pose_prior = prior.pose_energy(config.solver)
     R_cam = torch.tensor(cam.R, dtype=torch.float32)
     subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
+    kp_only = body.vertex_subset(torch.zeros(0, dtype=torch.int64))  # stage 0's
     torso = torch.tensor([5, 6, 11, 12])
     posed: dict[str, torch.Tensor] = {}
 
@@ -249,9 +251,12 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
 
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
-        out = model.forward_subset(subset)
+        # stage 0 has keypoint terms only: it skins only their support (a quarter of the
+        # vertices)
+        sub = subset if stage else kp_only
+        out = model.forward_subset(sub)
         posed["vertices"] = out["vertices"]
-        kp = subset.keypoints(out["vertices"])
+        kp = sub.keypoints(out["vertices"])
         uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
         c = conf if stage else conf_torso

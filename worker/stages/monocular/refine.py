@@ -16,7 +16,7 @@ import numpy as np
 from worker.clothing.consensus import ious
 from worker.clothing.refinement import ROUNDS, learned_refine, refine
 from worker.context import JobContext
-from worker.stages.monocular.shape import clothing_solver
+from worker.stages.monocular.shape import clothing_solver, outline_side
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
 
@@ -29,8 +29,12 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     if before is None or len(before) != av.num_frames:
         before = ious(av, masks, frames, refined=False)
     solver = clothing_solver(state)
-    fit = learned_refine if solver == "learned" else refine
-    av = replace(av, frame_offsets=fit(av, masks, progress=lambda f: ctx.progress(0.95 * f)))
+    def progress(f: float) -> None:
+        ctx.progress(0.95 * f)
+
+    offsets = (learned_refine(av, masks, progress) if solver == "learned"
+               else refine(av, masks, progress, sil_side=outline_side(state)))
+    av = replace(av, frame_offsets=offsets)
     after = ious(av, masks, frames, refined=True)
     mag = np.linalg.norm(av.frame_offsets, axis=2)
     ctx.metrics["frame_refinement"] = {

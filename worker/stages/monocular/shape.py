@@ -25,6 +25,11 @@ def clothing_solver(state: MonocularState) -> str:
     return getattr(state.options, "clothing_solver", "classical")
 
 
+def outline_side(state: MonocularState) -> int | None:
+    """The job's ``outline_side`` option (None, full size, for kinds without it)."""
+    return getattr(state.options, "outline_side", None)
+
+
 def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     naked = need(state.avatar, "fitted body")
     masks = need(state.perception, "perception").masks
@@ -35,7 +40,8 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
         av, info = learned_consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
         iterations, steps = info.iterations, info.step_mm
     else:
-        av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
+        av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f),
+                       sil_side=outline_side(state))
         iterations, steps = ROUNDS, None
     used_iou = ious(av, masks, keys, refined=False)
     held_iou = ious(av, masks, held, refined=False)
@@ -46,6 +52,7 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     ctx.metrics["consensus_shape"] = {
         "solver": solver,
         "iterations": iterations,
+        "outline_side": outline_side(state) if solver == "classical" else None,
         "step_mm_per_iteration": steps,
         "key_frames": keys.tolist(),
         "held_out_frames": held.tolist(),
