@@ -33,3 +33,30 @@ def test_laplacian_annihilates_constants_and_mirror_is_an_involution():
     mir = offsets.mirror_map(rest)
     assert (mir[mir] == np.arange(len(rest))).mean() > 0.95
     assert np.abs(rest[mir, 0] + rest[:, 0]).mean() < 0.002
+
+
+def test_matching_at_half_size_gives_the_frames_pixels():
+    """`observe` at scale 0.5 (option outline_side) renders and matches at half size, and
+    its targets land where the full-size match puts them, in the frame's pixels."""
+    from dataclasses import replace
+
+    from tests.helpers.avatars import anny_avatar, normal_offsets, silhouettes, turning_poses
+    from worker.render.camera import look_at_camera
+    from worker.render.raster import vertex_normals
+
+    cam = look_at_camera([0.0, -3.0, 0.1], [0.0, 0.0, 0.0], 320, 448, fov_y_deg=45.0)
+    av = anny_avatar(turning_poses(1, 30.0), cam, fps=10.0)
+    mask = silhouettes(replace(av, offsets=normal_offsets(
+        av, np.full(len(av.rest_vertices), 0.03))))[0]
+    normals = vertex_normals(av.rest_vertices, av.faces)
+    zero = np.zeros(len(av.rest_vertices))
+    assert offsets.working_scale(cam, None) == 1.0 and offsets.working_scale(cam, 224) == 0.5
+    full = offsets.observe(av, 0, av.rest_vertices, zero, normals, mask, 40.0)
+    half = offsets.observe(av, 0, av.rest_vertices, zero, normals, mask, 40.0, scale=0.5)
+    assert len(half.vertices) > 0.3 * len(full.vertices) > 30
+    # the same vertex's target, full size against half size: pixels of the same frame
+    common, i, j = np.intersect1d(full.vertices, half.vertices, return_indices=True)
+    gap = np.linalg.norm(full.targets[i] - half.targets[j], axis=1)
+    # measured: 533 matches full size, 424 half size, 151 vertices in both, median 2.5 px
+    # apart (one half-size pixel is two of the frame's)
+    assert len(common) > 50 and np.median(gap) < 4.0, np.median(gap)
