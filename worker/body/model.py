@@ -46,13 +46,29 @@ def keypoint_regressor():
     return anny.KeypointsRegressor.coco(model())
 
 
+def skin_matrix(skin_indices: np.ndarray, skin_weights: np.ndarray, num_bones: int):
+    """The skinning weights (V, K) of `skin_indices` / `skin_weights` as a scipy CSR
+    matrix (V, num_bones) float64 without the zero weights (anny's vertices have 9 slots
+    but 2.5 bones on average): blending by it is a third of the time of gathering a
+    transform per slot."""
+    import scipy.sparse as sp
+
+    V, K = skin_indices.shape
+    w = np.asarray(skin_weights, np.float64).ravel()
+    keep = w != 0
+    rows = np.repeat(np.arange(V), K)[keep]
+    return sp.csr_matrix((w[keep], (rows, np.asarray(skin_indices).ravel()[keep])),
+                         shape=(V, num_bones))
+
+
 def skin_transforms(skin_indices: np.ndarray, skin_weights: np.ndarray,
                     bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
     """(V, 4, 4) float64 blended skinning transform of every vertex (rest -> posed), the
     matrices `lbs` applies. skin_indices, skin_weights: (V, K); bone_poses,
     rest_bone_poses: (B, 4, 4) world transforms of the bones (one frame)."""
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
-    return np.einsum("vk,vkij->vij", np.asarray(skin_weights, np.float64), rel[skin_indices])
+    W = skin_matrix(skin_indices, skin_weights, len(rel))
+    return np.asarray(W @ rel.reshape(len(rel), 16)).reshape(-1, 4, 4)
 
 
 def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,
@@ -66,11 +82,12 @@ def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.nd
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
     single = rel.ndim == 3
     rel = rel[None] if single else rel
-    hom = np.concatenate([rest_vertices, np.ones((len(rest_vertices), 1))], 1)
-    out = np.zeros((rel.shape[0], len(rest_vertices), 3))
-    for k in range(skin_indices.shape[1]):
-        m = rel[:, skin_indices[:, k]]  # (T, V, 4, 4)
-        out += skin_weights[None, :, k, None] * np.einsum("tvij,vj->tvi", m[..., :3, :], hom)
+    T, B = rel.shape[:2]
+    W = skin_matrix(skin_indices, skin_weights, B)
+    M = np.asarray(W @ rel[:, :, :3, :].transpose(1, 0, 2, 3).reshape(B, T * 12))
+    M = M.reshape(-1, T, 3, 4)  # (V, T, 3, 4)
+    x = np.asarray(rest_vertices, np.float64)
+    out = np.einsum("vtij,vj->tvi", M[..., :3], x) + M[..., 3].transpose(1, 0, 2)
     return (out[0] if single else out).astype(np.float32)
 
 
@@ -88,15 +105,62 @@ def sparse_keypoints() -> tuple[torch.Tensor, torch.Tensor]:
     return top, picked / picked.sum(1, keepdim=True)
 
 
-def lbs_torch(rest_vertices: torch.Tensor, bone_weights: torch.Tensor,
-              bone_transforms: torch.Tensor) -> torch.Tensor:
-    """Linear blend skinning in torch (differentiable), one matrix product over all bones.
+class _SparseLbs(torch.autograd.Function):
+    """Linear blend skinning with fixed sparse weights: v[t, s] = (sum_b W[s, b] A[b, t])
+    [x_s; 1] for bone transforms A (B, T, 3, 4) flattened to (B, T * 12), rest points x
+    (S, 3) and W a scipy CSR (S, B); differentiable in A and x. Written out by hand:
+    autograd's bmm for the blend's gradient cost 0.1 s a call on 53 frames."""
 
-    rest_vertices: (S, 3) metres; bone_weights: (S, B) dense weights (rows sum to 1);
-    bone_transforms: (T, B, 4, 4), each bone's pose times the inverse of its rest pose.
-    Returns (T, S, 3) metres."""
-    blend = torch.einsum("sb,tbij->tsij", bone_weights, bone_transforms[..., :3, :])
-    return (blend[..., :3] * rest_vertices[:, None, :]).sum(-1) + blend[..., 3]
+    @staticmethod
+    def forward(ctx, a: torch.Tensor, x: torch.Tensor, w, wt) -> torch.Tensor:
+        S, T = x.shape[0], a.shape[1] // 12
+        blend = torch.from_numpy(w @ a.detach().contiguous().numpy()).reshape(S, T * 3, 4)
+        hom = torch.cat([x.detach(), torch.ones(S, 1)], 1)
+        ctx.save_for_backward(blend, hom)
+        ctx.wt = wt
+        return (blend[..., :3] * hom[:, None, :3]).sum(-1) + blend[..., 3]  # (S, T * 3)
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None, None]:
+        blend, hom = ctx.saved_tensors
+        S = len(hom)
+        g_blend = g[:, :, None] * hom[:, None, :]  # (S, T * 3, 4)
+        g_a = torch.from_numpy(ctx.wt @ g_blend.reshape(S, -1).numpy())
+        g_x = (blend[..., :3] * g[:, :, None]).sum(1)
+        return g_a, g_x, None, None
+
+
+_SUBSET_WEIGHTS: dict[bytes, tuple] = {}
+
+
+def subset_weights(vertex_ids: torch.Tensor) -> tuple:
+    """anny's skinning weights of some vertices (S,) int64 as scipy CSR float32 (S, B), with
+    the transpose (cached per subset, a few at a time). A vertex moves with 2.5 of anny's
+    104 bones on average, so this is about 40 times fewer products than the dense
+    weights."""
+    import scipy.sparse as sp
+
+    key = vertex_ids.numpy().tobytes()
+    hit = _SUBSET_WEIGHTS.get(key)
+    if hit is None:
+        w = sp.csr_matrix(model().dense_vertex_bone_weights[vertex_ids].numpy()
+                          .astype(np.float32))
+        if len(_SUBSET_WEIGHTS) >= 8:
+            _SUBSET_WEIGHTS.pop(next(iter(_SUBSET_WEIGHTS)))
+        hit = _SUBSET_WEIGHTS[key] = (w, w.T.tocsr())
+    return hit
+
+
+def lbs_sparse(rest_vertices: torch.Tensor, weights: tuple,
+               bone_transforms: torch.Tensor) -> torch.Tensor:
+    """Linear blend skinning in torch (differentiable in the points and the transforms),
+    with the weights as `subset_weights` gives them: only the non-zero weights multiply
+    (a dense einsum over all bones took 0.3 s forward and back on 53 frames; this a fifth).
+    rest_vertices: (S, 3) metres; bone_transforms: (T, B, 4, 4) over all of anny's bones,
+    each bone's pose times the inverse of its rest pose. Returns (T, S, 3) metres."""
+    T, B = bone_transforms.shape[:2]
+    a = bone_transforms[..., :3, :].permute(1, 0, 2, 3).reshape(B, T * 12)
+    return _SparseLbs.apply(a, rest_vertices, *weights).reshape(-1, T, 3).permute(1, 0, 2)
 
 
 def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
@@ -116,9 +180,7 @@ def pose_subset(pose_parameters: torch.Tensor, phenotype: torch.Tensor,
     rest_sub = rest["rest_vertices"][0, vertex_ids]
     if offsets is not None:
         rest_sub = rest_sub + offsets
-    weights = m.dense_vertex_bone_weights[vertex_ids]
-    bones = torch.nonzero(weights.abs().sum(0)).flatten()  # the bones moving these vertices
-    verts = lbs_torch(rest_sub, weights[:, bones], transforms[:, bones])
+    verts = lbs_sparse(rest_sub, subset_weights(vertex_ids), transforms)
     return {"vertices": verts,
             "bone_poses": bone_poses, "rest_vertices": rest["rest_vertices"],
             "rest_bone_poses": rest["rest_bone_poses"]}

@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -20,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
+from worker.render.camera import Camera
 from worker.render.raster import coverage, vertex_normals
 
 
@@ -91,6 +93,29 @@ def laplacian(faces: np.ndarray, n: int) -> torch.Tensor:
                                    (n, n), check_invariants=False).coalesce()
 
 
+class _MatVec(torch.autograd.Function):
+    """y = A x for a fixed scipy CSR matrix A (n, n) and x (n,) float32, differentiable in
+    x (the gradient is A^T g). torch's COO `sparse.mm` took 9 ms a call on anny's
+    Laplacian (and its backward more); scipy's CSR product takes well under 1 ms."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, a: sp.csr_matrix, at: sp.csr_matrix) -> torch.Tensor:
+        ctx.at = at
+        return torch.from_numpy(a @ x.detach().numpy())
+
+    @staticmethod
+    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        return torch.from_numpy(ctx.at @ g.detach().numpy()), None, None
+
+
+def scipy_csr(a: torch.Tensor) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """A torch sparse COO matrix (n, m) as scipy CSR float32, with its transpose."""
+    a = a.coalesce()
+    i, j = a.indices().numpy()
+    m = sp.csr_matrix((a.values().numpy().astype(np.float32), (i, j)), shape=tuple(a.shape))
+    return m, m.T.tocsr()
+
+
 def mirror_map(rest: np.ndarray) -> np.ndarray:
     """(V,) index of each vertex's left-right mirror (x -> -x) in the rest mesh."""
     flipped = rest * np.array([-1.0, 1.0, 1.0])
@@ -126,23 +151,52 @@ class Observation:
     direction: np.ndarray
 
 
+def working_scale(camera: Camera, side: int | None) -> float:
+    """The scale (<= 1) at which `observe` matches silhouettes seen by `camera` for at most
+    `side` pixels on the longer side (None: 1, the frame's own size). On the real GIF
+    (512 px) the consensus and frame refinement at 384 px held out IoU 0.9003 and 0.9311
+    against 0.9020 and 0.9371 at 512, at 256 px 0.8959 and 0.9232: the rasterizer's time
+    grows with the pixels, and it was half those stages' time."""
+    return 1.0 if side is None else min(1.0, side / max(camera.width, camera.height))
+
+
+def scale_mask(mask: np.ndarray, s: float) -> np.ndarray:
+    """(round(H s), round(W s)) bool: the mask (H, W) averaged down by s <= 1 (area
+    resampling, so pixel centres stay where `Camera.scaled` puts them), over half
+    covered."""
+    if s >= 1.0:
+        return np.asarray(mask) > 0
+    h, w = mask.shape
+    small = cv2.resize((np.asarray(mask) > 0).astype(np.float32), (round(w * s), round(h * s)),
+                       interpolation=cv2.INTER_AREA)
+    return small >= 0.5
+
+
 def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normals: np.ndarray,
-            mask: np.ndarray, max_px: float, stride: int = 2) -> Observation:
+            mask: np.ndarray, max_px: float, stride: int = 2, scale: float = 1.0
+            ) -> Observation:
     """Render frame t of the rest mesh `base_rest` (V, 3) plus offsets d (V,) along
-    `normals`, and match its silhouette boundary to the person mask (Algorithm 1)."""
+    `normals`, and match its silhouette boundary to the person mask (Algorithm 1).
+    scale: match at this share of the frame's size (`working_scale`; the misaligned
+    pixels then on a grid of stride * scale pixels, at least 1); the targets are in the
+    frame's pixels. max_px: longest match, frame pixels."""
     from worker.body.model import lbs
 
     av = avatar
     rest = base_rest.astype(np.float64) + d[:, None] * normals
     posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
     dirs = lbs_directions(normals, av, t)
-    fid = coverage(posed, av.faces, av.camera, closed=True)
+    cam = av.camera.scaled(scale) if scale < 1.0 else av.camera
+    fid = coverage(posed, av.faces, cam, closed=True)
     rendered = fid >= 0
-    vid, src = silhouette.boundary_vertices(posed, av.faces, av.camera, fid)
-    tgt = silhouette.misaligned(rendered, mask, stride)
+    vid, src = silhouette.boundary_vertices(posed, av.faces, cam, fid)
+    tgt = silhouette.misaligned(rendered, scale_mask(mask, scale),
+                                max(1, round(stride * scale)))
     k, y = silhouette.correspondences(src, tgt)
-    keep = np.linalg.norm(src[k] - y, axis=1) < max_px
+    keep = np.linalg.norm(src[k] - y, axis=1) < max_px * scale
     k, y = k[keep], y[keep]
+    if scale < 1.0:  # back to the frame's pixels (u = (u' + 0.5) / scale - 0.5)
+        y = ((y + 0.5) / scale - 0.5).astype(np.float32)
     v = vid[k]
     return Observation(v, y, posed[v] - d[v, None] * dirs[v], dirs[v])
 
@@ -173,6 +227,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     n_obs = sum(len(t[0]) for t in tensors) or 1
     mir = torch.tensor(mirror) if mirror is not None else None
     d_prior = torch.tensor(d0, dtype=torch.float32)
+    lap_a, lap_at = scipy_csr(lap)
     opt = torch.optim.LBFGS([d], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
@@ -183,7 +238,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
             uv, _ = cam.project_torch(base + dd[v, None] * dirn)
             e = e + (((uv - y) / diag) ** 2).sum()
         e = e / n_obs * weights.data
-        lap_d = torch.sparse.mm(lap, dd[:, None])[:, 0]
+        lap_d = _MatVec.apply(dd, lap_a, lap_at)
         e = e + weights.laplacian * (lap_d**2).sum()
         if mir is not None:
             e = e + weights.symmetry * ((dd - dd[mir]) ** 2).sum()

@@ -172,8 +172,9 @@ class FitProblem:
     energy(stage) -> (total, terms), stage 0 the root alone, 1 everything, 2 the polish;
     plan: `run_adam`'s (stage, steps, parameters, learning rate) per stage; info: what
     `fit` returns beside the model (torso_m, flips, targets); subset: the vertices the
-    energy skins; posed: after each energy call, "vertices" (T, S, 3) metres of the
-    subset as posed there (with their gradients), for terms between people."""
+    energy skins from stage 1 on (stage 0 skins only the keypoints' support); posed: after
+    each energy call of stage 1 or 2, "vertices" (T, S, 3) metres of the subset as posed
+    there (with their gradients), for terms between people."""
 
     model: BodyModel
     energy: Callable[[int], tuple[torch.Tensor, dict]]
@@ -239,6 +240,7 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     pose_prior = prior.pose_energy(config.solver)
     R_cam = torch.tensor(cam.R, dtype=torch.float32)
     subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2], 5))
+    kp_only = body.vertex_subset(torch.zeros(0, dtype=torch.int64))  # stage 0's
     torso = torch.tensor([5, 6, 11, 12])
     posed: dict[str, torch.Tensor] = {}
 
@@ -249,9 +251,12 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
 
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
-        out = model.forward_subset(subset)
+        # stage 0 has keypoint terms only: it skins only their support (a quarter of the
+        # vertices)
+        sub = subset if stage else kp_only
+        out = model.forward_subset(sub)
         posed["vertices"] = out["vertices"]
-        kp = subset.keypoints(out["vertices"])
+        kp = sub.keypoints(out["vertices"])
         uv, _ = cam.project_torch(kp)
         r2 = ((uv - xy) ** 2).sum(-1)
         c = conf if stage else conf_torso
@@ -271,8 +276,7 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             esil = (d**2).mean() / (SIL_SIDE * 0.02) ** 2
             # the mask's boundary is covered: each boundary point near some vertex
             cand = pv[:, ::2] * s
-            with torch.no_grad():  # the nearest vertex per boundary point; grads via gather
-                nn = torch.cdist(bnd, cand).argmin(-1)
+            nn = nearest(bnd, cand)  # grads flow through the gather below
             near = (torch.gather(cand, 1, nn[..., None].expand(-1, -1, 2)) - bnd).norm(dim=-1)
             ecov = (bnd_ok * gmof(near**2, 0.05 * SIL_SIDE)).sum() / bnd_ok.sum() / (
                 SIL_SIDE * 0.02) ** 2
@@ -291,6 +295,16 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             (2, iters[2], list(model.parameters()), lrs[2])]
     return FitProblem(model, energy, plan, {"torso_m": torso_m, "flips": flips,
                                              "targets": (xy_np, conf_np)}, subset, posed)
+
+
+def nearest(points: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
+    """(T, N) int64: per frame the index of the candidate (T, M, 2) nearest each point
+    (T, N, 2); a k-d tree per frame (`torch.cdist` then argmin took 0.1 s a call on 53
+    frames of the real GIF; this a tenth of that)."""
+    from scipy.spatial import cKDTree
+
+    p, c = points.detach().numpy(), cand.detach().numpy()
+    return torch.from_numpy(np.stack([cKDTree(c[t]).query(p[t])[1] for t in range(len(p))]))
 
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
