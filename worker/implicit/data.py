@@ -14,6 +14,7 @@ thickness), or within `SHELL_M` of a garment sheet (skirts, dresses, hair).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,6 +84,27 @@ def turn_joints(poses: np.ndarray, bones: list[int], sigma_deg: float,
     return out
 
 
+def posed(subject: S.Subject, count: int, rng: np.random.Generator, seed: int = 0
+          ) -> Iterator[tuple[S.ClothedTemplate, S.Frame, S.Frame, np.ndarray]]:
+    """`count` random static poses of `subject` (each limb joint turned by about
+    `POSE_TURN_DEG`): yields (template, frame, stand_in, lift): the subject's template, the
+    true posed frame, the stand-in fitted body's frame (every body joint turned by about
+    `FIT_TURN_DEG` more) and the lift (3,) metres that stands the naked body on the floor.
+    Each pose is drawn from rng before the caller draws that view's camera."""
+    tpl = S.build_template(subject, seed)
+    m = S.body_model()
+    rig = Mo.Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
+    limbs = [i for i, b in enumerate(m.bone_labels) if b.split(".")[0] in LIMB_JOINTS]
+    body_bones = [i for i, b in enumerate(m.bone_labels) if i > 0 and "finger" not in b
+                  and b.split(".")[0] not in S.HEAD_BONES]
+    for _ in range(count):
+        pose = Mo.static_pose(rig, str(rng.choice(Mo.STATIC_POSES)))
+        pose = turn_joints(pose, limbs, POSE_TURN_DEG, rng)
+        fr, stand = tpl.pose(np.concatenate([pose, turn_joints(pose, body_bones, FIT_TURN_DEG,
+                                                               rng)]))
+        yield tpl, fr, stand, np.array([0.0, 0.0, -fr.naked[:, 2].min()])
+
+
 @dataclass
 class Sample:
     """One training photo: the scene the network sees, its query points (camera
@@ -97,19 +119,8 @@ def photos(subject: S.Subject, views: int, rng: np.random.Generator, seed: int =
            ) -> list[Sample]:
     """`views` photos of `subject`, each in a random static pose (limb joints turned at
     random) from a random direction, under a random light, on a random background."""
-    tpl = S.build_template(subject, seed)
-    m = S.body_model()
-    rig = Mo.Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
-    limbs = [i for i, b in enumerate(m.bone_labels) if b.split(".")[0] in LIMB_JOINTS]
-    body_bones = [i for i, b in enumerate(m.bone_labels) if i > 0 and "finger" not in b
-                  and b.split(".")[0] not in S.HEAD_BONES]
     out = []
-    for _ in range(views):
-        pose = Mo.static_pose(rig, str(rng.choice(Mo.STATIC_POSES)))
-        pose = turn_joints(pose, limbs, POSE_TURN_DEG, rng)
-        fr, stand = tpl.pose(np.concatenate([pose, turn_joints(pose, body_bones, FIT_TURN_DEG,
-                                                               rng)]))
-        lift = np.array([0.0, 0.0, -fr.naked[:, 2].min()])
+    for tpl, fr, stand, lift in posed(subject, views, rng, seed):
         clothed = fr.clothed + lift
         a = np.radians(rng.uniform(-180, 180))
         dist, height = rng.uniform(2.8, 3.5), rng.uniform(0.9, 1.5)

@@ -26,7 +26,13 @@ from torch.nn import functional as F
 from worker.implicit import data
 from worker.implicit.net import WEIGHTS, ImplicitNet
 from worker.implicit.net import widen_from as net_widen
-from worker.training import write_report
+from worker.training import (
+    cosine_lr,
+    load_cached_subjects,
+    resume,
+    save_checkpoint,
+    write_report,
+)
 
 DATA_VERSION = 2  # bumped when what a cached photo holds changes (2: RGB, normals, fit errors)
 CHECKPOINT_EVERY = 200
@@ -61,19 +67,10 @@ def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path
 
 def load_split(cache: Path, split: str, seed: int, count: int, views: int,
                deadline: float) -> dict[str, torch.Tensor]:
-    """The split's photos stacked (generated first where not cached; after `deadline`,
-    time.monotonic(), only the cached subjects are loaded)."""
-    parts = []
-    for i in range(count):
-        if time.monotonic() > deadline and not cache_path(cache, split, seed, i, views).exists():
-            continue
-        with np.load(subject_file(cache, split, seed, i, views)) as z:
-            parts.append({k: z[k] for k in z.files})
-        if len(parts) % 10 == 0:
-            print(f"{split}: {len(parts)} subjects loaded (of {i + 1})", flush=True)
-    if not parts:
-        raise SystemExit(f"{split}: no subjects cached under {cache} and no time to make any")
-    return {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in parts[0]}
+    """The split's photos stacked (see `worker.training.load_cached_subjects`)."""
+    return load_cached_subjects(lambda i: cache_path(cache, split, seed, i, views),
+                                lambda i: subject_file(cache, split, seed, i, views),
+                                count, deadline, split)
 
 
 def _pick(x: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -139,13 +136,7 @@ def main(argv: list[str] | None = None) -> None:
         print("widened from", a.init, net_widen(net, a.init), flush=True)
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
     ckpt = a.cache / f"checkpoint_v{DATA_VERSION}.pt"
-    step = 0
-    if ckpt.exists():
-        state = torch.load(ckpt, map_location="cpu", weights_only=True)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-        print(f"resumed at step {step}", flush=True)
+    step = resume(ckpt, net, opt)
     start = evaluate(net.eval(), held) if step == 0 else None  # the start's held-out IoU
     net.train()
     g = torch.Generator().manual_seed(a.seed + step)
@@ -156,8 +147,7 @@ def main(argv: list[str] | None = None) -> None:
         p = torch.randint(npts, (BATCH, BATCH_POINTS), generator=g)
         # cosine from lr to 5 % of it over --steps, or over this run's time when it ends first
         done = max(step / a.steps, (time.monotonic() - t_train) / max(deadline - t_train, 1))
-        for group in opt.param_groups:
-            group["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * min(done, 1.0))))
+        cosine_lr(opt, a.lr, done)
         logit = net(train["image"][b], train["grid"][b], _pick(train["gc"], b, p),
                     _pick(train["uv"], b, p), _pick(train["extra"], b, p))
         loss = F.binary_cross_entropy_with_logits(logit, torch.gather(train["occ"][b], 1,
@@ -167,11 +157,10 @@ def main(argv: list[str] | None = None) -> None:
         opt.step()
         step += 1
         if step % CHECKPOINT_EVERY == 0:
-            torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step},
-                       ckpt)
+            save_checkpoint(ckpt, net, opt, step)
             print(f"step {step} loss {loss.item():.4f} {time.monotonic() - t0:.0f} s",
                   flush=True)
-    torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step}, ckpt)
+    save_checkpoint(ckpt, net, opt, step)
     net.eval()
     report = {
         "seed": a.seed, "steps": step, "views_per_subject": a.views,

@@ -21,17 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from worker.bench import appearance as A
-from worker.bench import motion as Mo
 from worker.bench import subjects as S
-from worker.implicit.data import (
-    FIT_SCALE,
-    FIT_SHIFT_M,
-    FIT_TURN_DEG,
-    LIMB_JOINTS,
-    POSE_TURN_DEG,
-    random_subject,
-    turn_joints,
-)
+from worker.implicit.data import FIT_SCALE, FIT_SHIFT_M, posed, random_subject
 from worker.normals.crop import crop_matrix, to_crop, unit
 from worker.render.camera import Camera, look_at_camera
 from worker.render.raster import interpolate_vertex, rasterize, vertex_normals
@@ -90,19 +81,8 @@ def views(subject: S.Subject, count: int, rng: np.random.Generator, seed: int = 
     """`count` views of `subject`, each in a random static pose (limb joints turned at
     random) from a random direction and distance, under a random light, on a random
     background."""
-    tpl = S.build_template(subject, seed)
-    m = S.body_model()
-    rig = Mo.Rig(m.bone_labels, np.zeros((len(m.bone_labels), 3)))
-    limbs = [i for i, b in enumerate(m.bone_labels) if b.split(".")[0] in LIMB_JOINTS]
-    body_bones = [i for i, b in enumerate(m.bone_labels) if i > 0 and "finger" not in b
-                  and b.split(".")[0] not in S.HEAD_BONES]
     out = []
-    for _ in range(count):
-        pose = Mo.static_pose(rig, str(rng.choice(Mo.STATIC_POSES)))
-        pose = turn_joints(pose, limbs, POSE_TURN_DEG, rng)
-        fr, stand = tpl.pose(np.concatenate([pose, turn_joints(pose, body_bones, FIT_TURN_DEG,
-                                                               rng)]))
-        lift = np.array([0.0, 0.0, -fr.naked[:, 2].min()])
+    for tpl, fr, stand, lift in posed(subject, count, rng, seed):
         clothed = fr.clothed + lift
         a = np.radians(rng.uniform(-180, 180))
         dist, height = rng.uniform(2.2, 3.6), rng.uniform(0.8, 1.6)

@@ -26,7 +26,13 @@ import torch
 
 from worker.normals import data
 from worker.normals.net import WEIGHTS, NormalNet, inputs
-from worker.training import write_report
+from worker.training import (
+    cosine_lr,
+    load_cached_subjects,
+    resume,
+    save_checkpoint,
+    write_report,
+)
 
 DATA_VERSION = 1  # bumped when what a cached view holds changes
 CHECKPOINT_EVERY = 50
@@ -55,19 +61,10 @@ def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path
 
 def load_split(cache: Path, split: str, seed: int, count: int, views: int,
                deadline: float) -> dict[str, torch.Tensor]:
-    """The split's views stacked (rendered first where not cached; after `deadline`,
-    time.monotonic(), only the cached subjects are loaded)."""
-    parts = []
-    for i in range(count):
-        if time.monotonic() > deadline and not cache_path(cache, split, seed, i, views).exists():
-            continue
-        with np.load(subject_file(cache, split, seed, i, views)) as z:
-            parts.append({k: z[k] for k in KEYS})
-        if len(parts) % 10 == 0:
-            print(f"{split}: {len(parts)} subjects ready (of {i + 1})", flush=True)
-    if not parts:
-        raise SystemExit(f"{split}: no subjects cached under {cache} and no time to make any")
-    return {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in KEYS}
+    """The split's views stacked (see `worker.training.load_cached_subjects`)."""
+    return load_cached_subjects(lambda i: cache_path(cache, split, seed, i, views),
+                                lambda i: subject_file(cache, split, seed, i, views),
+                                count, deadline, split)
 
 
 def angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -164,15 +161,9 @@ def main(argv: list[str] | None = None) -> None:
     net = NormalNet()
     opt = torch.optim.Adam(net.parameters(), lr=a.lr)
     ckpt = a.cache / f"checkpoint_v{DATA_VERSION}.pt"
-    step = 0
-    if ckpt.exists():
-        # our own file, whose optimiser state may hold numpy scalars (runs before the
-        # float() below): not loadable with weights_only
-        state = torch.load(ckpt, map_location="cpu", weights_only=False)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-        print(f"resumed at step {step}", flush=True)
+    # our own file, whose optimiser state may hold numpy scalars (from runs before
+    # cosine_lr's float): not loadable with weights_only
+    step = resume(ckpt, net, opt, weights_only=False)
     net.train()
     g = torch.Generator().manual_seed(a.seed + step)
     n = len(train["rgb"])
@@ -181,8 +172,7 @@ def main(argv: list[str] | None = None) -> None:
         idx = torch.randint(n, (BATCH,), generator=g)
         b = augment({k: train[k][idx] for k in KEYS}, g)
         done = max(step / a.steps, (time.monotonic() - t_train) / max(deadline - t_train, 1))
-        for group in opt.param_groups:
-            group["lr"] = float(a.lr * (0.05 + 0.475 * (1 + np.cos(np.pi * min(done, 1.0)))))
+        cosine_lr(opt, a.lr, done)
         pred = net(inputs(b["rgb"], b["mask"]))
         loss = loss_fn(pred, b["normals"], b["mask"])
         opt.zero_grad()
@@ -190,11 +180,10 @@ def main(argv: list[str] | None = None) -> None:
         opt.step()
         step += 1
         if step % CHECKPOINT_EVERY == 0:
-            torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step},
-                       ckpt)
+            save_checkpoint(ckpt, net, opt, step)
             print(f"step {step} loss {loss.item():.4f} {time.monotonic() - t0:.0f} s",
                   flush=True)
-    torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step}, ckpt)
+    save_checkpoint(ckpt, net, opt, step)
     net.eval()
     sub = torch.arange(0, n, max(1, n // 120))  # the training numbers on up to 120 views
     report = {
