@@ -135,7 +135,8 @@ class MonocularOptions(_Formats, _Options):
                                    "too, for the per-frame meshes (slower).")
     wrinkles: bool = Field(False, description="Add the clothes' folds from the surface "
                            "directions a network reads off the frames, on a finer mesh "
-                           "(slower; the files get four times the triangles).")
+                           "(slower; the files get four times the triangles; so far the "
+                           "directions it reads are too rough to help, so it is off).")
     clothing_solver: Literal["classical", "learned"] = Field(
         "classical", description='How the clothes are shaped from the outlines: '
         '"classical" (a step-by-step fit of the outlines) or "learned" (a network trained '

@@ -2,9 +2,10 @@
 
 `overlay_video`: every used frame with the refined, Lambert-shaded fit drawn
 semi-transparently over it, at the avatar's fps. The file is an MP4 with VP9 video
-('vp09', which browsers play) when this OpenCV build can write it, else MPEG-4 Part 2
-('mp4v', which most desktop players but not all browsers play); H.264 ('avc1') has no
-encoder in the opencv-python wheels.
+('vp09', which browsers play), encoded by PyAV's libvpx at its real-time setting, or by
+OpenCV's writer where PyAV is missing (same codec, 20-45x slower: its encoder settings
+cannot be set), else MPEG-4 Part 2 ('mp4v', which most desktop players but not all
+browsers play); H.264 ('avc1') has no encoder in the opencv-python wheels.
 
 `turntable`: front, side (the body's left, +X) and back views of the textured avatar in
 its rest pose plus D, side by side on a plain background.
@@ -13,6 +14,7 @@ its rest pose plus D, side by side on a plain background.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from fractions import Fraction
 from pathlib import Path
 
 import cv2
@@ -30,6 +32,10 @@ from worker.render.raster import (
 
 FIT_COLOR = (110.0, 190.0, 255.0)  # RGB of the drawn fit
 CODECS = ("vp09", "mp4v")  # tried in this order
+# libvpx's real-time mode at speed 6 and constant quality 30: on the real GIF's 40 frames
+# (512 px) 0.45 s and 218 kB, against OpenCV's VP9 writer's 10.0 s and 875 kB, at the
+# same fidelity (PSNR 37.7 vs 37.6 dB)
+VP9_OPTIONS = {"deadline": "realtime", "cpu-used": "6", "crf": "30"}
 # RGB of each person's fit in a multi-person overlay (the first is `FIT_COLOR`)
 PERSON_COLORS = ((110.0, 190.0, 255.0), (255.0, 140.0, 60.0), (120.0, 220.0, 110.0),
                  (230.0, 100.0, 200.0), (250.0, 230.0, 90.0), (90.0, 230.0, 230.0))
@@ -79,29 +85,66 @@ def overlay_frames(avatar: Avatar, images: Sequence[np.ndarray], alpha: float = 
     return out
 
 
+def _write_vp9(path: Path, frames: Sequence[np.ndarray], fps: float) -> bool:
+    """VP9 in MP4 through PyAV (`VP9_OPTIONS`); False when PyAV or its VP9 encoder is
+    missing or the encoder refuses the frames."""
+    try:
+        import av
+    except ImportError:
+        return False
+    if "libvpx-vp9" not in av.codecs_available:
+        return False
+    h, w = frames[0].shape[:2]
+    try:
+        with av.open(str(path), "w") as out:
+            stream = out.add_stream("libvpx-vp9", rate=Fraction(fps).limit_denominator(1001))
+            stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+            stream.bit_rate = 0  # quality from crf alone
+            stream.options = VP9_OPTIONS
+            for f in frames:
+                image = av.VideoFrame.from_ndarray(np.ascontiguousarray(f, np.uint8),
+                                                   format="rgb24")
+                out.mux(stream.encode(image))
+            out.mux(stream.encode())
+    except (av.FFmpegError, ValueError):
+        return False
+    return True
+
+
+def _write_opencv(path: Path, frames: Sequence[np.ndarray], fps: float, fourcc: str) -> bool:
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
+    if not vw.isOpened():
+        vw.release()
+        return False
+    for f in frames:
+        vw.write(cv2.cvtColor(np.asarray(f, np.uint8), cv2.COLOR_RGB2BGR))
+    vw.release()
+    return True
+
+
+def _frames_in(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    return n
+
+
 def write_video(path: str | Path, frames: Sequence[np.ndarray], fps: float,
                 codecs: Sequence[str] = CODECS) -> str:
     """Write RGB frames (H, W, 3) uint8 as an MP4; returns the codec (FourCC) used.
 
-    Each codec is tried in order; one counts when the writer opens and the file reads back
-    with every frame. Raises RuntimeError when none works.
+    Each codec is tried in order (VP9 through PyAV first, then OpenCV's writer); one
+    counts when the file is written and reads back with every frame. Raises RuntimeError
+    when none works.
     """
     path = Path(path)
-    h, w = frames[0].shape[:2]
     for fourcc in codecs:
-        vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
-        if not vw.isOpened():
-            vw.release()
-            continue
-        for f in frames:
-            vw.write(cv2.cvtColor(np.asarray(f, np.uint8), cv2.COLOR_RGB2BGR))
-        vw.release()
-        cap = cv2.VideoCapture(str(path))
-        n = 0
-        while cap.read()[0]:
-            n += 1
-        cap.release()
-        if n == len(frames):
+        if fourcc == "vp09" and _write_vp9(path, frames, fps) and _frames_in(path) == len(frames):
+            return fourcc
+        if _write_opencv(path, frames, fps, fourcc) and _frames_in(path) == len(frames):
             return fourcc
     raise RuntimeError(f"no MP4 codec of {list(codecs)} could write {path}")
 

@@ -106,3 +106,28 @@ def test_the_face_view_aims_at_the_face_not_at_the_float_noise_elsewhere():
     d_front = np.linalg.norm(front.center - v.mean(0))
     assert abs(np.linalg.norm(cam.center - v[top].mean(0)) - d_front / 2) < 1e-6
     assert face_camera(dataclasses.replace(av, expressions=None), front) is None
+
+
+def test_vp9_comes_from_pyav_and_reads_back_with_every_frame(tmp_path):
+    """PyAV's libvpx writes the overlay (OpenCV's VP9 writer is the slow fallback); an odd
+    size and a fractional frame rate are fine, and OpenCV decodes every frame."""
+    from worker.export import preview
+
+    rng = np.random.default_rng(0)
+    base = cv2.resize(rng.integers(0, 255, (12, 8, 3), np.uint8), (203, 361),
+                      interpolation=cv2.INTER_LINEAR)
+    frames = [np.roll(base, 3 * t, axis=1) for t in range(12)]
+    path = tmp_path / "v.mp4"
+    assert preview._write_vp9(path, frames, 29.97)
+    assert preview.write_video(path, frames, 29.97) == "vp09"
+    cap = cv2.VideoCapture(str(path))
+    assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) == 203 and cap.get(cv2.CAP_PROP_FRAME_HEIGHT) == 361
+    got = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        got.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
+    assert len(got) == len(frames)
+    mse = np.mean((got[5].astype(float) - frames[5].astype(float)) ** 2)
+    assert 10 * np.log10(255 ** 2 / mse) > 28
