@@ -493,8 +493,10 @@ def test_upload_page_by_keyboard(open_page):
     pg.goto("/")
     tab_to(pg, "#files")  # the hidden file input still takes the focus; its zone shows it
     assert pg.eval_on_selector("#drop-zone", "z => getComputedStyle(z).outlineStyle") == "solid"
+    # each a few presses after the one before (the monocular form's options in between:
+    # two more presses since the wrinkles and outline_side options came)
     for sel in ("#kind", "#opt-max_frames", "#opt-consensus_shape", "#submit"):
-        tab_to(pg, sel, most=8)
+        tab_to(pg, sel, most=12)
         assert pg.evaluate("() => getComputedStyle(document.activeElement).outlineStyle") != "none"
     pg.keyboard.press("Enter")  # no file chosen: said in words, nothing sent
     assert "choose a file" in pg.wait_for_selector("#upload-error:not([hidden])").inner_text()
