@@ -1,5 +1,5 @@
-"""A known UV texture, textured renders of an avatar's frames, and the synthetic avatar's
-texture baked back from them."""
+"""A known UV texture, textured renders of an avatar's frames (also as the monocular
+stages' frames and perception), and the synthetic avatar's texture baked back from them."""
 
 from __future__ import annotations
 
@@ -7,8 +7,10 @@ import functools
 
 import numpy as np
 
+from doppel.media import Frames
 from tests.helpers.avatars import synthetic_avatar
 from worker.body.avatar import Avatar
+from worker.perception.pose import Perception
 from worker.render.raster import rasterize, shade_texture
 
 SIZE = 256  # texture side used by the tests (texels)
@@ -39,6 +41,20 @@ def render_frames(avatar: Avatar, texture: np.ndarray,
         images.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
         masks.append(fr.mask.astype(np.uint8))
     return images, np.stack(masks)
+
+
+def stage_inputs(avatar: Avatar, texture_size: int = 256
+                 ) -> tuple[list[np.ndarray], np.ndarray, Frames, Perception]:
+    """`render_frames` of the avatar with `known_texture` as the texture and monocular
+    stages' inputs: (images, masks, Frames (every other frame of a 24 fps clip), Perception
+    (no landmarks, the renders' masks, everyone found))."""
+    images, masks = render_frames(avatar, known_texture(texture_size))
+    n = len(images)
+    h, w = images[0].shape[:2]
+    frames = Frames(images, np.arange(n) * 2, 12.0, 24.0, (w, h), 1.0, 2 * n)
+    per = Perception(np.zeros((n, 33, 4), np.float32), np.zeros((n, 33, 3), np.float32),
+                     masks, np.ones(n, bool))
+    return images, masks, frames, per
 
 
 @functools.lru_cache(maxsize=1)

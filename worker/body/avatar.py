@@ -9,11 +9,12 @@ camera maps that world into the image (`worker.render.camera.Camera`, OpenCV con
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
 from worker.body.expressions import Expressions
-from worker.body.model import lbs
+from worker.body.model import lbs, skin_matrix
 from worker.render.camera import Camera
 
 
@@ -80,6 +81,13 @@ class Avatar:
         """(V, 3) float32 metres: rest pose plus D."""
         return (self.rest_vertices + self.offsets).astype(np.float32)
 
+    @cached_property
+    def skin(self):
+        """The skinning weights as a scipy CSR (V, B) (`worker.body.model.skin_matrix`),
+        built once per avatar for every frame `posed`, the offsets solver and the
+        features skin: it took half of a frame's skinning when built per call."""
+        return skin_matrix(self.skin_indices, self.skin_weights, len(self.rest_bone_poses))
+
     def posed(self, t: int | None = None, refined: bool = True,
               with_offsets: bool = True) -> np.ndarray:
         """Vertices in frame t ((V, 3)) or in every frame ((T, V, 3)), metres.
@@ -95,7 +103,7 @@ class Avatar:
                 if refined and self.frame_offsets is not None:
                     rest = rest + self.frame_offsets[i]
             out.append(lbs(rest, self.skin_indices, self.skin_weights, self.bone_poses[i],
-                           self.rest_bone_poses))
+                           self.rest_bone_poses, skin=self.skin))
         return out[0] if t is not None else np.stack(out)
 
 

@@ -62,28 +62,31 @@ def skin_matrix(skin_indices: np.ndarray, skin_weights: np.ndarray, num_bones: i
 
 
 def skin_transforms(skin_indices: np.ndarray, skin_weights: np.ndarray,
-                    bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
+                    bone_poses: np.ndarray, rest_bone_poses: np.ndarray,
+                    skin=None) -> np.ndarray:
     """(V, 4, 4) float64 blended skinning transform of every vertex (rest -> posed), the
     matrices `lbs` applies. skin_indices, skin_weights: (V, K); bone_poses,
-    rest_bone_poses: (B, 4, 4) world transforms of the bones (one frame)."""
+    rest_bone_poses: (B, 4, 4) world transforms of the bones (one frame); skin: their
+    `skin_matrix` when the caller keeps it (`Avatar.skin`; built here otherwise)."""
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
-    W = skin_matrix(skin_indices, skin_weights, len(rel))
+    W = skin_matrix(skin_indices, skin_weights, len(rel)) if skin is None else skin
     return np.asarray(W @ rel.reshape(len(rel), 16)).reshape(-1, 4, 4)
 
 
 def lbs(rest_vertices: np.ndarray, skin_indices: np.ndarray, skin_weights: np.ndarray,
-        bone_poses: np.ndarray, rest_bone_poses: np.ndarray) -> np.ndarray:
+        bone_poses: np.ndarray, rest_bone_poses: np.ndarray, skin=None) -> np.ndarray:
     """Linear blend skinning of rest-pose points.
 
     rest_vertices: (V, 3) metres; skin_indices, skin_weights: (V, K); bone_poses: (B, 4, 4)
-    or (T, B, 4, 4) world transforms of the bones; rest_bone_poses: (B, 4, 4).
+    or (T, B, 4, 4) world transforms of the bones; rest_bone_poses: (B, 4, 4); skin: the
+    weights' `skin_matrix` when the caller keeps it (`Avatar.skin`; built here otherwise).
     Returns (V, 3) or (T, V, 3) metres.
     """
     rel = np.asarray(bone_poses, np.float64) @ np.linalg.inv(rest_bone_poses)
     single = rel.ndim == 3
     rel = rel[None] if single else rel
     T, B = rel.shape[:2]
-    W = skin_matrix(skin_indices, skin_weights, B)
+    W = skin_matrix(skin_indices, skin_weights, B) if skin is None else skin
     M = np.asarray(W @ rel[:, :, :3, :].transpose(1, 0, 2, 3).reshape(B, T * 12))
     M = M.reshape(-1, T, 3, 4)  # (V, T, 3, 4)
     x = np.asarray(rest_vertices, np.float64)

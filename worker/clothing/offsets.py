@@ -184,7 +184,8 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
 
     av = avatar
     rest = base_rest.astype(np.float64) + d[:, None] * normals
-    posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
+    posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses,
+                skin=av.skin)
     dirs = lbs_directions(normals, av, t)
     cam = av.camera.scaled(scale) if scale < 1.0 else av.camera
     fid = coverage(posed, av.faces, cam, closed=True)
@@ -206,7 +207,7 @@ def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
     from worker.body.model import skin_transforms
 
     M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
-                        av.rest_bone_poses)
+                        av.rest_bone_poses, skin=av.skin)
     return np.einsum("vij,vj->vi", M[:, :3, :3], dirs)
 
 

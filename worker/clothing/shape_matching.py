@@ -43,7 +43,8 @@ def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
     """(V, 4, 4) float64 blended LBS transform of every vertex in frame t (rest -> posed),
     the matrices `worker.body.model.lbs` applies."""
     return body.skin_transforms(avatar.skin_indices, avatar.skin_weights,
-                                avatar.bone_poses[t], avatar.rest_bone_poses)
+                                avatar.bone_poses[t], avatar.rest_bone_poses,
+                                skin=avatar.skin)
 
 
 def unpose(avatar: Avatar, t: int, posed: np.ndarray) -> np.ndarray:

@@ -15,9 +15,9 @@ from doppel.media import Frames
 from doppel.settings import Settings
 from tests.helpers.avatars import bending_avatar
 from tests.helpers.glb import accessor, animated_locals, load, skin_cpu, world_matrices
+from tests.helpers.reporters import Recorder
 from tests.helpers.textures import known_texture
 from tests.servers import ROOT
-from tests.worker.stages.test_texture_export import Recorder
 from worker.context import JobContext
 from worker.export import blender
 from worker.stages import export

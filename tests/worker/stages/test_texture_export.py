@@ -4,46 +4,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from api_schemas.jobs import MonocularOptions
-from doppel.media import Frames, sniff
+from doppel.media import sniff
 from doppel.settings import Settings
 from tests.helpers.avatars import synthetic_avatar
-from tests.helpers.textures import known_texture, render_frames
-from worker.context import JobContext, Reporter
+from tests.helpers.reporters import Recorder
+from tests.helpers.textures import stage_inputs
+from worker.context import JobContext
 from worker.export import validate
-from worker.perception.pose import Perception
 from worker.stages import export
 from worker.stages.monocular import MonocularState, texture
 
 
-class Recorder(Reporter):
-    def __init__(self) -> None:
-        self.artifacts: dict[str, tuple[Path, str]] = {}
-        self.warnings: list[str] = []
-        self.last = 0.0
-
-    def progress(self, stage, stage_progress, progress, eta_s):
-        self.last = stage_progress
-
-    def artifact(self, name, path, media_type):
-        self.artifacts[name] = (Path(path), media_type)
-
-    def warn(self, message):
-        self.warnings.append(message)
-
-
 def test_texture_then_export(tmp_path):
     av = dataclasses.replace(synthetic_avatar())
-    images, masks = render_frames(av, known_texture(256))
+    images, masks, frames, per = stage_inputs(av)
     n = len(images)
-    frames = Frames(images, np.arange(n) * 2, 12.0, 24.0, (256, 384), 1.0, 2 * n)
-    per = Perception(np.zeros((n, 33, 4), np.float32), np.zeros((n, 33, 3), np.float32),
-                     masks, np.ones(n, bool))
     rec = Recorder()
     opts = MonocularOptions(texture_size=512)
     ctx = JobContext("job", opts, [], tmp_path, Settings(), rec,

@@ -6,14 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from api_schemas.jobs import MonocularOptions
-from doppel.media import Frames
 from doppel.settings import Settings
 from tests.helpers.avatars import synthetic_avatar
-from tests.helpers.textures import known_texture, render_frames
-from tests.worker.stages.test_texture_export import Recorder
+from tests.helpers.reporters import Recorder
+from tests.helpers.textures import stage_inputs
 from worker.context import JobContext
 from worker.export import validate
-from worker.perception.pose import Perception
 from worker.stages import export
 from worker.stages.monocular import MonocularState, texture, wrinkles
 from worker.texture.bake import bake_texture
@@ -22,11 +20,7 @@ from worker.texture.bake import bake_texture
 def test_wrinkles_then_texture_and_export_on_the_finer_mesh(tmp_path, monkeypatch):
     monkeypatch.setattr(wrinkles, "ITERATIONS", 8)  # the solve itself: tests/worker/wrinkles
     av = synthetic_avatar(frames=2)
-    images, masks = render_frames(av, known_texture(256))
-    n = len(images)
-    frames = Frames(images, np.arange(n) * 2, 12.0, 24.0, (256, 384), 1.0, 2 * n)
-    per = Perception(np.zeros((n, 33, 4), np.float32), np.zeros((n, 33, 3), np.float32),
-                     masks, np.ones(n, bool))
+    images, masks, frames, per = stage_inputs(av)
     rec = Recorder()
     opts = MonocularOptions(texture_size=512, wrinkles=True)
     ctx = JobContext("job", opts, [], tmp_path, Settings(), rec,

@@ -51,7 +51,8 @@ def frame_step(av: Avatar, t: int, rest: np.ndarray, mask: np.ndarray, max_px: f
     from worker.body.model import skin_transforms
 
     cam = av.camera
-    M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses)
+    M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses,
+                        skin=av.skin)
     posed = np.einsum("vij,vj->vi", M[:, :3, :3], rest) + M[:, :3, 3]
     fid = coverage(posed, av.faces, cam, closed=True)
     vid, src = silhouette.boundary_vertices(posed, av.faces, cam, fid)
