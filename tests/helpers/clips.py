@@ -23,12 +23,18 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> Path
     return path
 
 
-def gif_frames() -> list[np.ndarray]:
-    """Every frame of the real self-rotation clip, (H, W, 3) uint8 RGB."""
-    cap = cv2.VideoCapture(str(SELF_ROTATION))
+def read_frames(path: Path) -> list[np.ndarray]:
+    """Every frame OpenCV decodes from the video at path, (H, W, 3) uint8 RGB."""
+    cap = cv2.VideoCapture(str(path))
     out = []
     while True:
         ok, f = cap.read()
         if not ok:
+            cap.release()
             return out
         out.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
+
+
+def gif_frames() -> list[np.ndarray]:
+    """Every frame of the real self-rotation clip, (H, W, 3) uint8 RGB."""
+    return read_frames(SELF_ROTATION)

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from tests.helpers.avatars import synthetic_avatar
+from tests.helpers.clips import read_frames
 from tests.helpers.textures import render_frames
 from worker.body.expressions import Expressions
 from worker.export.preview import (
@@ -19,16 +20,6 @@ from worker.export.preview import (
     write_png,
 )
 from worker.render.raster import rasterize
-
-
-def _decoded(cap: cv2.VideoCapture) -> list[np.ndarray]:
-    """Every frame of an opened video, RGB."""
-    got = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            return got
-        got.append(cv2.cvtColor(f, cv2.COLOR_BGR2RGB))
 
 
 def _frames():
@@ -53,7 +44,7 @@ def test_overlay_draws_the_fit_only_where_the_mesh_is(tmp_path):
     assert path.read_bytes()[4:8] == b"ftyp"
     cap = cv2.VideoCapture(str(path))
     assert cap.get(cv2.CAP_PROP_FPS) == av.fps
-    got = _decoded(cap)
+    got = read_frames(path)
     assert len(got) == av.num_frames
     mse = np.mean((got[3].astype(float) - out[3].astype(float)) ** 2)
     assert 10 * np.log10(255 ** 2 / mse) > 28  # lossy, but the same picture
@@ -127,7 +118,7 @@ def test_vp9_comes_from_pyav_and_reads_back_with_every_frame(tmp_path):
     assert preview.write_video(path, frames, 29.97) == "vp09"
     cap = cv2.VideoCapture(str(path))
     assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) == 203 and cap.get(cv2.CAP_PROP_FRAME_HEIGHT) == 361
-    got = _decoded(cap)
+    got = read_frames(path)
     assert len(got) == len(frames)
     mse = np.mean((got[5].astype(float) - frames[5].astype(float)) ** 2)
     assert 10 * np.log10(255 ** 2 / mse) > 28
