@@ -281,6 +281,12 @@ JobOptions = Annotated[
 JOB_OPTIONS = TypeAdapter(JobOptions)
 
 
+def option_path(loc: tuple, kind: object) -> tuple:
+    """A validation error's location as the user wrote it: without the kind that pydantic
+    puts first for a tagged union (``("monocular", "max_frames")`` -> ``("max_frames",)``)."""
+    return loc[1:] if loc and loc[0] == kind and len(loc) > 1 else loc
+
+
 class InputFile(BaseModel):
     """One uploaded file, as stored."""
 

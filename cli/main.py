@@ -134,8 +134,16 @@ def main(argv: list[str] | None = None) -> int:
             "serve": cmd_serve, "worker": cmd_worker, "demo": cmd_demo, "run": cmd_run,
             "submit": cmd_submit, "keys": cmd_keys, "bench": cmd_bench,
         }[args.command](args, settings) or 0
-    except (ValidationError, json.JSONDecodeError) as e:  # --options that are not valid
-        print(f"doppel: invalid --options: {e}", file=sys.stderr)
+    except ValidationError as e:  # --options that are not valid: each option and why
+        from api_schemas.jobs import option_path
+
+        kind = getattr(args, "kind", None)
+        print("doppel: invalid --options: " + "; ".join(
+            ".".join(str(p) for p in option_path(err["loc"], kind)) + f": {err['msg']}"
+            for err in e.errors()), file=sys.stderr)
+        return 2
+    except json.JSONDecodeError as e:
+        print(f"doppel: invalid --options: not JSON: {e}", file=sys.stderr)
         return 2
 
 
@@ -329,6 +337,10 @@ def cmd_run(args: argparse.Namespace, settings: Settings) -> int:
 
     opts = json.loads(args.options) | {"kind": args.kind}
     options = JOB_OPTIONS.validate_python(opts)
+    missing = [str(f) for f in args.files if not Path(f).is_file()]
+    if missing:  # as `submit` says it, before anything runs
+        print(f"doppel: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
     if options.kind not in AVAILABLE_KINDS:
         print(f"doppel: {options.kind} jobs are not available yet "
               f"(available: {', '.join(sorted(AVAILABLE_KINDS))})", file=sys.stderr)

@@ -24,6 +24,7 @@ from api_schemas.jobs import (
     Job,
     JobPage,
     JobState,
+    option_path,
 )
 from api_schemas.kinds import AVAILABLE_KINDS
 from api_schemas.parts import assign_roles
@@ -148,12 +149,6 @@ def parse_options(raw: str | None) -> dict:
                           f"available kinds: {', '.join(sorted(AVAILABLE_KINDS))}",
                           field="options.kind")
     return opts.model_dump(mode="json")
-
-
-def option_path(loc: tuple, kind: object) -> tuple:
-    """A validation error's location as the user wrote it: without the kind that pydantic
-    puts first for a tagged union (``("monocular", "max_frames")`` -> ``("max_frames",)``)."""
-    return loc[1:] if loc and loc[0] == kind and len(loc) > 1 else loc
 
 
 def body_digest(options: dict, up: Upload) -> str:

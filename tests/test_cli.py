@@ -45,15 +45,28 @@ def test_run_reports_bad_input_with_its_code(tmp_path, clips):
     assert "no_person" in out.stderr and "lighting" in out.stderr
 
 
-def test_invalid_options_exit_2_with_a_message(tmp_path, clips):
+def test_invalid_options_exit_2_with_a_message(tmp_path, clips, capsys):
     from cli.main import main
 
-    for args in (["run", str(clips["real"]), "--out", str(tmp_path / "o"),
-                  "--options", '{"texture_size": 256}'],
-                 ["bench", "speed", str(clips["real"]), "--out", str(tmp_path / "s"),
-                  "--options", "{not json"]):
+    for args, said in (
+            (["run", str(clips["real"]), "--out", str(tmp_path / "o"),
+              "--options", '{"texture_size": 256}'],
+             "invalid --options: texture_size: Input should be 512, 1024 or 2048"),
+            (["bench", "speed", str(clips["real"]), "--out", str(tmp_path / "s"),
+              "--options", "{not json"], "invalid --options: not JSON")):
         assert main(args) == 2
+        err = capsys.readouterr().err
+        assert said in err and "tagged-union" not in err, err  # the option, not our types
     assert not (tmp_path / "s").exists()  # nothing ran
+
+
+def test_run_names_a_missing_file_or_a_folder_without_a_traceback(tmp_path, capsys):
+    from cli.main import main
+
+    for f in (tmp_path / "nothere.mp4", tmp_path):
+        assert main(["run", str(f), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert f"no such file: {f}" in err and "Traceback" not in err
 
 
 def test_demo_runs_the_main_job_through_the_service(tmp_path):
