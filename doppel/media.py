@@ -80,13 +80,32 @@ class VideoInfo:
         return self.frames / self.fps if self.fps > 0 else 0.0
 
 
+_PROBED: dict[tuple[str, int, int], VideoInfo] = {}  # a process's probes, by file state
+_PROBED_KEEP = 64
+
+
 def probe_video(path: Path, name: str = "") -> VideoInfo:
     """Open the video and decode every frame's packet; raise `DoppelError` when it is not
     a decodable video. Frame counts come from decoding, so a truncated file shows as short
-    or undecodable rather than trusting its header."""
+    or undecodable rather than trusting its header.
+
+    The answer is kept per file (path, size, modification time) for the process: every
+    `read_frames` needs it, and decoding a whole video again to count its frames doubled
+    the cost of each read (the ingest probes, then reads; synchronisation reads each view
+    several times)."""
     label = name or Path(path).name
-    if Path(path).stat().st_size == 0:
+    st = Path(path).stat()
+    if st.st_size == 0:
         raise DoppelError(ErrorCode.empty_file, f"{label} is empty", "upload the file again")
+    key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _PROBED:
+        if len(_PROBED) >= _PROBED_KEEP:
+            _PROBED.pop(next(iter(_PROBED)))
+        _PROBED[key] = _decode_count(path, label)
+    return _PROBED[key]
+
+
+def _decode_count(path: Path, label: str) -> VideoInfo:
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():
