@@ -173,9 +173,11 @@ def test_score_run_reads_the_context(case, gt_avatar, tmp_path):
 def test_surface_distances_equal_the_metrics(case, gt_avatar):
     _, _, truth = case
     gv, gf = truth.mesh(7)
-    gf = gf[:4000]  # parts of both surfaces keep it quick
-    pf = gt_avatar.faces[:3000]
-    pv = truth.camera.to_camera(gt_avatar.posed(7)) + [0.003, -0.002, 0.01]
+    gf = gf[:4000]  # parts of both surfaces keep it quick: the first faces of each, with
+    pf = gt_avatar.faces[:3000]  # only the vertices those faces use on the avatar's side
+    used, pf = np.unique(pf, return_inverse=True)
+    pf = pf.reshape(-1, 3)
+    pv = truth.camera.to_camera(gt_avatar.posed(7))[used] + [0.003, -0.002, 0.01]
     got = surface_distances(pv, pf, gv, gf, samples=500, seed=3)
     assert got[0] == pytest.approx(M.point_to_surface_mean(pv, gv, gf), rel=1e-12)
     assert got[1] == pytest.approx(M.chamfer(pv, pf, gv, gf, 500, 3), rel=1e-12)
