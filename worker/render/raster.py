@@ -42,27 +42,28 @@ class Fragments:
         return self.face_id >= 0
 
 
-def _edge_setup(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
+def _edge_setup(xc: tuple[np.ndarray, ...], yc: tuple[np.ndarray, ...], faces: np.ndarray
+                ) -> tuple[np.ndarray, ...]:
     """Per-triangle edge data in a canonical vertex order.
 
-    xy: (V, 2) float64 pixels; faces: (F, 3) int64. Edge k is opposite corner k and runs from
-    corner k+1 to corner k+2. Returns (ax, ay, dx, dy, sign) each (F, 3) and the signed
-    double area (F,). `sign` makes the edge function computed from the lower-index endpoint
-    equal the one of the triangle's own edge order; shared edges are thus evaluated bitwise
-    identically by both neighbours.
+    xc, yc: each corner's pixel column / row (three (F,) float64 arrays); faces: (F, 3)
+    int64. Edge k is opposite corner k and runs from corner k+1 to corner k+2. Returns
+    (ax, ay, dx, dy, sign) each (F, 3) and the signed double area (F,). `sign` makes the
+    edge function computed from the lower-index endpoint equal the one of the triangle's
+    own edge order; shared edges are thus evaluated bitwise identically by both
+    neighbours.
     """
-    i = faces[:, [1, 2, 0]]
-    j = faces[:, [2, 0, 1]]
-    swap = i > j
-    lo = np.where(swap, j, i)
-    hi = np.where(swap, i, j)
-    a = xy[lo]
-    b = xy[hi]
-    sign = np.where(swap, -1.0, 1.0)
-    p0, p1, p2 = xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]]
-    area2 = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (
-        p2[:, 0] - p0[:, 0])
-    return a[..., 0], a[..., 1], b[..., 0] - a[..., 0], b[..., 1] - a[..., 1], sign, area2
+    cols: list[list[np.ndarray]] = [[], [], [], [], []]
+    for k in range(3):
+        i, j = (k + 1) % 3, (k + 2) % 3
+        swap = faces[:, i] > faces[:, j]
+        ax, ay = np.where(swap, xc[j], xc[i]), np.where(swap, yc[j], yc[i])
+        bx, by = np.where(swap, xc[i], xc[j]), np.where(swap, yc[i], yc[j])
+        for c, v in zip(cols, (ax, ay, bx - ax, by - ay, np.where(swap, -1.0, 1.0)),
+                        strict=True):
+            c.append(v)
+    area2 = (xc[1] - xc[0]) * (yc[2] - yc[0]) - (yc[1] - yc[0]) * (xc[2] - xc[0])
+    return (*(np.stack(c, 1) for c in cols), area2)
 
 
 def _edge_values(px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray,
@@ -71,71 +72,110 @@ def _edge_values(px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray,
     return sign * (dx * (py[:, None] - ay) - dy * (px[:, None] - ax))
 
 
-def _inside(e: np.ndarray, orient: np.ndarray, tie: np.ndarray) -> np.ndarray:
-    """Coverage test: e (N, 3) edge values, orient (N,) +-1, tie (N, 3) bool edge owns zeros."""
-    e = e * orient[:, None]
-    return np.all((e > 0) | ((e == 0) & tie), axis=1)
+def _sum3(a: np.ndarray) -> np.ndarray:
+    """a (N, 3) summed over its rows' three entries (N,), in the order numpy's sum takes
+    them, without numpy's slow reduction along a short axis."""
+    return a[:, 0] + a[:, 1] + a[:, 2]
 
 
 def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfaces: bool,
            near: float) -> dict | None:
     """The drawn triangles `tri` (N,) (ids into faces) with their edge data and pixel
-    bounding boxes, indexed 0..N-1 (None when nothing is drawn)."""
+    bounding boxes, indexed 0..N-1 (None when nothing is drawn). Reductions over a
+    triangle's three corners or edges are written out column by column: numpy's reduce
+    along an axis of length 3 was most of the rasterizer's time."""
     H, W = camera.height, camera.width
     xy, z = camera.project(np.asarray(vertices, dtype=np.float64).reshape(-1, 3))
     if len(faces) == 0:
         return None
-    ok_v = (z > near) & np.all(np.isfinite(xy), axis=1)
-    xy = np.where(ok_v[:, None], xy, 0.0)
-    fxy = xy[faces]  # (F, 3, 2)
-    area2 = (fxy[:, 1, 0] - fxy[:, 0, 0]) * (fxy[:, 2, 1] - fxy[:, 0, 1]) - (
-        fxy[:, 1, 1] - fxy[:, 0, 1]) * (fxy[:, 2, 0] - fxy[:, 0, 0])
-    xmin = np.ceil(fxy[..., 0].min(1)).clip(0, W)
-    xmax = np.floor(fxy[..., 0].max(1)).clip(-1, W - 1)
-    ymin = np.ceil(fxy[..., 1].min(1)).clip(0, H)
-    ymax = np.floor(fxy[..., 1].max(1)).clip(-1, H - 1)
-    bw = (xmax - xmin + 1).astype(np.int64)
-    bh = (ymax - ymin + 1).astype(np.int64)
-    keep = np.all(ok_v[faces], axis=1) & (area2 != 0) & (bw > 0) & (bh > 0)
+    ok_v = (z > near) & np.isfinite(xy[:, 0]) & np.isfinite(xy[:, 1])
+    x = np.where(ok_v, xy[:, 0], 0.0)
+    y = np.where(ok_v, xy[:, 1], 0.0)
+    f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    x0, x1, x2, y0, y1, y2 = x[f0], x[f1], x[f2], y[f0], y[f1], y[f2]
+    area2 = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+    keep = ok_v[f0] & ok_v[f1] & ok_v[f2] & (area2 != 0)
     if cull_backfaces:
         # Outward (right-hand) normal towards the camera <=> clockwise on screen with y down
         # <=> negative area2 in (col, row) coordinates.
         keep &= area2 < 0
-    tri = np.nonzero(keep)[0]
-    ax, ay, dx, dy, sign, area2 = _edge_setup(xy, faces[tri])
+    cand = np.nonzero(keep)[0]
+    xc = (x0[cand], x1[cand], x2[cand])
+    yc = (y0[cand], y1[cand], y2[cand])
+    xmin = np.ceil(np.minimum(np.minimum(xc[0], xc[1]), xc[2])).clip(0, W)
+    xmax = np.floor(np.maximum(np.maximum(xc[0], xc[1]), xc[2])).clip(-1, W - 1)
+    ymin = np.ceil(np.minimum(np.minimum(yc[0], yc[1]), yc[2])).clip(0, H)
+    ymax = np.floor(np.maximum(np.maximum(yc[0], yc[1]), yc[2])).clip(-1, H - 1)
+    bw = (xmax - xmin + 1).astype(np.int64)
+    bh = (ymax - ymin + 1).astype(np.int64)
+    sel = np.nonzero((bw > 0) & (bh > 0))[0]
+    tri = cand[sel]
+    ax, ay, dx, dy, sign, area2 = _edge_setup(tuple(c[sel] for c in xc),
+                                              tuple(c[sel] for c in yc), faces[tri])
     orient = np.sign(area2)
     # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
     # triangles on either side of a shared edge never both own a centre lying on it).
-    ndx, ndy = dx * sign * orient[:, None], dy * sign * orient[:, None]
+    s2 = sign * orient[:, None]
+    ndx, ndy = dx * s2, dy * s2
     tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
-    bw, bh = bw[tri], bh[tri]
+    bw, bh = bw[sel], bh[sel]
     return {"z": z.astype(np.float64), "ax": ax, "ay": ay, "dx": dx, "dy": dy,
             "sign": sign, "orient": orient, "tie": tie, "tri": tri, "bw": bw,
-            "counts": bw * bh, "xmin": xmin[tri].astype(np.int64),
-            "ymin": ymin[tri].astype(np.int64)}
+            "counts": bw * bh, "bh": bh, "xmin": xmin[sel].astype(np.int64),
+            "xmax": xmax[sel].astype(np.int64), "ymin": ymin[sel].astype(np.int64),
+            # per edge (3, N), for the row spans: crossing data, which side it bounds
+            "edges": (ax.T.copy(), ay.T.copy(), dx.T.copy(),
+                      np.where(dy == 0, 1.0, dy).T.copy(), tie.T.copy(),
+                      (-s2 * dy).T.copy(), (s2 * dx).T.copy(), (dy == 0).T.copy())}
 
 
-def _covered(s: dict):
+def _spans(s: dict, first: int, stop: int) -> tuple[np.ndarray, ...]:
+    """The covered pixels of drawn triangles first..stop-1, row by row: local triangle
+    ids (N,), pixel columns and rows (N,). Each edge's crossing of a pixel row,
+    c = ax + dx (y - ay) / dy, is computed from its canonical endpoints alone, so both
+    triangles on a shared edge split that row at the same c and a pixel centre on it goes
+    to the one the tie rule names: no cracks, no double coverage."""
+    bh = s["bh"][first:stop]
+    r = int(bh.sum())
+    f = first + np.repeat(np.arange(stop - first), bh)
+    yi = s["ymin"][f] + np.arange(r, dtype=np.int64) - np.repeat(np.cumsum(bh) - bh, bh)
+    y = yi.astype(np.float64)
+    x0 = s["xmin"][f].astype(np.float64)
+    x1 = s["xmax"][f].astype(np.float64)
+    ok = np.ones(r, bool)
+    ax, ay, dx, dy1, tie, q, g_dx, flat = s["edges"]
+    for k in range(3):
+        t = tie[k][f]
+        dyk = y - ay[k][f]
+        c = ax[k][f] + dx[k][f] * dyk / dy1[k][f]
+        qk = q[k][f]
+        # q > 0: the edge bounds the row on the left (x > c), q < 0 on the right
+        x0 = np.maximum(x0, np.where(qk > 0, np.where(t, np.ceil(c), np.floor(c) + 1), x0))
+        x1 = np.minimum(x1, np.where(qk < 0, np.where(t, np.floor(c), np.ceil(c) - 1), x1))
+        # a horizontal edge keeps or drops the whole row
+        g = g_dx[k][f] * dyk
+        ok &= ~flat[k][f] | (g > 0) | ((g == 0) & t)
+    n = np.where(ok, x1 - x0 + 1, 0).clip(0).astype(np.int64)
+    f_px = np.repeat(f, n)
+    px = (np.repeat(x0.astype(np.int64), n) + np.arange(int(n.sum()), dtype=np.int64)
+          - np.repeat(np.cumsum(n) - n, n))
+    return f_px, px, np.repeat(yi, n)
+
+
+def _covered(s: dict, edges: bool = True):
     """Yield, chunk by chunk, the covered (triangle, pixel) pairs: local triangle ids
-    (N,) (into s["tri"]), pixel columns and rows (N,) and the edge values (N, 3)."""
+    (N,) (into s["tri"]), pixel columns and rows (N,) and, with `edges`, the edge values
+    (N, 3) (else None)."""
     counts, cum = s["counts"], np.cumsum(s["counts"])
     start = 0
     while start < len(counts):
         base = cum[start - 1] if start > 0 else 0
         stop = int(np.searchsorted(cum, base + _MAX_PAIRS, side="right"))
         stop = max(stop, start + 1)
-        c_chunk = counts[start:stop]
-        n = int(c_chunk.sum())
-        f = start + np.repeat(np.arange(stop - start), c_chunk)
-        first = np.repeat(np.cumsum(c_chunk) - c_chunk, c_chunk)
-        off = np.arange(n, dtype=np.int64) - first
-        w_f = s["bw"][f]
-        px = s["xmin"][f] + off % w_f
-        py = s["ymin"][f] + off // w_f
-        e = _edge_values(px.astype(np.float64), py.astype(np.float64),
-                         s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
-        inside = _inside(e, s["orient"][f], s["tie"][f])
-        yield f[inside], px[inside], py[inside], e[inside]
+        f, px, py = _spans(s, start, stop)
+        e = _edge_values(px.astype(np.float64), py.astype(np.float64), s["ax"][f],
+                         s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f]) if edges else None
+        yield f, px, py, e
         start = stop
 
 
@@ -160,9 +200,8 @@ def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
     tf = faces[s["tri"]]
     key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
     for f, px, py, e in _covered(s):
-        b = e / e.sum(1, keepdims=True)
-        inv_z = (b / zf[tf[f]]).sum(1)
-        d = (1.0 / inv_z).astype(np.float32)
+        b = e / _sum3(e)[:, None]
+        d = (1.0 / _sum3(b / zf[tf[f]])).astype(np.float32)
         key = (d.view(np.int32).astype(np.int64) << 32) | f.astype(np.int64)
         np.minimum.at(key_buf, py * W + px, key)
 
@@ -178,9 +217,9 @@ def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
         py, px = np.divmod(idx, W)
         e = _edge_values(px.astype(np.float64), py.astype(np.float64),
                          s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
-        b = e / e.sum(1, keepdims=True)
+        b = e / _sum3(e)[:, None]
         wz = b / zf[tf[f]]
-        bary[idx] = (wz / wz.sum(1, keepdims=True)).astype(np.float32)
+        bary[idx] = (wz / _sum3(wz)[:, None]).astype(np.float32)
     return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W), bary.reshape(H, W, 3))
 
 
@@ -198,7 +237,7 @@ def coverage(vertices: np.ndarray, faces: np.ndarray, camera: Camera, closed: bo
     fid = np.full(H * W, -1, dtype=np.int32)
     s = _setup(vertices, faces, camera, closed, near)
     if s is not None:
-        for f, px, py, _ in _covered(s):
+        for f, px, py, _ in _covered(s, edges=False):
             fid[py * W + px] = s["tri"][f]
     return fid.reshape(H, W)
 
