@@ -93,21 +93,6 @@ def laplacian(faces: np.ndarray, n: int) -> torch.Tensor:
                                    (n, n), check_invariants=False).coalesce()
 
 
-class _MatVec(torch.autograd.Function):
-    """y = A x for a fixed scipy CSR matrix A (n, n) and x (n,) float32, differentiable in
-    x (the gradient is A^T g). torch's COO `sparse.mm` took 9 ms a call on anny's
-    Laplacian (and its backward more); scipy's CSR product takes well under 1 ms."""
-
-    @staticmethod
-    def forward(ctx, x: torch.Tensor, a: sp.csr_matrix, at: sp.csr_matrix) -> torch.Tensor:
-        ctx.at = at
-        return torch.from_numpy(a @ x.detach().numpy())
-
-    @staticmethod
-    def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, None, None]:
-        return torch.from_numpy(ctx.at @ g.detach().numpy()), None, None
-
-
 def scipy_csr(a: torch.Tensor) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """A torch sparse COO matrix (n, m) as scipy CSR float32, with its transpose."""
     a = a.coalesce()
@@ -217,37 +202,83 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     """Signed normal offsets d (V,) metres minimising, over the observations, the squared
     reprojection distance (px, normalised by the image diagonal) of each matched vertex to
     its mask point, plus Laplacian smoothness, symmetry, a damping pull to d0 (the last
-    round's answer) and a small L2 pull to zero; clipped to `bounds` metres."""
-    cam = avatar.camera
-    diag = float(np.hypot(cam.width, cam.height))
+    round's answer) and a small L2 pull to zero; clipped to `bounds` metres.
+
+    torch's L-BFGS (strong Wolfe line search) minimises it; the energy and its gradient
+    are written out in numpy (float64), all observations in one array: autograd over one
+    projection per observation was most of the consensus and refinement's solve time."""
+    energy = _Energy(obs, d0, free, lap, mirror, avatar.camera, weights)
     d = torch.tensor(d0, dtype=torch.float32, requires_grad=True)
-    fmask = torch.tensor(free, dtype=torch.float32)
-    tensors = [(torch.tensor(o.vertices), torch.tensor(o.targets, dtype=torch.float32),
-                torch.tensor(o.base, dtype=torch.float32),
-                torch.tensor(o.direction, dtype=torch.float32)) for o in obs if len(o.vertices)]
-    n_obs = sum(len(t[0]) for t in tensors) or 1
-    mir = torch.tensor(mirror) if mirror is not None else None
-    d_prior = torch.tensor(d0, dtype=torch.float32)
-    lap_a, lap_at = scipy_csr(lap)
     opt = torch.optim.LBFGS([d], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
-        opt.zero_grad()
-        dd = d * fmask
-        e = torch.zeros(())
-        for v, y, base, dirn in tensors:
-            uv, _ = cam.project_torch(base + dd[v, None] * dirn)
-            e = e + (((uv - y) / diag) ** 2).sum()
-        e = e / n_obs * weights.data
-        lap_d = _MatVec.apply(dd, lap_a, lap_at)
-        e = e + weights.laplacian * (lap_d**2).sum()
-        if mir is not None:
-            e = e + weights.symmetry * ((dd - dd[mir]) ** 2).sum()
-        e = e + weights.step * ((dd - d_prior) ** 2).sum()
-        e = e + weights.l2 * (dd**2).sum()
-        e.backward()
-        return e
+        e, g = energy(d.detach().numpy().astype(np.float64))
+        d.grad = torch.from_numpy(g.astype(np.float32))
+        return torch.tensor(e, dtype=torch.float32)
 
     opt.step(closure)
-    out = (d.detach() * fmask).numpy().astype(np.float64)
+    out = (d.detach().numpy() * free).astype(np.float64)
     return np.clip(out, *bounds)
+
+
+def _stack(arrays: list[np.ndarray], width: int) -> np.ndarray:
+    """The arrays (N_i,) or (N_i, width) one after the other, float64 ((0,) or (0, width)
+    when there are none)."""
+    if not arrays:
+        return np.zeros((0, width) if width else 0)
+    return np.concatenate(arrays).astype(np.float64)
+
+
+class _Energy:
+    """`solve`'s energy E(d) and its gradient dE/dd (V,), d (V,) metres. The matched
+    vertices of all observations sit in one array; each one's camera-frame position is
+    affine in its offset: p = B + d_v D (B, D (M, 3) in the camera frame)."""
+
+    def __init__(self, obs: list[Observation], d0: np.ndarray, free: np.ndarray,
+                 lap: torch.Tensor, mirror: np.ndarray | None, cam: Camera,
+                 weights: OffsetWeights) -> None:
+        self.n = len(d0)
+        self.free = np.asarray(free, np.float64)
+        self.w = weights
+        self.diag = float(np.hypot(cam.width, cam.height))
+        obs = [o for o in obs if len(o.vertices)]
+        self.n_obs = sum(len(o.vertices) for o in obs) or 1
+        self.v = _stack([o.vertices for o in obs], 0).astype(np.int64)
+        self.y = _stack([o.targets for o in obs], 2)
+        base, dirn = _stack([o.base for o in obs], 3), _stack([o.direction for o in obs], 3)
+        R = np.asarray(cam.R, np.float64)
+        self.B = base @ R.T + np.asarray(cam.t, np.float64)
+        self.D = dirn @ R.T
+        self.K = np.asarray(cam.K, np.float64)
+        self.lap_a, self.lap_at = scipy_csr(lap)
+        self.mirror = mirror
+        self.d_prior = np.asarray(d0, np.float64)
+
+    def __call__(self, d: np.ndarray) -> tuple[float, np.ndarray]:
+        w, K = self.w, self.K
+        dd = d * self.free
+        grad = np.zeros(self.n)
+        e = 0.0
+        if len(self.v):
+            pc = self.B + dd[self.v, None] * self.D  # (M, 3) camera frame
+            z = pc[:, 2]
+            zc = np.maximum(z, 1e-3)  # as `Camera.project_torch` clamps it
+            num = pc @ K[:2].T  # (M, 2)
+            r = (num / zc[:, None] - self.y) / self.diag
+            scale = w.data / self.n_obs
+            e = scale * float((r * r).sum())
+            gu = 2.0 * scale * r / (self.diag * zc[:, None])  # dE / d(num), (M, 2)
+            gp = gu @ K[:2]  # dE / d pc through the numerators, (M, 3)
+            gp[:, 2] -= np.where(z > 1e-3, (gu * num).sum(1) / zc, 0.0)
+            grad += np.bincount(self.v, (gp * self.D).sum(1), minlength=self.n)
+        lap_d = self.lap_a @ dd
+        e += w.laplacian * float(lap_d @ lap_d)
+        grad += 2.0 * w.laplacian * (self.lap_at @ lap_d)
+        if self.mirror is not None:
+            rs = dd - dd[self.mirror]
+            e += w.symmetry * float(rs @ rs)
+            grad += 2.0 * w.symmetry * (rs - np.bincount(self.mirror, rs, minlength=self.n))
+        step = dd - self.d_prior
+        e += w.step * float(step @ step) + w.l2 * float(dd @ dd)
+        grad += 2.0 * w.step * step + 2.0 * w.l2 * dd
+        return e, grad * self.free
