@@ -28,21 +28,39 @@ def available() -> bool:
         TOOL_DIR / "node_modules" / "gltf-validator").is_dir()
 
 
+def start(path: str | Path, max_issues: int = 100) -> subprocess.Popen:
+    """Start validating one .glb / .gltf file in a Node process of its own and return it
+    (`finish` reads its report), so the caller can go on working meanwhile. Raises
+    `ValidatorUnavailable` when Node or the package is missing."""
+    if not available():
+        raise ValidatorUnavailable(
+            "the glTF validator is not installed: run `npm install --prefix tools/gltf`")
+    return subprocess.Popen(["node", str(SCRIPT), str(path), "--max-issues", str(max_issues)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc: subprocess.Popen, path: str | Path, timeout_s: float = 120.0) -> dict:
+    """The report (a dict) of a validation `start` began on `path`. Raises RuntimeError
+    when the validator could not produce one (unreadable file, crash, timeout)."""
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise RuntimeError(f"gltf-validator timed out on {path} after {timeout_s} s") from None
+    if proc.returncode not in (0, 1) or not out.strip():
+        raise RuntimeError(f"gltf-validator failed on {path} (exit {proc.returncode}): "
+                           f"{err.strip()[-2000:]}")
+    return json.loads(out)
+
+
 def validate(path: str | Path, max_issues: int = 100, timeout_s: float = 120.0) -> dict:
     """Validate one .glb / .gltf file; returns the validator's report (a dict).
 
     Raises `ValidatorUnavailable` when Node or the package is missing and RuntimeError when
     the validator could not produce a report (unreadable file, crash, timeout).
     """
-    if not available():
-        raise ValidatorUnavailable(
-            "the glTF validator is not installed: run `npm install --prefix tools/gltf`")
-    proc = subprocess.run(["node", str(SCRIPT), str(path), "--max-issues", str(max_issues)],
-                          capture_output=True, text=True, timeout=timeout_s, check=False)
-    if proc.returncode not in (0, 1) or not proc.stdout.strip():
-        raise RuntimeError(f"gltf-validator failed on {path} (exit {proc.returncode}): "
-                           f"{proc.stderr.strip()[-2000:]}")
-    return json.loads(proc.stdout)
+    return finish(start(path, max_issues), path, timeout_s)
 
 
 def summary(report: dict) -> dict:

@@ -5,7 +5,8 @@ Publishes ``avatar.glb`` (rigged, textured, animated; `worker.export.gltf`), ``f
 multi-view job's also lists every calibrated camera), ``overlay.mp4`` (the fit over the
 frames of the video or of the first fit view) and ``turntable.png`` (front, side and back
 of the textured avatar). When the Khronos validator is installed
-(`worker.export.validate`) both .glb files are checked and the counts land in
+(`worker.export.validate`) both .glb files are checked (in Node processes started as soon as they are written, so
+the check runs beside the overlay's rendering) and the counts land in
 ``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
 
 The options ``formats`` and ``skeleton`` (`api_schemas.jobs`) add files: ``avatar.fbx``
@@ -19,6 +20,7 @@ A worker without Blender makes no FBX and says so in a warning.
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -60,6 +62,7 @@ class Publisher:
         self.ctx = ctx
         self.files: dict[str, int] = {}
         self.walls: dict[str, float] = {}
+        self.running: dict[str, subprocess.Popen] = {}
 
     def timed(self, name: str, fn: Callable[[], Path], media_type: str, done: float
               ) -> Path:
@@ -72,16 +75,30 @@ class Publisher:
         self.ctx.progress(done)
         return path
 
+    def start_validation(self, glbs: dict[str, Path]) -> None:
+        """Start the validator on each .glb now (one Node process each), so that it runs on
+        the other core while the stage writes the rest; `validate` collects them."""
+        if not validate.available():
+            return
+        for name, path in glbs.items():
+            try:
+                self.running[name] = validate.start(path)
+            except OSError:
+                pass  # `validate` runs it again and reports the error
+
     def validate(self, glbs: dict[str, Path]) -> dict | None:
         """The Khronos validator's summary of each .glb (None when it is not installed);
-        a file with errors is also a warning of the job."""
+        a file with errors is also a warning of the job. Those `start_validation` began
+        are collected, the others run now ("validation" wall: the time waited here)."""
         if not validate.available():
             return None
         report: dict = {}
         t0 = time.perf_counter()
         for name, path in glbs.items():
             try:
-                report[name] = validate.summary(validate.validate(path))
+                proc = self.running.pop(name, None)
+                report[name] = validate.summary(validate.finish(proc, path) if proc
+                                                else validate.validate(path))
             except (RuntimeError, OSError) as e:
                 report[name] = {"error": str(e)[:500]}
                 continue
@@ -117,6 +134,7 @@ def run(ctx: JobContext, state: S) -> S:
         path.write_text(json.dumps(rec, separators=(",", ":")))
         return path
 
+    out.start_validation({"avatar.glb": glb, "frames.glb": fglb})
     timed("body.json", body_json, "application/json", 0.4)
     codec: dict[str, str] = {}
 
