@@ -165,13 +165,15 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
     scale: match at this share of the frame's size (`working_scale`; the misaligned
     pixels then on a grid of stride * scale pixels, at least 1); the targets are in the
     frame's pixels. max_px: longest match, frame pixels."""
-    from worker.body.model import lbs
+    from worker.body.model import skin_transforms
 
     av = avatar
     rest = base_rest.astype(np.float64) + d[:, None] * normals
-    posed = lbs(rest, av.skin_indices, av.skin_weights, av.bone_poses[t], av.rest_bone_poses,
-                skin=av.skin)
-    dirs = lbs_directions(normals, av, t)
+    # one blend of the bone transforms poses both the points and their offset directions
+    M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
+                        av.rest_bone_poses, skin=av.skin)
+    posed = (np.einsum("vij,vj->vi", M[:, :3, :3], rest) + M[:, :3, 3]).astype(np.float32)
+    dirs = np.einsum("vij,vj->vi", M[:, :3, :3], normals)
     cam = av.camera.scaled(scale) if scale < 1.0 else av.camera
     fid = coverage(posed, av.faces, cam, closed=True)
     rendered = fid >= 0
@@ -185,15 +187,6 @@ def observe(avatar: Avatar, t: int, base_rest: np.ndarray, d: np.ndarray, normal
         y = ((y + 0.5) / scale - 0.5).astype(np.float32)
     v = vid[k]
     return Observation(v, y, posed[v] - d[v, None] * dirs[v], dirs[v])
-
-
-def lbs_directions(dirs: np.ndarray, av: Avatar, t: int) -> np.ndarray:
-    """Rest-pose directions (V, 3) rotated by each vertex's blended bone rotation."""
-    from worker.body.model import skin_transforms
-
-    M = skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
-                        av.rest_bone_poses, skin=av.skin)
-    return np.einsum("vij,vj->vi", M[:, :3, :3], dirs)
 
 
 def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.Tensor,
