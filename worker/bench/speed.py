@@ -7,8 +7,9 @@ self-rotation GIF: its frames scaled into a 1280x720 picture (grey bars at the s
 and played over and over for 10 s at the GIF's rate: the person turns about six times.
 
 Each clip runs the full pipeline in this process with the job defaults (plus `options`),
-and one table prints seconds per stage, the total, the video's length, their ratio and
-peak memory; a second prints what the run measured without ground truth.
+and one table prints wall seconds per stage, the total, the video's length, their ratio
+and peak memory, a second the same in CPU seconds (what the shared box's load changes
+least), a third what the run measured without ground truth.
 """
 
 from __future__ import annotations
@@ -69,6 +70,16 @@ def default_clips(out: Path) -> dict[str, Path | None]:
     return clips
 
 
+def cpu_rows(timings: list[tuple[str, dict[str, Any]]]) -> list[tuple[str, dict[str, Any]]]:
+    """`timing_table` rows of CPU seconds: each run's per-stage CPU time (``stages_cpu_s``)
+    in place of its wall time, the total their sum."""
+    out = []
+    for label, r in timings:
+        cpu = {k: v for k, v in r.get("stages_cpu_s", {}).items() if v is not None}
+        out.append((label, r | {"stages_s": cpu, "runtime_s": sum(cpu.values()) or None}))
+    return out
+
+
 def run_speed(clips: dict[str, Path | None], out: Path, settings: Settings,
               options: dict[str, Any] | None = None) -> int:
     """Run each clip through the monocular pipeline; print the timing and real tables and
@@ -82,7 +93,9 @@ def run_speed(clips: dict[str, Path | None], out: Path, settings: Settings,
     set_torch_threads(settings)
     out.mkdir(parents=True, exist_ok=True)
     rows, timings, failed = run_real_clips(clips, out, settings, options)
-    text = f"{timing_table(timings)}\n\n{real_table(rows)}\n"
+    text = (f"Wall seconds:\n\n{timing_table(timings)}\n\nCPU seconds (this process; on "
+            f"a shared machine the steadier measure):\n\n{timing_table(cpu_rows(timings))}"
+            f"\n\n{real_table(rows)}\n")
     (out / "speed.md").write_text(text)
     print(text)
     return 1 if failed else 0

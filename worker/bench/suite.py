@@ -339,6 +339,7 @@ def real_scores(ctx: JobContext) -> dict[str, Any]:
         "video_s": ctx.metrics.get("input", {}).get("duration_s"),
         "peak_rss_mb": peak_rss_mb(stages),
         "stages_s": {k: s["wall_s"] for k, s in stages.items()},
+        "stages_cpu_s": {k: s.get("cpu_s") for k, s in stages.items()},
     }
 
 
