@@ -156,8 +156,9 @@ def _spans(s: dict, first: int, stop: int) -> tuple[np.ndarray, ...]:
         g = g_dx[k][f] * dyk
         ok &= ~flat[k][f] | (g > 0) | ((g == 0) & t)
     n = np.where(ok, x1 - x0 + 1, 0).clip(0).astype(np.int64)
+    start = np.where(n > 0, x0, 0).astype(np.int64)  # (empty rows' bounds may be +-inf)
     f_px = np.repeat(f, n)
-    px = (np.repeat(x0.astype(np.int64), n) + np.arange(int(n.sum()), dtype=np.int64)
+    px = (np.repeat(start, n) + np.arange(int(n.sum()), dtype=np.int64)
           - np.repeat(np.cumsum(n) - n, n))
     return f_px, px, np.repeat(yi, n)
 

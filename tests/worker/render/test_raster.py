@@ -207,3 +207,26 @@ def test_project_torch_matches_project_and_is_differentiable():
     np.testing.assert_allclose(z.detach().numpy(), zw, atol=1e-12)
     got.sum().backward()
     assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0
+
+
+def test_row_spans_cover_the_pixel_centres_inside_each_triangle():
+    """Random triangles, some reaching past the image's edges, some thin: each covers
+    exactly the pixel centres strictly inside it (a brute-force sign test at every
+    centre; random corners put no centre on an edge)."""
+    from worker.render.raster import coverage
+
+    rng = np.random.default_rng(3)
+    cam = _screen_camera(40, 30)
+    cols, rows = np.meshgrid(np.arange(40), np.arange(30))
+    p = np.stack([cols, rows], -1).reshape(-1, 2).astype(np.float64)
+    for i in range(60):
+        corners = rng.uniform([-15, -10], [55, 40], (3, 2))
+        if i % 4 == 0:  # a sliver
+            corners[2] = corners[0] + (corners[1] - corners[0]) * 0.7 + rng.normal(0, 0.3, 2)
+        v = _at_pixels(corners, z=2.0)
+        a = [corners[(k + 1) % 3] - corners[k] for k in range(3)]
+        s = np.stack([a[k][0] * (p[:, 1] - corners[k][1]) - a[k][1] * (p[:, 0] - corners[k][0])
+                      for k in range(3)], 1)
+        inside = (np.all(s > 0, 1) | np.all(s < 0, 1)).reshape(30, 40)
+        np.testing.assert_array_equal(rasterize(v, [[0, 1, 2]], cam).mask, inside)
+        np.testing.assert_array_equal(coverage(v, [[0, 1, 2]], cam) >= 0, inside)
