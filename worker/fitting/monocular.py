@@ -300,11 +300,14 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
 def nearest(points: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:
     """(T, N) int64: per frame the index of the candidate (T, M, 2) nearest each point
     (T, N, 2); a k-d tree per frame (`torch.cdist` then argmin took 0.1 s a call on 53
-    frames of the real GIF; this a tenth of that)."""
+    frames of the real GIF; this a tenth of that; an unbalanced, uncompacted tree builds
+    faster and finds the same nearest points: 25 -> 18 ms a call)."""
     from scipy.spatial import cKDTree
 
     p, c = points.detach().numpy(), cand.detach().numpy()
-    return torch.from_numpy(np.stack([cKDTree(c[t]).query(p[t])[1] for t in range(len(p))]))
+    return torch.from_numpy(np.stack([
+        cKDTree(c[t], balanced_tree=False, compact_nodes=False).query(p[t])[1]
+        for t in range(len(p))]))
 
 
 def frame_metrics(avatar: Avatar, per: Perception, model: BodyModel, cam: Camera,
