@@ -5,9 +5,9 @@ Publishes ``avatar.glb`` (rigged, textured, animated; `worker.export.gltf`), ``f
 multi-view job's also lists every calibrated camera), ``overlay.mp4`` (the fit over the
 frames of the video or of the first fit view) and ``turntable.png`` (front, side and back
 of the textured avatar). When the Khronos validator is installed
-(`worker.export.validate`) both .glb files are checked (in Node processes started as soon as they are written, so
-the check runs beside the overlay's rendering) and the counts land in
-``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
+(`worker.export.validate`) both .glb files are checked (in Node processes started as soon
+as they are written, so the check runs beside the overlay's rendering) and the counts land
+in ``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
 
 The options ``formats`` and ``skeleton`` (`api_schemas.jobs`) add files: ``avatar.fbx``
 (Blender converts avatar.glb: `worker.export.blender`), ``motion.bvh``
