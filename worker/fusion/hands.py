@@ -4,18 +4,19 @@ the body's own phenotype, so at the body's scale) written into the body.
 Geometry: the hand region's rest-pose offsets replace the body's there, over a seam: the
 region's indicator smoothed over the mesh graph (`SEAM_ROUNDS` rounds of neighbour
 averaging), so the blend weight ramps across the wrist instead of cutting. Pose: the body
-fit leaves the fingers at rest, so every body frame takes the fingers of the hand video's
-best-fitted frame (lowest landmark reprojection): each finger bone keeps its pose relative
-to the wrist from anny posed with those fingers.
+frames keep the body fit's own fingers. The hand video's finger pose is of another moment,
+not of the body video's: put on every body frame (as this module once did, from the hand
+video's best-fitted frame) it moved the hands away from what the body video showed and the
+bench's whole-body P2S up by 0.05 mm (26.96 -> 27.00).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.sparse as sp
-import torch
 
-from worker.body import model as body
 from worker.body.avatar import Avatar
 from worker.fitting.hands import HandFit
 
@@ -45,34 +46,9 @@ def seam_weight(faces: np.ndarray, n: int, region: np.ndarray,
     return w.astype(np.float32)
 
 
-def best_frame(fit: HandFit) -> int:
-    """The hand fit's frame with the lowest landmark reprojection."""
-    return int(np.argmin(fit.reprojection_px))
-
-
-def finger_poses(avatar: Avatar, fit: HandFit, frame: int) -> np.ndarray:
-    """(T, B, 4, 4) the avatar's bone poses with the finger bones of `fit` posed as in its
-    frame `frame`, relative to each body frame's wrist."""
-    m = body.model()
-    labels = list(avatar.bone_labels)
-    P = torch.tensor(fit.pose_parameters(frame))[None]
-    with torch.no_grad():
-        posed = m(pose_parameters=P, phenotype_kwargs=torch.tensor(
-            avatar.phenotype, dtype=torch.float32)[None])["bone_poses"][0].double().numpy()
-    wrist = labels.index(f"wrist.{fit.side}")
-    rel = np.linalg.inv(posed[wrist]) @ posed  # every bone relative to the wrist
-    out = avatar.bone_poses.copy()
-    for name in fit.bone_labels:
-        b = labels.index(name)
-        out[:, b] = avatar.bone_poses[:, wrist] @ rel[b]
-    return out
-
-
 def fuse_hand(avatar: Avatar, fit: HandFit) -> tuple[Avatar, np.ndarray]:
-    """`avatar` with the fitted hand's offsets blended in and its fingers posed; returns
+    """`avatar` with the fitted hand's offsets blended in (its poses as they are); returns
     (it, the (V,) blend weight)."""
-    from dataclasses import replace
-
     n = len(avatar.rest_vertices)
     w = seam_weight(avatar.faces, n, fit.vertex_ids)
     hand = np.zeros((n, 3), np.float32)
@@ -81,5 +57,4 @@ def fuse_hand(avatar: Avatar, fit: HandFit) -> tuple[Avatar, np.ndarray]:
     frame_offsets = None
     if avatar.frame_offsets is not None:
         frame_offsets = (avatar.frame_offsets * (1.0 - w)[None, :, None]).astype(np.float32)
-    return replace(avatar, offsets=offsets, frame_offsets=frame_offsets,
-                   bone_poses=finger_poses(avatar, fit, best_frame(fit))), w
+    return replace(avatar, offsets=offsets, frame_offsets=frame_offsets), w

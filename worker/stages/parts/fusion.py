@@ -1,7 +1,7 @@
 """Fusion stage (seed 004's part-aware fusion, geometry): the head's face blended into the
 body's offsets over a smooth seam, the face's expressions attached
-(`worker.fusion.geometry`); each hand's offsets blended in over the wrist and its fingers
-posed as the hand video showed them (`worker.fusion.hands`). With a head video alone the
+(`worker.fusion.geometry`); each hand's offsets blended in over the wrist, the body frames
+keeping their own fingers (`worker.fusion.hands`). With a head video alone the
 result is the head part, moved through the head video.
 
 Returns the state with ``avatar`` (and ``head_avatar``, the same shape moved through the
@@ -18,7 +18,7 @@ import numpy as np
 from worker.context import JobContext
 from worker.fitting.head import head_avatar, rest_body
 from worker.fusion.geometry import fuse_head, head_only, seam_width_mm
-from worker.fusion.hands import best_frame, fuse_hand
+from worker.fusion.hands import fuse_hand
 from worker.stages.parts.state import PartsState
 from worker.stages.state import need
 
@@ -57,8 +57,7 @@ def run(ctx: JobContext, state: PartsState) -> PartsState:
         hands[side] = hand | {"seam": w}
         info.setdefault("hands", {})[side] = {
             "hand_vertices": int((w > 0.5).sum()),
-            "seam_vertices": int(((w > 0.02) & (w < 0.98)).sum()),
-            "fingers_from_frame": best_frame(hfit)}
+            "seam_vertices": int(((w > 0.02) & (w < 0.98)).sum())}
     moved = kept = None
     if fit is not None:
         moved = head_avatar(avatar, fit, frames.indices[fit.used], fps)
