@@ -7,7 +7,10 @@ used). A landmark's rest point is ``P_k + weights[t] @ D_k + o_k``: the body's r
 (the body video's phenotype, or anny's average one for a head alone), anny's 52 facial
 actions (`worker.body.expressions`, weights in 0..1 per frame) and the head's own shape
 offsets o, one displacement per landmark spread over the face by a Gaussian kernel
-(`SHAPE_SIGMA_M`), the same for every frame. Each frame moves the head rigidly (rotation
+(`SHAPE_SIGMA_M`), the same for every frame, less any part of it a similarity motion of the
+landmarks explains (`similarity_free`: moving or turning the whole face is the pose's, its
+size the body's; left free, the shape turned the face on the skull by 11 degrees on the
+bench). Each frame moves the head rigidly (rotation
 about the face's centre, translation); the camera is the video's (`camera_for`).
 
 Energy: Geman-McClure reprojection of the landmarks in percent of the face's height, over
@@ -143,6 +146,20 @@ def spread(points: np.ndarray, centres: np.ndarray,
     return (off * cov[:, None]).astype(np.float32), cov.astype(np.float32)
 
 
+def similarity_free(points: np.ndarray) -> np.ndarray:
+    """(3K, 3K) float64 projector that removes from displacements (K, 3) of `points`
+    (K, 3), flattened, their best small similarity motion (translation, rotation about
+    the points' centre, scaling about it): what is left is the change of shape alone."""
+    c = np.asarray(points, np.float64) - np.mean(points, 0)
+    k = len(c)
+    cols = [np.tile(e, k) for e in np.eye(3)]  # translations
+    for axis in np.eye(3):  # small rotations: axis x (p - centre)
+        cols.append(np.cross(axis, c).ravel())
+    cols.append(c.ravel())  # scaling
+    B = np.stack(cols, 1)
+    return np.eye(3 * k) - B @ np.linalg.pinv(B)
+
+
 def _pnp(P: np.ndarray, xy: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation vector and translation (camera frame) of points P (N, 3) seen at xy."""
     ok, rv, tv = cv2.solvePnP(P.astype(np.float64), xy.astype(np.float64), K, None,
@@ -190,6 +207,9 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
         key[:] = True
     Kmat = torch.tensor(_kernel(P, P), dtype=torch.float32)
     Knorm = Kmat / Kmat.sum(1, keepdim=True)
+    # a motion of the whole face is the pose's (and its size the body's): the shape keeps
+    # only what no similarity motion of the landmarks explains
+    free = torch.tensor(similarity_free(P), dtype=torch.float32)
     Pt = torch.tensor(P, dtype=torch.float32)
     Nt = torch.tensor(landmark_points(vertex_normals(np.asarray(rest_vertices, np.float64),
                                                      faces), faces)[:L], dtype=torch.float32)
@@ -209,7 +229,7 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     def place(sel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(pixels (S, L, 2), visibility weight (S, L) in 0..1, no gradient)."""
         w = torch.sigmoid(act[sel])  # (S, 52)
-        o = Knorm @ disp_cm / 100.0  # (L, 3)
+        o = (free @ (Knorm @ disp_cm).reshape(-1)).reshape(L, 3) / 100.0  # (L, 3)
         X = Pt[None] + torch.einsum("sa,ald->sld", w, Dt) + o[None]
         R = roma.rotvec_to_rotmat(rv[sel])  # (S, 3, 3)
         Xw = torch.einsum("sij,slj->sli", R, X - ctr) + ctr + tr[sel][:, None]
@@ -263,7 +283,7 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     with torch.no_grad():
         pred, vis = place(torch.arange(T))
         pred, visible = pred.numpy(), vis.numpy() > 0.5
-        disp = (Knorm @ disp_cm / 100.0).numpy()
+        disp = (free @ (Knorm @ disp_cm).reshape(-1)).reshape(L, 3).numpy() / 100.0
         R = roma.rotvec_to_rotmat(rv).numpy().astype(np.float64)
         tw = tr.numpy().astype(np.float64)
         w = torch.sigmoid(act).numpy().astype(np.float32)

@@ -15,6 +15,7 @@ from worker.fitting.head import (
     landmark_points,
     rest_body,
     shape_mismatch_mm,
+    similarity_free,
     spread,
 )
 from worker.perception.face import FaceTrack
@@ -78,3 +79,19 @@ def test_shape_mismatch_is_the_rms_offset_difference_over_the_shared_face():
     b = HeadFit(a.used, a.key, a.world, a.weights, (), moved, a.coverage, a.error_px, cam)
     assert shape_mismatch_mm(a, a) == 0.0
     assert abs(shape_mismatch_mm(a, b) - np.sqrt(2 / 3) * 3.0) < 1e-4
+
+
+def test_the_shape_keeps_no_motion_of_the_whole_face():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(0.0, 0.05, (30, 3))
+    Q = similarity_free(pts)
+    c = pts - pts.mean(0)
+    turn = Rotation.from_rotvec([0.01, -0.02, 0.015]).as_matrix()
+    moved = 1.003 * c @ turn.T + [0.002, -0.001, 0.004] - c  # a small similarity motion
+    assert np.abs(Q @ moved.ravel()).max() < 1e-4 < np.abs(moved).max() / 20  # removed, up to
+    # second order in the turn (0.02 mm here)
+    bump = np.zeros_like(pts)
+    bump[:5, 1] = 0.004  # a few points pushed out: a change of shape
+    kept = Q @ bump.ravel()
+    assert np.allclose(Q @ kept, kept, atol=1e-9)  # a projector
+    assert np.linalg.norm(kept) > 0.5 * np.linalg.norm(bump)
