@@ -31,12 +31,13 @@ REFERENCE_HEIGHT_PX = 720  # errors are also given as if the frames were this hi
 ACTIVE = 0.2  # an action weight above this counts as used in a frame
 MIN_BODY_FACE_PX = 40.0  # smaller faces in the body video are not compared
 MISMATCH_WARN_MM = 6.0  # face shapes further apart than this: a warning. Measured with
-# `shape_mismatch_mm` on anny's average head (see the module docstring): the same person
-# 2.4 mm (the real face clip's two halves) and 4.2 mm (a bench subject's 720p body and head
-# videos), but 7.0-11.8 mm for the same bench subject seen at other turns of the head;
-# different people 2.1-5.4 mm (27 pairs of real faces: the face clip and 6 photos) and
-# 0.9-2.3 mm (the bench cast, whose faces are anny's own). This measure does not tell people
-# apart: the threshold is not calibrated
+# `shape_mismatch_mm` on anny's average head, the shape free of similarity motions: the same
+# person 2.2 mm (the real face clip's two halves), 2.5 mm (a bench subject's 720p body and
+# head videos), 5.3-6.2 mm (bench subjects seen at other turns of the head); different people
+# 2.1-5.0 mm (27 pairs of real faces: the face clip and 6 photos; the face clip against the
+# others 2.9-4.7 mm) and 1.2-8.8 mm with the bench cast, whose faces are anny's own. The
+# ranges overlap: this measure does not tell people apart, and the threshold is not
+# calibrated
 
 
 def run(ctx: JobContext, state: PartsState) -> PartsState:
