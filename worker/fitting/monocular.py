@@ -91,16 +91,24 @@ class FitConfig:
     learned_root: bool = True
     """With the learned start, the root's orientation from it too (else from the torso of
     MediaPipe's world landmarks, `torso_rotation`)."""
+    pheno_lr: float = 1.0
+    """The phenotype's Adam step in stages 1 and 2 is the stage's `lr` times this."""
 
 
 CONFIG = FitConfig()
 """The classical solver (the default): hand-built prior, rest-pose start, 220 steps."""
 LEARNED = FitConfig(
     weights=FitWeights(prior=0.002), polish_weights=FitWeights(sil=1.0, cover=0.6, prior=0.002),
-    solver="learned", start="learned", iters=(20, 40, 25))
-"""The learned solver: the learned prior, from the learned start, so fewer steps (85). The
-prior weighs a fifth of the classical one's: on 26 frames of the walk (40 sampled), naked-body
-IoU 0.750 at the same weight, 0.763 at a fifth (classical 0.793)."""
+    solver="learned", start="rest", iters=(10, 40, 35), pheno_lr=5.0)
+"""The learned solver: the learned prior (at a fifth of the classical weight), from the rest pose,
+85 steps with the phenotype's step five times the pose's. Taken apart on 18 frames of the real
+GIF (held-out IoU of the consensus shape; classical 0.889 in 14.9 CPU s): the learned start
+cost the most (0.855 from it, 0.882 from the rest pose: after the root stage its keypoints are
+33.7 px off, the rest pose's 19.4), then the phenotype, which 85 steps at the pose's step leave
+short of where 220 take it (0.888 at three times the step); the learned prior itself is not
+what loses (0.893 with 220 steps from the rest pose). This schedule: GIF 0.884 in 7.4 s, walk
+(26 frames) 0.838 in 8.0 s against the classical 0.840 in 17.0 s. The start stays an option
+(`start="learned"`)."""
 
 
 def config_for(solver: str) -> FitConfig:
@@ -170,7 +178,7 @@ class FitProblem:
     """One person's body fit, set up but not run: the model, its energy and its stages.
 
     energy(stage) -> (total, terms), stage 0 the root alone, 1 everything, 2 the polish;
-    plan: `run_adam`'s (stage, steps, parameters, learning rate) per stage; info: what
+    plan: `run_adam`'s (stage, steps, parameter groups, learning rate) per stage; info: what
     `fit` returns beside the model (torso_m, flips, targets); subset: the vertices the
     energy skins from stage 1 on (stage 0 skins only the keypoints' support); posed: after
     each energy call of stage 1 or 2, "vertices" (T, S, 3) metres of the subset as posed
@@ -178,7 +186,7 @@ class FitProblem:
 
     model: BodyModel
     energy: Callable[[int], tuple[torch.Tensor, dict]]
-    plan: list[tuple[int, int, list[torch.Tensor], float]]
+    plan: list[tuple[int, int, list[dict], float]]
     info: dict
     subset: body.VertexSubset
     posed: dict[str, torch.Tensor]
@@ -290,9 +298,13 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
                 + W.accel * eacc + W.pheno * epheno
         return total, terms
 
-    plan = [(0, iters[0], [model.root, model.transl], lrs[0]),
-            (1, iters[1], list(model.parameters()), lrs[1]),
-            (2, iters[2], list(model.parameters()), lrs[2])]
+    def everything(lr: float) -> list[dict]:
+        return [{"params": [model.rv, model.root, model.transl]},
+                {"params": [model.pheno], "lr": lr * config.pheno_lr}]
+
+    plan = [(0, iters[0], [{"params": [model.root, model.transl]}], lrs[0]),
+            (1, iters[1], everything(lrs[1]), lrs[1]),
+            (2, iters[2], everything(lrs[2]), lrs[2])]
     return FitProblem(model, energy, plan, {"torso_m": torso_m, "flips": flips,
                                              "targets": (xy_np, conf_np)}, subset, posed)
 

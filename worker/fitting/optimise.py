@@ -13,13 +13,14 @@ def gmof(r2: torch.Tensor, sigma: float) -> torch.Tensor:
     return s2 * r2 / (s2 + r2)
 
 
-def run_adam(plan: Sequence[tuple[int, int, list[torch.Tensor], float]],
+def run_adam(plan: Sequence[tuple[int, int, list[torch.Tensor] | list[dict], float]],
              energy: Callable[[int], tuple[torch.Tensor, dict[str, torch.Tensor]]],
              progress: Callable[[float], None] | None = None, total_steps: int | None = None,
              ) -> list[dict[str, float]]:
     """Minimise `energy(stage) -> (loss, terms)` with Adam, stage by stage.
 
-    plan: (stage, steps, parameters, learning rate) per stage, in order; progress(f) gets
+    plan: (stage, steps, parameters or Adam parameter groups (dicts, a group's own "lr"
+    overriding the stage's), learning rate) per stage, in order; progress(f) gets
     the share of `total_steps` done (default: the plan's steps). Returns each stage's last
     energy terms."""
     history = []
