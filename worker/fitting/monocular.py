@@ -98,16 +98,19 @@ class FitConfig:
 CONFIG = FitConfig()
 """The classical solver (the default): hand-built prior, rest-pose start, 220 steps."""
 LEARNED = FitConfig(
-    weights=FitWeights(prior=0.002), polish_weights=FitWeights(sil=1.0, cover=0.6, prior=0.002),
+    weights=FitWeights(prior=0.002, accel=1.6e-5),
+    polish_weights=FitWeights(sil=1.0, cover=0.6, prior=0.002, accel=1.6e-5),
     solver="learned", start="rest", iters=(10, 40, 35), pheno_lr=5.0)
 """The learned solver: the learned prior (at a fifth of the classical weight), from the rest pose,
-85 steps with the phenotype's step five times the pose's. Taken apart on 18 frames of the real
-GIF (held-out IoU of the consensus shape; classical 0.889 in 14.9 CPU s): the learned start
-cost the most (0.855 from it, 0.882 from the rest pose: after the root stage its keypoints are
-33.7 px off, the rest pose's 19.4), then the phenotype, which 85 steps at the pose's step leave
-short of where 220 take it (0.888 at three times the step); the learned prior itself is not
-what loses (0.893 with 220 steps from the rest pose). This schedule: GIF 0.884 in 7.4 s, walk
-(26 frames) 0.838 in 8.0 s against the classical 0.840 in 17.0 s. The start stays an option
+85 steps with the phenotype's step five times the pose's and a tenth of the classical
+smoothness. Taken apart on 18 frames of the real GIF (held-out IoU of the consensus shape;
+classical 0.889 in 14.9 CPU s): the learned start cost the most (0.855 from it, 0.882 from the
+rest pose: after the root stage its keypoints are 33.7 px off, the rest pose's 19.4), then the
+phenotype, which 85 steps at the pose's step leave short of where 220 take it (0.888 at three
+times the step); the learned prior itself is not what loses (0.893 with 220 steps from the
+rest pose). On all 53 frames of the GIF the classical smoothness held the short schedule back
+(0.835, keypoints 12.8 px; without it 0.900, at a tenth 0.909; classical 0.902); on the walk's
+80 frames a tenth gives 0.831 (classical 0.823). The start stays an option
 (`start="learned"`)."""
 
 
