@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import trimesh
 
 MM = 1000.0
 
@@ -60,48 +59,94 @@ def closest_point_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray,
     return out
 
 
+CLOSEST_CHUNK = 2048  # query points per candidate search
+RADIUS_GROUPS = (0.3, 0.6, 0.85, 0.97, 1.0)  # triangles grouped by radius, upper quantiles
+
+
 @dataclass
 class Surface:
     """A triangle mesh prepared for exact closest-point queries.
 
-    vertices: (V, 3) float64 metres; faces: (F, 3) int64. Candidate triangles come from
-    trimesh's r-tree of triangle bounding boxes (`trimesh.proximity.nearby_faces`); the
-    distances from `closest_point_on_triangles`, and the nearest candidate wins.
+    vertices: (V, 3) float64 metres; faces: (F, 3) int64. Each query point's candidate
+    triangles are the ones that can be nearer than an upper bound on its distance (the
+    nearest of the triangles with the nearest centroids): a triangle of radius r (its
+    farthest corner from its centroid) whose centroid is farther than bound + r, or whose
+    bounding box is farther than the bound, cannot be. The triangles are grouped by radius
+    (`RADIUS_GROUPS`), each group with a k-d tree of its centroids searched to the bound +
+    its largest radius, so the many small triangles are not searched as far as the few
+    large ones. The distances come from `closest_point_on_triangles`, and the nearest
+    candidate wins.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
 
     def __post_init__(self) -> None:
+        from scipy.spatial import cKDTree
+
         self.vertices = np.asarray(self.vertices, dtype=np.float64)
         self.faces = np.asarray(self.faces, dtype=np.int64)
         self._tri = self.vertices[self.faces]
-        self._mesh = trimesh.Trimesh(self.vertices, self.faces, process=False, validate=False)
+        centre = self._tri.mean(axis=1)
+        radius = np.linalg.norm(self._tri - centre[:, None], axis=2).max(axis=1)
+        self._lo, self._hi = self._tri.min(axis=1), self._tri.max(axis=1)
+        self._centres = cKDTree(centre) if len(centre) else None
+        self._groups: list[tuple[np.ndarray, float, cKDTree]] = []
+        order = np.argsort(radius, kind="stable")
+        start = 0
+        for q in RADIUS_GROUPS:
+            stop = int(np.ceil(q * len(order)))
+            if stop > start:
+                idx = np.sort(order[start:stop])
+                self._groups.append((idx, float(radius[idx].max()), cKDTree(centre[idx])))
+            start = stop
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact closest surface points.
 
         points: (N, 3) metres. Returns (closest (N, 3) metres, distance (N,) metres,
-        face index (N,) int64). The candidates of a point are the triangles whose bounding
-        boxes meet the cube around it as wide as its distance to the nearest vertex, so the
-        nearest triangle is among them. (trimesh's own `closest_point` is not used: it takes
-        squared distances within 1e-8 of each other as a tie, e.g. 0.2 and 0.22 mm in
-        metres, and breaks it by normals, so near the surface it can pick a farther face.)
+        face index (N,) int64); of triangles at the same distance (a closest point on a
+        shared edge or corner) the lowest face index wins. (trimesh's own
+        `closest_point` is not used: it takes squared distances within 1e-8 of each
+        other as a tie, e.g. 0.2 and 0.22 mm in metres, and breaks it by normals, so near
+        the surface it can pick a farther face.)
         """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(p)
-        if n == 0:
+        if n == 0 or self._centres is None:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.int64)
-        cand = trimesh.proximity.nearby_faces(self._mesh, p)
-        counts = np.fromiter(map(len, cand), dtype=np.int64, count=n)
-        face = np.concatenate(cand).astype(np.int64)
-        return self._best(p, np.repeat(np.arange(n), counts), face, n)
+        parts = [self._closest(p[s:s + CLOSEST_CHUNK]) for s in range(0, n, CLOSEST_CHUNK)]
+        q, d, f = (np.concatenate(x) for x in zip(*parts, strict=True))
+        return q, d, f
+
+    def _closest(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = len(p)
+        rows = np.arange(n)
+        # an upper bound: the distance to the nearest of the triangles with the 4 nearest
+        # centroids
+        k = int(min(4, len(self.faces)))
+        _, j = self._centres.query(p, k)
+        j = np.asarray(j, np.int64).reshape(n, k)
+        _, d0, _ = self._best(p, np.repeat(rows, k), j.ravel(), n)
+        bound = d0 * (1 + 1e-9) + 1e-12
+        row, face = [], []
+        for idx, reach, tree in self._groups:
+            cand = tree.query_ball_point(p, bound + reach, return_sorted=False)
+            counts = np.fromiter(map(len, cand), dtype=np.int64, count=n)
+            row.append(np.repeat(rows, counts))
+            face.append(idx[np.concatenate(cand).astype(np.int64)] if counts.sum() else
+                        np.zeros(0, np.int64))
+        row, face = np.concatenate(row), np.concatenate(face)
+        gap = np.maximum(np.maximum(self._lo[face] - p[row], p[row] - self._hi[face]), 0)
+        keep = np.einsum("ij,ij->i", gap, gap) <= bound[row] ** 2
+        row, face = row[keep], face[keep]
+        order = np.lexsort((face, row))  # rows sorted, each row's faces ascending
+        return self._best(p, row[order], face[order], n)
 
     def _best(self, p: np.ndarray, row: np.ndarray, face: np.ndarray,
               n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-row minimum over (row, face) pairs (rows sorted, every row 0..n-1 present);
-        of faces at the same distance (a closest point on a shared edge or corner) the
-        first candidate wins."""
+        of faces at the same distance the first candidate wins."""
         pt = p[row]
         tri = self._tri[face]
         q = closest_point_on_triangles(pt, tri[:, 0], tri[:, 1], tri[:, 2])
