@@ -30,7 +30,14 @@ import numpy as np
 from api_schemas.jobs import ImageOptions
 from api_schemas.kinds import JobKind
 from doppel.settings import Settings
-from worker.bench.scores import SURFACE_SAMPLES, GroundTruth, joint_scores, surface_scores
+from worker.bench.scores import (
+    ICP_POINTS,
+    SURFACE_SAMPLES,
+    GroundTruth,
+    joint_scores,
+    mesh_scores,
+    surface_scores,
+)
 from worker.context import JobContext
 from worker.implicit.limbs import limb_scores
 from worker.pipeline import PIPELINES, finish, run_stages
@@ -48,16 +55,20 @@ def _reporter(out: Path, label: str):
 
 def _photo_runs(photo: Path, label: str, out: Path, settings: Settings,
                 methods: Sequence[str], texture_size: int, until: str | None,
-                fits: Path | None = None):
+                fits: Path | None = None, focal_px: float | None = None,
+                solver: str = "classical", resolution: int | None = None):
     """One photo through the image pipeline: the shared stages once, then each method.
     Yields ("fitted body", shared state, prefix seconds, metrics, warnings) and then per
     method (method, its final state or None, its seconds all in, metrics, warnings or
     the error's last line); a failure of the shared stages yields ("failed", None, 0, {},
     error) and stops. fits: a folder keeping the shared stages' results per photo (a
-    pickle), reused when there (to compare methods without refitting on a slow box)."""
+    pickle), reused when there (to compare methods without refitting on a slow box).
+    focal_px: the photo's focal length (source pixels) given to the body fit, else its
+    assumed default; solver: the body fit's (`ImageOptions.solver`); resolution: the
+    implicit method's (None: its default)."""
     pipe = PIPELINES[JobKind.image]
     n = len(PREFIX)
-    base = ImageOptions(texture_size=texture_size)
+    base = ImageOptions(texture_size=texture_size, focal_length_px=focal_px, solver=solver)
     wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
     ctx = JobContext(label, base, [photo], wd, settings, _reporter(out / "shared", label))
     ctx.plan = [(s.name, s.weight) for s in pipe.stages]
@@ -78,7 +89,9 @@ def _photo_runs(photo: Path, label: str, out: Path, settings: Settings,
     prefix_s = sum(v["wall_s"] for v in ctx.metrics["stages"].values())
     yield "fitted body", shared, prefix_s, ctx.metrics, list(ctx.warnings)
     for method in methods:
-        opts = ImageOptions(texture_size=texture_size, method=method, until=until)
+        opts = ImageOptions(texture_size=texture_size, method=method, until=until,
+                            focal_length_px=focal_px, solver=solver,
+                            **({} if resolution is None else {"resolution": resolution}))
         wd = Path(tempfile.mkdtemp(prefix="doppel-bench-"))
         mctx = JobContext(label, opts, [photo], wd, settings,
                           _reporter(out / method, f"{label}/{method}"))
@@ -110,14 +123,24 @@ def _method_row(label: str, method: str, metrics: dict, warnings: list[str]) -> 
 def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                    methods: Sequence[str] = METHODS, texture_size: int = 256,
                    surface_samples: int = SURFACE_SAMPLES, until: str | None = None,
-                   fits: Path | None = None) -> list[dict[str, Any]]:
+                   fits: Path | None = None, true_focal: bool = False,
+                   oracle: bool = False, solver: str = "classical",
+                   icp_points: int = ICP_POINTS,
+                   resolution: int | None = None) -> list[dict[str, Any]]:
     """Every photo of the case through the image pipeline, once per method in `methods`
     (a method whose stage cannot run, e.g. the implicit one without weights, gives a
     failed row), scored. Returns one row per photo and method plus one for the naked
     fitted body ("fitted body"); surface scores in mm (Chamfer and normal consistency over
-    `surface_samples` area samples a mesh) under both alignments, runtime in s, the limb
-    check. until: the methods' last stage (e.g. "clothed shape": no texture or export),
-    all when None. fits: see `_photo_runs`."""
+    `surface_samples` area samples a mesh; each alignment's ICP on at most `icp_points`
+    vertices) under both alignments, runtime in s, the limb check.
+
+    until: the methods' last stage (e.g. "clothed shape": no texture or export), all when
+    None. fits: see `_photo_runs`. true_focal: the body fit is given the true camera's
+    focal length (a diagnostic: what the assumed one costs). solver: the body fit's
+    (`ImageOptions.solver`); resolution: the implicit method's (None: its default).
+    oracle: two diagnostic rows more a photo that split the error (`_oracle_rows`): the
+    true naked body ("true naked body") and the implicit surface grown around it
+    ("implicit on the true body")."""
     name = info.get("case", case_dir.name)
     rows: list[dict[str, Any]] = []
     for clip in info["clips"]:
@@ -126,7 +149,8 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
         naked = None
         for method, state, secs, metrics, extra in _photo_runs(
                 case_dir / clip["inputs"][0], label, out / clip["name"], settings, methods,
-                texture_size, until, fits):
+                texture_size, until, fits,
+                float(truth.camera.K[0, 0]) if true_focal else None, solver, resolution):
             if state is None:
                 tag = "failed" if method == "failed" else f"{method}: failed"
                 rows.append({"case": label, "method": tag, "kind": "image", "error": extra})
@@ -136,21 +160,65 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                 row = {"case": label, "method": "fitted body", "kind": "image",
                        "runtime_s": secs}
                 row |= surface_scores(naked, truth, [0], with_offsets=False,
-                                      samples=surface_samples)
+                                      samples=surface_samples, icp_points=icp_points)
                 row |= _icp(surface_scores(naked, truth, [0], with_offsets=False,
-                                           samples=surface_samples, rigid=True))
+                                           samples=surface_samples, rigid=True,
+                                           icp_points=icp_points))
                 row |= joint_scores(naked, truth)
                 rows.append(row)
+                if oracle:
+                    rows += _oracle_rows(label, state, truth, surface_samples, icp_points,
+                                         resolution)
                 continue
             av = need(state.avatar, "avatar")
             row = _method_row(label, method, metrics, extra) | {"runtime_s": secs}
-            row |= surface_scores(av, truth, [0], samples=surface_samples)
-            row |= _icp(surface_scores(av, truth, [0], samples=surface_samples, rigid=True))
+            row |= surface_scores(av, truth, [0], samples=surface_samples,
+                                  icp_points=icp_points)
+            row |= _icp(surface_scores(av, truth, [0], samples=surface_samples, rigid=True,
+                                       icp_points=icp_points))
             row |= limb_scores(av, naked)
             rows.append(row)
     (out / "scores.json").parent.mkdir(parents=True, exist_ok=True)
     (out / "scores.json").write_text(json.dumps(rows, indent=1, allow_nan=True))
     return rows
+
+
+def _oracle_rows(label: str, state: Any, truth: GroundTruth, samples: int,
+                 icp_points: int = ICP_POINTS, resolution: int | None = None
+                 ) -> list[dict[str, Any]]:
+    """Rows that need the ground truth's naked body, scored as the others: "true naked
+    body" (the body alone: what the clothing adds to the error) and "implicit on the true
+    body" (the shipped network given the true body in the true camera instead of the fit,
+    with the photo and its mask: the network's own error). state: the photo's state after
+    the body fit; samples, icp_points, resolution: as `run_image_case`'s."""
+    from worker.implicit import net
+    from worker.implicit.reconstruct import body_surface
+
+    naked = need(state.avatar, "fitted body")
+    frames = need(state.frames, "frames")
+    mask = need(state.perception, "perception").masks[0]
+    bv, bf = truth.mesh(0, naked=True)
+    if len(bv) != len(naked.rest_vertices):
+        raise ValueError(f"the true body has {len(bv)} vertices, the fitted one "
+                         f"{len(naked.rest_vertices)}")
+    K = np.array(truth.camera.K, np.float64)
+    K[:2] *= frames.scale  # source pixels -> the photo's
+    out = []
+    t0 = time.perf_counter()
+    v, f, *_ = body_surface(net.load(), bv, bf, naked.rest_vertices, K, mask,
+                            frames.images[0], resolution or ImageOptions().resolution)
+    secs = time.perf_counter() - t0
+    for method, (mv, mf), extra in (("true naked body", (bv, bf), {}),
+                                    ("implicit on the true body", (v, f),
+                                     {"runtime_s": round(secs, 2)})):
+        row: dict[str, Any] = {"case": label, "method": method, "kind": "image", **extra}
+        for suffix, rigid in (("", False), ("_icp", True)):
+            p2s, cd, nc = mesh_scores(mv, mf, truth, 0, samples=samples, rigid=rigid,
+                                      icp_points=icp_points)
+            row |= {f"p2s_mm{suffix}": p2s, f"chamfer_mm{suffix}": cd,
+                    f"normal_consistency{suffix}": nc}
+        out.append(row)
+    return out
 
 
 def run_photos(photos: Sequence[Path], out: Path, settings: Settings,

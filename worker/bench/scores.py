@@ -26,6 +26,7 @@ from worker.render.camera import Camera
 from worker.render.raster import rasterize, shade_texture
 
 SURFACE_SAMPLES = 20000  # area samples per mesh for Chamfer and normal consistency
+ICP_POINTS = 3000  # prediction points an alignment's ICP runs on
 ROOT_BONE = "root"
 
 
@@ -111,13 +112,27 @@ def surface_distances(vertices_a: np.ndarray, faces_a: np.ndarray, vertices_b: n
     return p2s, chamfer, float(0.5 * (ab + ba))
 
 
+def mesh_scores(vertices: np.ndarray, faces: np.ndarray, truth: GroundTruth, frame: int,
+                naked_truth: bool = False, samples: int = SURFACE_SAMPLES,
+                rigid: bool = False, icp_points: int = ICP_POINTS
+                ) -> tuple[float, float, float]:
+    """(P2S mm, Chamfer mm, normal consistency) of a mesh, vertices (V, 3) metres in its
+    own camera's frame and faces (F, 3), against the truth's source frame `frame`, aligned
+    as `surface_scores` aligns an avatar (ICP on at most `icp_points` of the vertices)."""
+    gv, gf = truth.mesh(frame, naked=naked_truth)
+    al = (M.align_height_rigid if rigid else M.align_height_translation)(
+        vertices, gv, gf, up=truth.up, max_points=icp_points)
+    return surface_distances(al.apply(vertices), faces, gv, gf, samples)
+
+
 def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
                    naked_truth: bool = False, samples: int = SURFACE_SAMPLES,
-                   with_offsets: bool = True, rigid: bool = False) -> dict:
+                   with_offsets: bool = True, rigid: bool = False,
+                   icp_points: int = ICP_POINTS) -> dict:
     """Mean P2S (avatar vertices -> true surface), Chamfer (mm) and normal consistency over
     the avatar frames `frames`, each aligned to the truth by height + translation ICP
     (seed 000), or with rigid True by height + rotation-and-translation ICP (seed 001,
-    `metrics.align_height_rigid`).
+    `metrics.align_height_rigid`), the ICP on at most `icp_points` avatar vertices.
 
     The avatar's surface is what it shows in the frame (`avatar.posed(t)`: body + D + the
     frame's refinement, whichever exist; with_offsets False: the fitted naked body alone,
@@ -128,12 +143,9 @@ def surface_scores(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
     p2s, cd, nc, src = [], [], [], []
     for t in frames:
         s = int(avatar.frame_indices[t])
-        gv, gf = truth.mesh(s, naked=naked_truth)
         pv = avatar.camera.to_camera(avatar.posed(int(t), with_offsets=with_offsets))
-        al = (M.align_height_rigid if rigid else M.align_height_translation)(pv, gv, gf,
-                                                                             up=truth.up)
-        pa = al.apply(pv)
-        a, b, c = surface_distances(pa, avatar.faces, gv, gf, samples)
+        a, b, c = mesh_scores(pv, avatar.faces, truth, s, naked_truth, samples, rigid,
+                              icp_points)
         p2s.append(a)
         cd.append(b)
         nc.append(c)

@@ -46,17 +46,16 @@ class Result:
 
 
 @torch.no_grad()
-def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.ndarray,
-                   resolution: int, with_core: bool = True
-                   ) -> tuple[np.ndarray, np.ndarray, float]:
-    """The network's occupancy probability on a grid over the box around the fitted body
-    (frame 0, camera coordinates), `resolution` cells along its longest side; mask (H, W)
-    the person mask, photo (H, W, 3) uint8 RGB; with_core: the body's core (inside deeper
-    than `CORE_DEPTH_M`) at least `CORE_LEVEL`. Returns
-    (probabilities (X, Y, Z) float32 indexed [x, y, z], the first sample (3,), spacing m)."""
-    cam = naked.camera
-    body = cam.to_camera(naked.posed(0, with_offsets=False))
-    sc = make_scene(body, naked.faces, naked.rest_vertices, cam.K, mask, photo)
+def body_occupancy(net: ImplicitNet, body: np.ndarray, faces: np.ndarray, rest: np.ndarray,
+                   K: np.ndarray, mask: np.ndarray, photo: np.ndarray, resolution: int,
+                   with_core: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
+    """The network's occupancy probability on a grid over the box around a body given in
+    camera coordinates: body (V, 3) metres, faces (F, 3), rest (V, 3) its rest pose, K
+    (3, 3) the photo's intrinsics; mask (H, W) the person mask, photo (H, W, 3) uint8 RGB;
+    `resolution` cells along the box's longest side; with_core: the body's core (inside
+    deeper than `CORE_DEPTH_M`) at least `CORE_LEVEL`. Returns (probabilities (X, Y, Z)
+    float32 indexed [x, y, z], the first sample (3,), spacing m)."""
+    sc = make_scene(body, faces, rest, K, mask, photo)
     ext = sc.hi - sc.lo
     h = float(ext.max() / resolution)
     axes = [sc.lo[a] + h * (np.arange(int(np.ceil(ext[a] / h)) + 1)) for a in range(3)]
@@ -74,15 +73,29 @@ def occupancy_grid(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.
     return out.reshape(X.shape), sc.lo, h
 
 
+def body_surface(net: ImplicitNet, body: np.ndarray, faces: np.ndarray, rest: np.ndarray,
+                 K: np.ndarray, mask: np.ndarray, photo: np.ndarray, resolution: int,
+                 with_core: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray, int, tuple[int, int, int], float]:
+    """The clothed surface around a body in camera coordinates (arguments as
+    `body_occupancy`): marching cubes, its largest component. Returns (vertices (V, 3)
+    camera coordinates, metres; faces (F, 3); faces of the dropped pieces; the grid's
+    samples (X, Y, Z); its spacing, metres)."""
+    occ, lo, h = body_occupancy(net, body, faces, rest, K, mask, photo, resolution, with_core)
+    v, f_all = marching_cubes(occ, lo, h)
+    v, f = largest_component(v, f_all)
+    return v, f, int(len(f_all) - len(f)), tuple(occ.shape), h
+
+
 def reconstruct(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.ndarray,
                 resolution: int, with_core: bool = True) -> Result:
     """The clothed avatar from the fitted body `naked` (one frame), the photo's person
     mask (H, W) and the photo (H, W, 3) uint8 RGB; with_core False: the network's
     occupancy alone (no body core)."""
-    occ, lo, h = occupancy_grid(net, naked, mask, photo, resolution, with_core)
-    v_cam, f_all = marching_cubes(occ, lo, h)
-    v_cam, f = largest_component(v_cam, f_all)
     cam = naked.camera
+    body = cam.to_camera(naked.posed(0, with_offsets=False))
+    v_cam, f, dropped, grid, h = body_surface(net, body, naked.faces, naked.rest_vertices,
+                                              cam.K, mask, photo, resolution, with_core)
     world = cam.to_world(v_cam)
     posed_body = naked.posed(0, with_offsets=False)
     si, sw = transfer_skin(world, posed_body, naked.skin_indices, naked.skin_weights,
@@ -95,7 +108,7 @@ def reconstruct(net: ImplicitNet, naked: Avatar, mask: np.ndarray, photo: np.nda
                  offsets=np.zeros_like(rest, dtype=np.float32), faces=f, uv=uv,
                  face_uv=face_uv, skin_indices=si, skin_weights=sw, frame_offsets=None,
                  texture=None)
-    return Result(av, tuple(occ.shape), h, int(len(f_all) - len(f)), signed_volume(world, f))
+    return Result(av, grid, h, dropped, signed_volume(world, f))
 
 
 def mask_iou(av: Avatar, mask: np.ndarray) -> float:
