@@ -107,6 +107,9 @@ class Settings(BaseSettings):
                                           "the detections (always reported).")
     min_image_side: int = Field(d.MIN_IMAGE_SIDE, description="Shortest accepted photo side "
                                 "(image job), pixels.")
+    implicit_weights: Path | None = Field(None, description="The image job's implicit "
+                                          "network weights (None: the shipped ones), e.g. a "
+                                          "training run's to bench before shipping them.")
     blur_threshold: float = Field(d.BLUR_THRESHOLD, description="Laplacian variance floor.")
     min_visible_landmarks: float = Field(d.MIN_VISIBLE_LANDMARKS, description="Share visible.")
     min_detection_rate: float = Field(d.MIN_DETECTION_RATE, description="Share of frames.")

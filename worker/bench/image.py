@@ -167,8 +167,8 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
                 row |= joint_scores(naked, truth)
                 rows.append(row)
                 if oracle:
-                    rows += _oracle_rows(label, state, truth, surface_samples, icp_points,
-                                         resolution)
+                    rows += _oracle_rows(label, state, truth, settings, surface_samples,
+                                         icp_points, resolution)
                 continue
             av = need(state.avatar, "avatar")
             row = _method_row(label, method, metrics, extra) | {"runtime_s": secs}
@@ -183,14 +183,16 @@ def run_image_case(case_dir: Path, info: dict, out: Path, settings: Settings,
     return rows
 
 
-def _oracle_rows(label: str, state: Any, truth: GroundTruth, samples: int,
+def _oracle_rows(label: str, state: Any, truth: GroundTruth, settings: Settings,
+                 samples: int,
                  icp_points: int = ICP_POINTS, resolution: int | None = None
                  ) -> list[dict[str, Any]]:
     """Rows that need the ground truth's naked body, scored as the others: "true naked
     body" (the body alone: what the clothing adds to the error) and "implicit on the true
-    body" (the shipped network given the true body in the true camera instead of the fit,
-    with the photo and its mask: the network's own error). state: the photo's state after
-    the body fit; samples, icp_points, resolution: as `run_image_case`'s."""
+    body" (the network, `Settings.implicit_weights`, given the true body in the true
+    camera instead of the fit, with the photo and its mask: the network's own error).
+    state: the photo's state after the body fit; samples, icp_points, resolution: as
+    `run_image_case`'s."""
     from worker.implicit import net
     from worker.implicit.reconstruct import body_surface
 
@@ -205,7 +207,8 @@ def _oracle_rows(label: str, state: Any, truth: GroundTruth, samples: int,
     K[:2] *= frames.scale  # source pixels -> the photo's
     out = []
     t0 = time.perf_counter()
-    v, f, *_ = body_surface(net.load(), bv, bf, naked.rest_vertices, K, mask,
+    weights = settings.implicit_weights or net.WEIGHTS
+    v, f, *_ = body_surface(net.load(weights), bv, bf, naked.rest_vertices, K, mask,
                             frames.images[0], resolution or ImageOptions().resolution)
     secs = time.perf_counter() - t0
     for method, (mv, mf), extra in (("true naked body", (bv, bf), {}),

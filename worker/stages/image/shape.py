@@ -50,7 +50,8 @@ def _implicit(ctx: JobContext, state: ImageState) -> ImageState:
     naked = need(state.avatar, "fitted body")
     mask = need(state.perception, "perception").masks[0]
     photo = need(state.frames, "frames").images[0]
-    res = reconstruct(net.load(), naked, mask, photo, state.options.resolution)
+    weights = ctx.settings.implicit_weights or net.WEIGHTS
+    res = reconstruct(net.load(weights), naked, mask, photo, state.options.resolution)
     ctx.progress(0.9)
     av = res.avatar
     ctx.metrics["clothed_shape"] = {
@@ -63,7 +64,7 @@ def _implicit(ctx: JobContext, state: ImageState) -> ImageState:
         "faces": int(len(av.faces)),
         "dropped_faces": res.components_dropped_faces,
         "volume_m3": round(res.volume_m3, 4),
-        "weights": str(net.WEIGHTS.name),
+        "weights": str(weights.name),
         "note": "learned occupancy (pixel-aligned features of the mask, the photo's colours "
                 "and the fitted body's normals + the fitted body's semantic voxels), "
                 "marching cubes, largest component; anny's skin carried over from the "
