@@ -15,7 +15,7 @@ import torch
 
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
-from worker.implicit.features import make_scene
+from worker.implicit.features import SDF_SCALE_M, make_scene
 from worker.implicit.mesh import (
     front_back_uv,
     largest_component,
@@ -67,7 +67,9 @@ def body_occupancy(net: ImplicitNet, body: np.ndarray, faces: np.ndarray, rest: 
     for s in range(0, len(pts), CHUNK):
         gc, uv, extra = (torch.from_numpy(x)[None] for x in sc.point_inputs(pts[s:s + CHUNK]))
         out[s:s + CHUNK] = torch.sigmoid(net.decode(maps, gc, uv, extra))[0].numpy()
-        core[s:s + CHUNK] = sc.body_sdf(pts[s:s + CHUNK])[0] < -CORE_DEPTH_M
+        # the body's signed distance is the first extra input (clipped at SDF_SCALE_M,
+        # farther than CORE_DEPTH_M)
+        core[s:s + CHUNK] = extra[0, :, 0].numpy() * SDF_SCALE_M < -CORE_DEPTH_M
     if with_core:
         out[core] = np.maximum(out[core], CORE_LEVEL)
     return out.reshape(X.shape), sc.lo, h

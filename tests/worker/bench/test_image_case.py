@@ -1,7 +1,8 @@
 """The bench's single-image case: a rendered photo through the image pipeline with the
 shipped implicit weights, scored against its true clothed surface beside the naked fitted
-body under both alignments (seed 000's strict one and seed 001's ICP); the implicit mesh
-is one closed piece, wound outwards, with every limb of the body."""
+body under both alignments (seed 000's strict one and seed 001's ICP), with the diagnostic
+rows that need the true body; the implicit mesh is one closed piece, wound outwards, with
+every limb of the body. Few surface samples and ICP points keep it quick."""
 
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from worker.implicit.net import WEIGHTS
 # The first photo of the small preset (seed 0) measured on this shared 2-core box with the
 # shipped weights (before the body core): P2S 36.8 mm for the naked fitted body, 27.9 mm
 # for the implicit surface (Chamfer 28.9 / 27.3 mm; after seed 001's ICP 19.2 / 14.9 mm
-# P2S); the ceiling is about 1.6 x the body's.
+# P2S); the ceiling is about 1.6 x the body's. Session 8 (5000 samples, ICP on 1000 points):
+# the true naked body 1.3 mm, the implicit surface around the true body 6.5 mm.
 P2S_CEILING_MM = 60.0
 
 
@@ -28,9 +30,11 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
     info = json.loads((case / "case.json").read_text())
     info["clips"] = info["clips"][:1]
     rows = run_image_case(case, info, tmp_path / "out", Settings(), methods=("implicit",),
-                          surface_samples=2000, until="clothed shape")
-    assert [r["method"] for r in rows] == ["fitted body", "implicit"], rows
-    body, imp = rows
+                          surface_samples=2000, icp_points=500, until="clothed shape",
+                          oracle=True)
+    assert [r["method"] for r in rows] == ["fitted body", "true naked body",
+                                           "implicit on the true body", "implicit"], rows
+    body, true_body, imp_true, imp = rows
     for r in rows:
         assert 0 < r["p2s_mm"] < P2S_CEILING_MM and 0 < r["chamfer_mm"] < P2S_CEILING_MM
         assert 0.5 < r["normal_consistency"] <= 1
@@ -41,11 +45,14 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
     assert set(imp["limbs_missing_names"]) <= {"hand.L", "hand.R"}, imp["limb_coverage"]
     assert imp["components"] == 1
     assert imp["p2s_mm"] < body["p2s_mm"]  # the clothed surface is nearer the truth
+    # the diagnostic rows: the true body is nearer the clothed truth than the fit, and the
+    # network does better around it than around the fit
+    assert true_body["p2s_mm"] < body["p2s_mm"] and imp_true["p2s_mm"] < imp["p2s_mm"]
     metrics = json.loads((tmp_path / "out" / "image_00" / "implicit" / "metrics.json")
                          .read_text())
     cs = metrics["clothed_shape"]
     assert cs["method"] == "implicit" and cs["volume_m3"] > 0.03  # closed, wound outwards
     assert cs["dropped_faces"] < 0.05 * cs["faces"] and cs["iou"] > 0.7
     means = method_means(rows, "single_images")
-    assert [m["photos"] for m in means] == [1, 1]
-    assert np.isfinite(means[1]["p2s_mm"])
+    assert [m["photos"] for m in means] == [1, 1, 1, 1]
+    assert np.isfinite(means[3]["p2s_mm"])
