@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
 
@@ -10,17 +11,28 @@ import pytest
 
 from doppel import queue as q
 from doppel.records import now_iso
-from doppel.redis_server import free_port
 from doppel.settings import Settings
 from tests.helpers.stacks import stack_env
 from tests.servers import ROOT
 
 
 def test_transient_storage_failure_is_retried_then_fails(root, redis_server):
+    # a port bound but never listened on: every connection is refused at once. (A port
+    # merely found free once can be taken by one of the worker's own outgoing connections,
+    # which then connects to itself and waits out the 60 s read timeout: 73 s in one CI run.)
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    try:
+        _fails_after_retries(root, redis_server, closed.getsockname()[1])
+    finally:
+        closed.close()
+
+
+def _fails_after_retries(root, redis_server, port: int) -> None:
     env = stack_env(root, "transient", redis_server.url.rsplit("/", 1)[0] + "/6")
     env |= {
         "DOPPEL_STORAGE_BACKEND": "s3",
-        "DOPPEL_S3_ENDPOINT_URL": f"http://127.0.0.1:{free_port()}",  # nothing listens
+        "DOPPEL_S3_ENDPOINT_URL": f"http://127.0.0.1:{port}",  # nothing listens
         "DOPPEL_S3_ACCESS_KEY": "x", "DOPPEL_S3_SECRET_KEY": "y",
         "DOPPEL_RETRY_MAX": "2", "DOPPEL_RETRY_INTERVALS_S": "[0]",
     }
