@@ -98,11 +98,11 @@ def _skeleton_field():
     return Field("anny", description=_SKELETON_HELP)
 
 
-def _solver_field():
-    return Field("classical", description='How the body is fitted: "classical" (hand-set '
-                 'joint limits, starting from the rest pose) or "learned" (a pose prior '
-                 "learned from real motion capture and, for one camera, a trained first "
-                 "guess that needs fewer steps).")
+def _solver_field(default: str = "classical"):
+    return Field(default, description='How the body is fitted: "classical" (hand-set joint '
+                 'limits, 220 steps) or "learned" (a pose prior learned from real motion '
+                 "capture, 85 steps with a faster body-shape step; on the real test clips "
+                 "it fits one person in one video a little closer in half the time).")
 
 
 class _Formats(BaseModel):
@@ -151,7 +151,7 @@ class MonocularOptions(_Formats, _Options):
                               "photos) is taken as photos around the person, not a video.")
     formats: list[ExportFormat] = _formats_field()
     skeleton: Literal["anny", "mixamo"] = _skeleton_field()
-    solver: Literal["learned", "classical"] = _solver_field()
+    solver: Literal["learned", "classical"] = _solver_field("learned")
     until: str | None = Field(None, description='Stop after this step (e.g. "perception" for '
                               "the body landmarks and outlines only); all steps when empty.")
 

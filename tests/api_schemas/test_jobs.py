@@ -35,9 +35,13 @@ def test_image_options_name_their_method_and_stages():
 
 
 def test_fit_kinds_take_a_solver():
-    for kind in ("monocular", "multiview", "multi_person", "image"):
-        assert JOB_OPTIONS.validate_python({"kind": kind}).solver == "classical"
-        opts = JOB_OPTIONS.validate_python({"kind": kind, "solver": "learned"})
-        assert opts.solver == "learned"
+    # learned where it was measured ahead (one person, one video); classical elsewhere
+    defaults = {"monocular": "learned", "multiview": "classical", "multi_person": "classical",
+                "image": "classical", "parts": "classical"}
+    for kind, default in defaults.items():
+        assert JOB_OPTIONS.validate_python({"kind": kind}).solver == default
+        other = "classical" if default == "learned" else "learned"
+        opts = JOB_OPTIONS.validate_python({"kind": kind, "solver": other})
+        assert opts.solver == other
         with pytest.raises(ValidationError):
             JOB_OPTIONS.validate_python({"kind": kind, "solver": "psychic"})

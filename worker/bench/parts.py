@@ -132,12 +132,13 @@ def run_parts_case(case_dir: Path, info: dict, out: Path, settings: Settings,
              if f"hand_{s}" in clips]
     frames = int(clips["body"]["frames"])
     rows: list[dict[str, Any]] = []
+    parts = PartsOptions(max_frames=frames, head_max_frames=int(clips["head"]["frames"]),
+                         hand_max_frames=frames, texture_size=texture_size)
     runs = (
-        ("parts", "parts: body + head + hands", PartsOptions(
-            max_frames=frames, head_max_frames=int(clips["head"]["frames"]),
-            hand_max_frames=frames, texture_size=texture_size), [body, head, *hands]),
-        ("monocular", "monocular (body video)", MonocularOptions(max_frames=frames,
-                                                    texture_size=texture_size), [body]),
+        ("parts", "parts: body + head + hands", parts, [body, head, *hands]),
+        # the same body fit as the parts job's (the kinds' default solvers differ)
+        ("monocular", "monocular (body video)", MonocularOptions(
+            max_frames=frames, texture_size=texture_size, solver=parts.solver), [body]),
     )
     for slug, method, opts, inputs in runs:
         t0 = time.perf_counter()
