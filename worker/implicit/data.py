@@ -25,8 +25,8 @@ from worker.bench import motion as Mo
 from worker.bench import subjects as S
 from worker.bench.metrics import Surface
 from worker.implicit.features import Scene, make_scene
-from worker.render.camera import look_at_camera
-from worker.render.raster import rasterize, vertex_normals
+from worker.render.camera import Camera, look_at_camera
+from worker.render.raster import Fragments, rasterize, vertex_normals
 
 SIZE = (256, 384)  # photo width, height (the bench's small preset)
 POINTS = 4000  # occupancy samples per photo
@@ -105,6 +105,39 @@ def posed(subject: S.Subject, count: int, rng: np.random.Generator, seed: int = 
         yield tpl, fr, stand, np.array([0.0, 0.0, -fr.naked[:, 2].min()])
 
 
+def random_photo(tpl: S.ClothedTemplate, clothed: np.ndarray, faces: np.ndarray,
+                 rng: np.random.Generator, size: tuple[int, int],
+                 distance_m: tuple[float, float], height_m: tuple[float, float],
+                 target_z_m: float | tuple[float, float], fov_deg: tuple[float, float],
+                 ambient: tuple[float, float]) -> tuple[Camera, Fragments, np.ndarray]:
+    """A photo of the clothed mesh (V, 3) metres, world (z up) from a random direction:
+    a camera at a distance and height drawn from the ranges, aimed at the height
+    `target_z_m` (a range: drawn), with a vertical field of view from `fov_deg`; a random
+    light (ambient share from `ambient`), a random background. size: (width, height) px.
+    Returns (camera, the mesh's fragments, the photo (H, W, 3) uint8). The draws from
+    `rng` come in one fixed order, so a seed gives the same photos."""
+    a = np.radians(rng.uniform(-180, 180))
+    dist, height = rng.uniform(*distance_m), rng.uniform(*height_m)
+    eye = np.array([dist * np.sin(a), -dist * np.cos(a), height])
+    target = rng.uniform(*target_z_m) if isinstance(target_z_m, tuple) else target_z_m
+    cam = look_at_camera(eye, [0.0, 0.0, target], *size, fov_y_deg=rng.uniform(*fov_deg))
+    frags = rasterize(clothed, faces, cam)
+    light = A.Lighting(tuple(rng.uniform([-1, -1.5, 0.3], [1, -0.3, 1.5]).tolist()),
+                       float(rng.uniform(*ambient)))
+    bg = A.background(str(rng.choice(["wall", "image"])), *size, int(rng.integers(1 << 30)))
+    col = A.shade(frags, tpl, clothed, faces, cam, light)
+    photo = A.finish(np.where(frags.mask[..., None], col, bg), int(rng.integers(1 << 30)))
+    return cam, frags, photo
+
+
+def stand_in_fit(naked: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The naked body (V, 3) metres as a fit might have it: scaled about its centre by up
+    to `FIT_SCALE` and moved by up to `FIT_SHIFT_M` per axis."""
+    c = naked.mean(0)
+    fit = c + (naked - c) * (1 + rng.uniform(-FIT_SCALE, FIT_SCALE))
+    return fit + rng.uniform(-FIT_SHIFT_M, FIT_SHIFT_M, 3)
+
+
 @dataclass
 class Sample:
     """One training photo: the scene the network sees, its query points (camera
@@ -122,21 +155,10 @@ def photos(subject: S.Subject, views: int, rng: np.random.Generator, seed: int =
     out = []
     for tpl, fr, stand, lift in posed(subject, views, rng, seed):
         clothed = fr.clothed + lift
-        a = np.radians(rng.uniform(-180, 180))
-        dist, height = rng.uniform(2.8, 3.5), rng.uniform(0.9, 1.5)
-        eye = np.array([dist * np.sin(a), -dist * np.cos(a), height])
-        cam = look_at_camera(eye, [0.0, 0.0, 0.85], *SIZE, fov_y_deg=rng.uniform(36, 48))
-        frags = rasterize(clothed, fr.faces, cam)
-        light = A.Lighting(tuple(rng.uniform([-1, -1.5, 0.3], [1, -0.3, 1.5]).tolist()),
-                           float(rng.uniform(0.25, 0.5)))
-        bg = A.background(str(rng.choice(["wall", "image"])), *SIZE, int(rng.integers(1 << 30)))
-        col = A.shade(frags, tpl, clothed, fr.faces, cam, light)
-        photo = A.finish(np.where(frags.mask[..., None], col, bg), int(rng.integers(1 << 30)))
+        cam, frags, photo = random_photo(tpl, clothed, fr.faces, rng, SIZE, (2.8, 3.5),
+                                         (0.9, 1.5), 0.85, (36, 48), (0.25, 0.5))
         mask = frags.mask
-        naked = stand.naked + lift
-        c = naked.mean(0)
-        naked = c + (naked - c) * (1 + rng.uniform(-FIT_SCALE, FIT_SCALE))
-        fit = cam.to_camera(naked + rng.uniform(-FIT_SHIFT_M, FIT_SHIFT_M, 3))
+        fit = cam.to_camera(stand_in_fit(stand.naked + lift, rng))
         sc = make_scene(fit, tpl.body_faces, tpl.rest, cam.K, mask, photo)
         pts, occ = occupancy_samples(cam.to_camera(clothed), fr.faces, len(tpl.rest),
                                      tpl.body_faces, sc, rng)

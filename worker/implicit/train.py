@@ -14,8 +14,6 @@ network's shape: delete it after changing `worker.implicit.net`.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -27,11 +25,12 @@ from worker.implicit import data
 from worker.implicit.net import WEIGHTS, ImplicitNet
 from worker.implicit.net import widen_from as net_widen
 from worker.training import (
-    cosine_lr,
+    cached_subject,
     load_cached_subjects,
     resume,
-    save_checkpoint,
-    write_report,
+    save_weights,
+    train_steps,
+    training_parser,
 )
 
 DATA_VERSION = 2  # bumped when what a cached photo holds changes (2: RGB, normals, fit errors)
@@ -47,22 +46,18 @@ def cache_path(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
 
 def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
     """Cache one subject's photos (their network inputs, point inputs and occupancy)."""
-    path = cache_path(cache, split, seed, i, views)
-    if path.exists():
-        return path
-    rng = np.random.default_rng([seed + (1000 if split == "held" else 0), i])
-    sub = data.random_subject(rng, f"{split}{i}")
-    arrays: dict[str, list[np.ndarray]] = {k: [] for k in
-                                           ("image", "grid", "gc", "uv", "extra", "occ")}
-    for s in data.photos(sub, views, rng, seed=i):
-        gc, uv, extra = s.scene.point_inputs(s.points)
-        for k, v in (("image", s.scene.image), ("grid", s.scene.grid), ("gc", gc), ("uv", uv),
-                     ("extra", extra), ("occ", s.occupied)):
-            arrays[k].append(v)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **{k: np.stack(v) for k, v in arrays.items()})
-    tmp.rename(path)
-    return path
+    def make(rng: np.random.Generator) -> dict[str, np.ndarray]:
+        sub = data.random_subject(rng, f"{split}{i}")
+        arrays: dict[str, list[np.ndarray]] = {k: [] for k in
+                                               ("image", "grid", "gc", "uv", "extra", "occ")}
+        for s in data.photos(sub, views, rng, seed=i):
+            gc, uv, extra = s.scene.point_inputs(s.points)
+            for k, v in (("image", s.scene.image), ("grid", s.scene.grid), ("gc", gc),
+                         ("uv", uv), ("extra", extra), ("occ", s.occupied)):
+                arrays[k].append(v)
+        return {k: np.stack(v) for k, v in arrays.items()}
+
+    return cached_subject(cache_path(cache, split, seed, i, views), seed, split, i, make)
 
 
 def load_split(cache: Path, split: str, seed: int, count: int, views: int,
@@ -104,20 +99,9 @@ def evaluate(net: ImplicitNet, d: dict[str, torch.Tensor]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "doppel-implicit")
-    ap.add_argument("--out", type=Path, default=WEIGHTS.parent)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-subjects", type=int, default=60)
-    ap.add_argument("--held-subjects", type=int, default=10)
-    ap.add_argument("--views", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--minutes", type=float, default=25.0, help="wall-clock limit, all in")
-    ap.add_argument("--generate-minutes", type=float, default=None,
-                    help="stop generating training subjects after this (default 0.6 of "
-                         "--minutes); cached ones still load")
-    ap.add_argument("--lr", type=float, default=2e-3,
-                    help="the start; cosine decay to 5 %% over --steps or the run's time")
+    ap = training_parser(__doc__.splitlines()[0], "doppel-implicit", train_subjects=60,
+                         views=4, steps=3000, minutes=25.0, generate_share=0.6)
+    ap.set_defaults(out=WEIGHTS.parent)
     ap.add_argument("--init", type=Path, default=None,
                     help="start from these weights (of a network with fewer image "
                          "channels: widened with zeros, see net.widen_from)")
@@ -138,29 +122,19 @@ def main(argv: list[str] | None = None) -> None:
     ckpt = a.cache / f"checkpoint_v{DATA_VERSION}.pt"
     step = resume(ckpt, net, opt)
     start = evaluate(net.eval(), held) if step == 0 else None  # the start's held-out IoU
-    net.train()
-    g = torch.Generator().manual_seed(a.seed + step)
     n, npts = train["occ"].shape
-    t_train = time.monotonic()
-    while step < a.steps and time.monotonic() < deadline:
+
+    def batch_loss(g: torch.Generator) -> torch.Tensor:
         b = torch.randint(n, (BATCH,), generator=g)
         p = torch.randint(npts, (BATCH, BATCH_POINTS), generator=g)
-        # cosine from lr to 5 % of it over --steps, or over this run's time when it ends first
-        done = max(step / a.steps, (time.monotonic() - t_train) / max(deadline - t_train, 1))
-        cosine_lr(opt, a.lr, done)
         logit = net(train["image"][b], train["grid"][b], _pick(train["gc"], b, p),
                     _pick(train["uv"], b, p), _pick(train["extra"], b, p))
-        loss = F.binary_cross_entropy_with_logits(logit, torch.gather(train["occ"][b], 1,
+        return F.binary_cross_entropy_with_logits(logit, torch.gather(train["occ"][b], 1,
                                                                       p).float())
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step += 1
-        if step % CHECKPOINT_EVERY == 0:
-            save_checkpoint(ckpt, net, opt, step)
-            print(f"step {step} loss {loss.item():.4f} {time.monotonic() - t0:.0f} s",
-                  flush=True)
-    save_checkpoint(ckpt, net, opt, step)
+
+    step, train_s = train_steps(net, opt, ckpt, step, steps=a.steps, lr=a.lr,
+                                deadline=deadline, seed=a.seed, every=CHECKPOINT_EVERY,
+                                t0=t0, loss=batch_loss)
     net.eval()
     report = {
         "seed": a.seed, "steps": step, "views_per_subject": a.views,
@@ -168,14 +142,10 @@ def main(argv: list[str] | None = None) -> None:
                                                                       a.views),
         "train": evaluate(net, train), "held_out": evaluate(net, held),
         "held_out_at_start": start, "init": None if a.init is None else str(a.init.name),
-        "generate_s": round(gen_s, 1), "train_s": round(time.monotonic() - t_train, 1),
+        "generate_s": round(gen_s, 1), "train_s": round(train_s, 1),
         "machine": "2-core shared CPU, 1 torch thread",
-        "command": " ".join(["python -m worker.implicit.train",
-                             *(sys.argv[1:] if argv is None else argv)]),
     }
-    a.out.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": net.state_dict()}, a.out / "weights.pt")
-    write_report(a.out / "weights.pt", report, started)
+    save_weights(a.out, net, report, started, "worker.implicit.train", argv)
 
 
 if __name__ == "__main__":

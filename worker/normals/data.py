@@ -20,11 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from worker.bench import appearance as A
 from worker.bench import subjects as S
-from worker.implicit.data import FIT_SCALE, FIT_SHIFT_M, posed, random_subject
+from worker.implicit.data import posed, random_photo, random_subject, stand_in_fit
 from worker.normals.crop import crop_matrix, to_crop, unit
-from worker.render.camera import Camera, look_at_camera
+from worker.render.camera import Camera
 from worker.render.raster import interpolate_vertex, rasterize, vertex_normals
 
 FRAME = (256, 384)  # rendered frame width, height (the bench's small preset)
@@ -84,23 +83,11 @@ def views(subject: S.Subject, count: int, rng: np.random.Generator, seed: int = 
     out = []
     for tpl, fr, stand, lift in posed(subject, count, rng, seed):
         clothed = fr.clothed + lift
-        a = np.radians(rng.uniform(-180, 180))
-        dist, height = rng.uniform(2.2, 3.6), rng.uniform(0.8, 1.6)
-        eye = np.array([dist * np.sin(a), -dist * np.cos(a), height])
-        cam = look_at_camera(eye, [0.0, 0.0, rng.uniform(0.75, 0.95)], *FRAME,
-                             fov_y_deg=rng.uniform(36, 52))
-        frags = rasterize(clothed, fr.faces, cam)
-        light = A.Lighting(tuple(rng.uniform([-1, -1.5, 0.3], [1, -0.3, 1.5]).tolist()),
-                           float(rng.uniform(0.2, 0.55)))
-        bg = A.background(str(rng.choice(["wall", "image"])), *FRAME, int(rng.integers(1 << 30)))
-        col = A.shade(frags, tpl, clothed, fr.faces, cam, light)
-        photo = A.finish(np.where(frags.mask[..., None], col, bg), int(rng.integers(1 << 30)))
+        cam, frags, photo = random_photo(tpl, clothed, fr.faces, rng, FRAME, (2.2, 3.6),
+                                         (0.8, 1.6), (0.75, 0.95), (36, 52), (0.2, 0.55))
         truth, mask = normal_map(clothed, fr.faces, cam)
         naked, _ = normal_map(fr.naked + lift, tpl.body_faces, cam)
-        fit = stand.naked + lift
-        c = fit.mean(0)
-        fit = c + (fit - c) * (1 + rng.uniform(-FIT_SCALE, FIT_SCALE))
-        fit = fit + rng.uniform(-FIT_SHIFT_M, FIT_SHIFT_M, 3)
+        fit = stand_in_fit(stand.naked + lift, rng)
         fitted, _ = normal_map(fit, tpl.body_faces, cam)
         M = crop_matrix(mask)
         mc = to_crop(mask.astype(np.float32), M) > 0.5

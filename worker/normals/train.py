@@ -16,8 +16,6 @@ changing `worker.normals.net`.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -27,11 +25,12 @@ import torch
 from worker.normals import data
 from worker.normals.net import WEIGHTS, NormalNet, inputs
 from worker.training import (
-    cosine_lr,
+    cached_subject,
     load_cached_subjects,
     resume,
-    save_checkpoint,
-    write_report,
+    save_weights,
+    train_steps,
+    training_parser,
 )
 
 DATA_VERSION = 1  # bumped when what a cached view holds changes
@@ -47,16 +46,11 @@ def cache_path(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
 
 def subject_file(cache: Path, split: str, seed: int, i: int, views: int) -> Path:
     """Render and cache one subject's views (unless cached already)."""
-    path = cache_path(cache, split, seed, i, views)
-    if path.exists():
-        return path
-    rng = np.random.default_rng([seed + (1000 if split == "held" else 0), i])
-    sub = data.random_subject(rng, f"{split}{i}")
-    vs = data.views(sub, views, rng, seed=i)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **{k: np.stack([getattr(v, k) for v in vs]) for k in KEYS})
-    tmp.rename(path)
-    return path
+    def make(rng: np.random.Generator) -> dict[str, np.ndarray]:
+        vs = data.views(data.random_subject(rng, f"{split}{i}"), views, rng, seed=i)
+        return {k: np.stack([getattr(v, k) for v in vs]) for k in KEYS}
+
+    return cached_subject(cache_path(cache, split, seed, i, views), seed, split, i, make)
 
 
 def load_split(cache: Path, split: str, seed: int, count: int, views: int,
@@ -128,22 +122,11 @@ def augment(b: dict[str, torch.Tensor], g: torch.Generator) -> dict[str, torch.T
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cache", type=Path, default=Path.home() / ".cache" / "doppel-normals")
-    ap.add_argument("--out", type=Path, default=WEIGHTS.parent)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--train-subjects", type=int, default=100)
-    ap.add_argument("--held-subjects", type=int, default=10)
-    ap.add_argument("--views", type=int, default=6)
-    ap.add_argument("--steps", type=int, default=1500)
-    ap.add_argument("--minutes", type=float, default=45.0, help="wall-clock limit, all in")
-    ap.add_argument("--generate-minutes", type=float, default=None,
-                    help="stop rendering training subjects after this (default 0.35 of "
-                         "--minutes); cached ones still load")
+    ap = training_parser(__doc__.splitlines()[0], "doppel-normals", train_subjects=100,
+                         views=6, steps=1500, minutes=45.0, generate_share=0.35)
+    ap.set_defaults(out=WEIGHTS.parent)
     ap.add_argument("--generate-only", action="store_true",
                     help="only fill the cache (held-out first), for --generate-minutes")
-    ap.add_argument("--lr", type=float, default=2e-3,
-                    help="the start; cosine decay to 5 %% over --steps or the run's time")
     a = ap.parse_args(argv)
     started = time.perf_counter()
     t0 = time.monotonic()
@@ -164,26 +147,16 @@ def main(argv: list[str] | None = None) -> None:
     # our own file, whose optimiser state may hold numpy scalars (from runs before
     # cosine_lr's float): not loadable with weights_only
     step = resume(ckpt, net, opt, weights_only=False)
-    net.train()
-    g = torch.Generator().manual_seed(a.seed + step)
     n = len(train["rgb"])
-    t_train = time.monotonic()
-    while step < a.steps and time.monotonic() < deadline:
+
+    def batch_loss(g: torch.Generator) -> torch.Tensor:
         idx = torch.randint(n, (BATCH,), generator=g)
         b = augment({k: train[k][idx] for k in KEYS}, g)
-        done = max(step / a.steps, (time.monotonic() - t_train) / max(deadline - t_train, 1))
-        cosine_lr(opt, a.lr, done)
-        pred = net(inputs(b["rgb"], b["mask"]))
-        loss = loss_fn(pred, b["normals"], b["mask"])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step += 1
-        if step % CHECKPOINT_EVERY == 0:
-            save_checkpoint(ckpt, net, opt, step)
-            print(f"step {step} loss {loss.item():.4f} {time.monotonic() - t0:.0f} s",
-                  flush=True)
-    save_checkpoint(ckpt, net, opt, step)
+        return loss_fn(net(inputs(b["rgb"], b["mask"])), b["normals"], b["mask"])
+
+    step, train_s = train_steps(net, opt, ckpt, step, steps=a.steps, lr=a.lr,
+                                deadline=deadline, seed=a.seed, every=CHECKPOINT_EVERY,
+                                t0=t0, loss=batch_loss)
     net.eval()
     sub = torch.arange(0, n, max(1, n // 120))  # the training numbers on up to 120 views
     report = {
@@ -192,14 +165,10 @@ def main(argv: list[str] | None = None) -> None:
         "held_out_subjects": int(len(held["rgb"]) // a.views),
         "train": evaluate(net, {k: v[sub] for k, v in train.items()}),
         "held_out": evaluate(net, held),
-        "generate_s": round(gen_s, 1), "train_s": round(time.monotonic() - t_train, 1),
+        "generate_s": round(gen_s, 1), "train_s": round(train_s, 1),
         "machine": "2-core CPU shared by five sessions, 1 torch thread",
-        "command": " ".join(["python -m worker.normals.train",
-                             *(sys.argv[1:] if argv is None else argv)]),
     }
-    a.out.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": net.state_dict()}, a.out / "weights.pt")
-    write_report(a.out / "weights.pt", report, started)
+    save_weights(a.out, net, report, started, "worker.normals.train", argv)
 
 
 if __name__ == "__main__":
