@@ -104,11 +104,12 @@ def save_checkpoint(checkpoint: Path, net: Any, optimizer: Any, step: int) -> No
                 "step": step}, checkpoint)
 
 
-def cosine_lr(optimizer: Any, base: float, done: float) -> None:
-    """Set the learning rate on a cosine from `base` (done = 0) to 5 % of it (done >= 1)."""
+def cosine_lr(optimizer: Any, base: float, done: float, floor: float = 0.05) -> None:
+    """Set the learning rate on a cosine from `base` (done = 0) to `floor` of it
+    (done >= 1)."""
     import math
 
-    lr = base * (0.05 + 0.475 * (1 + math.cos(math.pi * min(done, 1.0))))
+    lr = base * (floor + 0.5 * (1 - floor) * (1 + math.cos(math.pi * min(done, 1.0))))
     for group in optimizer.param_groups:
         group["lr"] = lr
 

@@ -30,10 +30,12 @@ import numpy as np
 import torch
 
 from worker.body.avatar import Avatar
+from worker.body.model import skin_transforms
 from worker.clothing.offsets import laplacian
 from worker.normals.estimate import estimate
 from worker.render.raster import rasterize, vertex_normals
 from worker.texture.bake import pick_views
+from worker.training import cosine_lr
 from worker.wrinkles.subdivide import subdivide
 
 ITERATIONS = 40
@@ -64,11 +66,8 @@ class WrinkleResult:
 
 def _blend(av: Avatar, t: int) -> np.ndarray:
     """(V, 3, 4) each vertex's skinning transform in avatar frame t."""
-    rel = av.bone_poses[t] @ np.linalg.inv(av.rest_bone_poses)  # (B, 4, 4)
-    out = np.zeros((len(av.rest_vertices), 3, 4))
-    for k in range(av.skin_indices.shape[1]):
-        out += av.skin_weights[:, k, None, None] * rel[av.skin_indices[:, k], :3, :]
-    return out
+    return skin_transforms(av.skin_indices, av.skin_weights, av.bone_poses[t],
+                           av.rest_bone_poses, av.skin)[:, :3, :]
 
 
 def _torch_normals(x: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
@@ -177,8 +176,7 @@ def wrinkles(av: Avatar, frames: np.ndarray, normals: list[np.ndarray],
             if it == 0:
                 with torch.no_grad():
                     start = float(normal_term_at(h_mm(), x0, dirs, obs, faces))
-        for group in opt.param_groups:  # cosine from LR to a tenth of it
-            group["lr"] = LR * (0.1 + 0.45 * (1 + np.cos(np.pi * it / iterations)))
+        cosine_lr(opt, LR, it / iterations, floor=0.1)
         h = h_mm()
         e_n = normal_term_at(h, x0, dirs, obs, faces)
         lap_h = torch.sparse.mm(lap, h[:, None])[:, 0]
