@@ -24,6 +24,10 @@ from worker.render.raster import rasterize
 REACH = 0.03  # share of the longer image side a foreground pixel may be from a body
 MIN_OVERLAP = 0.02  # share of the smaller body's pixels two bodies must share to be ordered
 DECISIVE = 0.3  # the masks say who is in front when one holds this much more of the overlap
+OWN = 0.05  # share of the longer image side: a found person keeps their mask's pixels this
+# close outside their own rendered body, where another found person's body is drawn
+SPILL = 0.01  # share of the longer image side: a found person's mask pixels farther than
+# this from their rendered body may go to a person Pose missed (MediaPipe's mask spills)
 
 
 @dataclass(frozen=True)
@@ -76,7 +80,8 @@ class Instances:
 
 
 def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | None],
-                reach_px: float, foreground: np.ndarray | None = None
+                reach_px: float, foreground: np.ndarray | None = None,
+                spill_px: float = np.inf, own_px: float = 0.0
                 ) -> tuple[np.ndarray, np.ndarray]:
     """One frame's instance labels. depths: per person (H, W) rendered depth (inf off the
     body) or None when not fitted in this frame; observed: per person (H, W) MediaPipe
@@ -85,7 +90,17 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
     only interpolated between the frames where they were found, so it takes no pixel of
     a found person's mask (on the bench's two people, where the far one is missed in 4
     frames, this raised the instance IoU on the overlap frames from 0.709 to 0.774 with
-    the same fits: the interpolated far body was drawn over the near one). Returns
+    the same fits: the interpolated far body was drawn over the near one), except the
+    mask's pixels farther than `spill_px` from the found person's own rendered body:
+    MediaPipe's mask of the near person spills over the half-hidden far one (on the
+    bench's two people it held 855 of the far person's 1240 visible pixels in one
+    frame), and there the rendered bodies decide as elsewhere. Between people Pose found
+    here, a body drawn past its person's outline takes no pixel of another's mask that
+    lies within `own_px` outside that other's own body and nearer it than the first
+    one's own mask: the masks are the better witness where only one body is drawn (the
+    fitted bodies miss the clothes' outline); where both bodies are drawn the nearer
+    still wins, and a mask spilt over someone's visible part, by their own mask, still
+    goes to them. Returns
     (labels (H, W) int, -1 background; rendered front labels (H, W) int, -1 where no
     body is rendered)."""
     shape = next(d.shape for d in depths + observed if d is not None)
@@ -113,8 +128,29 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
         ok = dist.min(0) <= reach_px
         labels[loose & ok] = near[loose & ok]
         labels[loose & ~ok] = owner[loose & ~ok]
+    found = [k for k in range(P) if observed[k] is not None]
+    if own_px > 0 and len(found) > 1:  # found people's masks past their bodies
+        to_mask = {j: cv2.distanceTransform((observed[j] == 0).astype(np.uint8),
+                                            cv2.DIST_L2, 3) for j in found}
+        for k in found:
+            if depths[k] is None:
+                continue
+            body = np.isfinite(depths[k])
+            d = cv2.distanceTransform((~body).astype(np.uint8), cv2.DIST_L2, 3)
+            for j in found:
+                if j != k:  # nearer k's body than j's own mask
+                    keep = (owner == k) & (labels == j) & ~body & (d <= own_px) \
+                        & (d < to_mask[j])
+                    labels[keep] = k
     if missed:  # nobody Pose missed takes a pixel of somebody it found (`label_frame`)
-        taken = np.isin(labels, missed) & (owner >= 0)
+        kept = owner >= 0
+        if np.isfinite(spill_px):
+            for k in range(P):
+                if observed[k] is not None and depths[k] is not None:
+                    off = cv2.distanceTransform((~np.isfinite(depths[k])).astype(np.uint8),
+                                                cv2.DIST_L2, 3) > spill_px
+                    kept &= ~((owner == k) & off)
+        taken = np.isin(labels, missed) & kept
         labels[taken] = owner[taken]
     return labels, front
 
@@ -130,6 +166,8 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
     P = len(avatars)
     N, H, W = observed[0].shape
     reach = REACH * max(H, W)
+    spill = SPILL * max(H, W)
+    own = OWN * max(H, W)
     frame_of = [{int(i): t for t, i in enumerate(av.sample_indices)} for av in avatars]
     visible = np.zeros((P, N, H, W), np.uint8)
     hidden = np.zeros((P, N, H, W), np.uint8)
@@ -146,7 +184,8 @@ def instance_masks(avatars: list[Avatar], observed: list[np.ndarray],
                 av.camera).depth)
         obs = [o[i] if o[i].any() else None for o in observed]
         labels, front = label_frame(depths, obs, reach,
-                                    None if foreground is None else foreground[i])
+                                    None if foreground is None else foreground[i], spill,
+                                    own)
         for k in range(P):
             visible[k, i] = labels == k
             if depths[k] is not None:

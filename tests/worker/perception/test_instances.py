@@ -100,3 +100,44 @@ def test_a_person_pose_missed_takes_nothing_from_one_it_found():
     assert (front[:, 2] == 1).all() and (labels[:, :3] == 0).all()
     assert (labels[:, 3:] == 1).all()
 
+
+
+def test_a_found_persons_mask_spilt_far_from_their_body_goes_to_the_one_missed():
+    """MediaPipe's mask of the near person spills over the half-hidden far one: the part
+    of it more than `spill_px` from the near person's own rendered body goes to the body
+    drawn there (the far person, missed by Pose); the part beside their body stays theirs."""
+    depth_a = np.full((4, 10), np.inf, np.float32)
+    depth_a[:, :3] = 1.0  # A, found, in front: body in columns 0-2
+    depth_b = np.full((4, 10), np.inf, np.float32)
+    depth_b[:, 2:] = 2.0  # B, missed, behind A, drawn from column 2 on
+    mask_a = np.zeros((4, 10), np.uint8)
+    mask_a[:, :8] = 1  # A's mask spills over B up to column 7
+    labels, _ = label_frame([depth_a, depth_b], [mask_a, None], 0.0,
+                            foreground=np.ones((4, 10), np.uint8), spill_px=2.5)
+    assert (labels[:, :3] == 0).all()  # A's body
+    assert (labels[:, 3:5] == 0).all()  # within 2 px of it: still A's
+    assert (labels[:, 6:] == 1).all()  # 3 px and farther: B's, whose body is seen there
+    strict, _ = label_frame([depth_a, depth_b], [mask_a, None], 0.0,
+                            foreground=np.ones((4, 10), np.uint8))
+    assert (strict[:, :8] == 0).all()  # without the spill distance A keeps all its mask
+
+
+def test_a_body_drawn_past_its_outline_takes_no_pixel_just_outside_the_others_body():
+    """Two people Pose found: B's body, in front, is drawn over pixels of A's mask. Where A's
+    body is drawn too (a real occlusion) they are B's; just outside A's body (within
+    `own_px`, and nearer A's body than B's own mask) A's mask keeps them; farther, B's."""
+    depth_a = np.full((4, 12), np.inf, np.float32)
+    depth_a[:, :4] = 2.0  # A, behind: body in columns 0-3
+    depth_b = np.full((4, 12), np.inf, np.float32)
+    depth_b[:, 2:] = 1.0  # B, in front: drawn from column 2 on
+    mask_a = np.zeros((4, 12), np.uint8)
+    mask_a[:, :7] = 1  # A's mask up to column 6
+    mask_b = np.zeros((4, 12), np.uint8)
+    mask_b[:, 7:] = 1  # B's from column 7
+    labels, _ = label_frame([depth_a, depth_b], [mask_a, mask_b], 0.0, own_px=2.5)
+    assert (labels[:, 2:4] == 1).all()  # both bodies drawn: the nearer, B
+    assert (labels[:, 4] == 0).all()  # 1 px outside A's body, 3 px from B's mask: A's
+    assert (labels[:, 5] == 1).all()  # as near B's mask as A's body: B's
+    assert (labels[:, 6:] == 1).all()  # beyond own_px: B's body decides
+    plain, _ = label_frame([depth_a, depth_b], [mask_a, mask_b], 0.0)
+    assert (plain[:, 2:] == 1).all()  # without it B's body takes all it covers
