@@ -141,6 +141,9 @@ MIN_DETECTION_RATE = 0.3
 DEVICE = "auto"
 # Torch threads per job. 0 means all cores.
 TORCH_THREADS = 0
+# Worker processes for the monocular clothing stages' per-frame work (fits, matches,
+# IoUs; `worker/parallel.py`). 0 means one per core.
+STAGE_WORKERS = 0
 
 # --- Export formats ----------------------------------------------------------
 # Blender (Debian's `blender`, run headless) converts the .glb to FBX; found on PATH.

@@ -17,6 +17,7 @@ from typing import Any, Generic, TypeVar
 from api_schemas.jobs import JobOptions
 from api_schemas.kinds import STAGES, JobKind
 from worker.context import JobContext
+from worker.parallel import cpu_seconds
 from worker.profiling import measure
 from worker.stages import image, monocular, multi_person, multiview, parts
 
@@ -132,11 +133,12 @@ def run_stages(ctx: JobContext, stages: Sequence[Stage[S]], state: S, first: int
     timings = ctx.metrics.setdefault("stages", {})
     for i, stage in enumerate(stages):
         ctx.begin_stage(first + i)
-        cpu0 = time.process_time()  # CPU seconds too: on a shared box wall time swings
+        cpu0 = cpu_seconds()  # CPU seconds too (workers included): wall time swings on a
+        # shared box
         with measure() as m:
             state = stage.run(ctx, state)
         timings[stage.name] = {"wall_s": round(m.wall_s, 3),
-                               "cpu_s": round(time.process_time() - cpu0, 3),
+                               "cpu_s": round(cpu_seconds() - cpu0, 3),
                                "peak_rss_mb": round(m.peak_rss_mb, 1)}
         ctx.reporter.stage_done(stage.name, m.wall_s)
         ctx.progress(1.0, force=True)

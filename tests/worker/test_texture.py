@@ -50,6 +50,15 @@ def test_bake_reproduces_the_known_texture():
     np.testing.assert_array_equal(bake.views, np.arange(av.num_frames))
 
 
+def test_views_sampled_in_two_processes_give_the_same_bake():
+    av, _, images, masks, bake = baked()
+    seen: list[float] = []
+    two = bake_texture(av, images, masks, size=SIZE, workers=2, progress=seen.append)
+    np.testing.assert_array_equal(two.texture, bake.texture)
+    np.testing.assert_array_equal(two.weight, bake.weight)
+    assert seen[-1] == 1.0 and seen == sorted(seen)
+
+
 def test_rerendering_with_the_baked_texture_matches_the_frames():
     av, tex, images, masks, bake = baked()
     again, _ = render_frames(av, bake.texture)

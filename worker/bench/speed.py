@@ -93,9 +93,9 @@ def run_speed(clips: dict[str, Path | None], out: Path, settings: Settings,
     set_torch_threads(settings)
     out.mkdir(parents=True, exist_ok=True)
     rows, timings, failed = run_real_clips(clips, out, settings, options)
-    text = (f"Wall seconds:\n\n{timing_table(timings)}\n\nCPU seconds (this process; on "
-            f"a shared machine the steadier measure):\n\n{timing_table(cpu_rows(timings))}"
-            f"\n\n{real_table(rows)}\n")
+    text = (f"Wall seconds:\n\n{timing_table(timings)}\n\nCPU seconds (this process and "
+            f"its worker processes; on a shared machine the steadier measure):\n\n"
+            f"{timing_table(cpu_rows(timings))}\n\n{real_table(rows)}\n")
     (out / "speed.md").write_text(text)
     print(text)
     return 1 if failed else 0

@@ -328,10 +328,12 @@ def real_scores(ctx: JobContext) -> dict[str, Any]:
     """What a run on real footage says without ground truth (units in the keys)."""
     bf = ctx.metrics.get("body_fit", {})
     cs = ctx.metrics.get("consensus_shape", {})
+    fr = ctx.metrics.get("frame_refinement", {})
     stages = ctx.metrics.get("stages", {})
     return {
         "frames_used": bf.get("frames_used"),
         "iou_held_out_mediapipe": cs.get("iou_held_out"),
+        "iou_refined_mediapipe": fr.get("iou_after"),
         "keypoint_error_px_mean": bf.get("keypoint_error_px_mean"),
         "keypoint_error_px_p90": bf.get("keypoint_error_px_p90"),
         "joint_jitter_mm_per_frame": bf.get("joint_jitter_mm_per_frame"),
@@ -407,19 +409,20 @@ def timing_table(rows: Sequence[tuple[str, dict[str, Any]]]) -> str:
 
 
 def real_table(rows: Sequence[tuple[str, dict[str, Any] | str]]) -> str:
-    """Real clips: held-out IoU vs MediaPipe masks, keypoint error px, jitter, time."""
+    """Real clips: held-out IoU vs MediaPipe masks, the refined frames' IoU, keypoint
+    error px, jitter, time."""
     out = []
     for name, r in rows:
         if isinstance(r, str):
-            out.append([name, r] + [None] * 7)
+            out.append([name, r] + [None] * 8)
             continue
         ratio = r["runtime_s"] / r["video_s"] if r.get("runtime_s") and r.get("video_s") \
             else None
         out.append([name, r.get("frames_used"), r.get("iou_held_out_mediapipe"),
-                    r.get("keypoint_error_px_mean"), r.get("keypoint_error_px_p90"),
-                    r.get("joint_jitter_mm_per_frame"), r.get("runtime_s"), r.get("video_s"),
-                    ratio])
-    return table(["Clip", "Frames", "Held-out IoU (MediaPipe)", "KP err px mean",
+                    r.get("iou_refined_mediapipe"), r.get("keypoint_error_px_mean"),
+                    r.get("keypoint_error_px_p90"), r.get("joint_jitter_mm_per_frame"),
+                    r.get("runtime_s"), r.get("video_s"), ratio])
+    return table(["Clip", "Frames", "Held-out IoU (MediaPipe)", "Refined IoU", "KP err px mean",
                   "KP err px p90", "Jitter mm/frame", "Total s", "Video s", "Total / video"],
                  out, decimals=3)
 

@@ -14,6 +14,7 @@ from worker.body.avatar import Avatar
 from worker.clothing import offsets
 from worker.clothing.rectifier import solve as rectifier
 from worker.fitting import silhouette
+from worker.parallel import map_frames
 from worker.render.raster import vertex_normals
 
 MAX_KEY_FRAMES = 16  # frames whose silhouettes shape D; the rest are held out
@@ -35,27 +36,32 @@ def split_frames(n: int, k: int = MAX_KEY_FRAMES) -> tuple[np.ndarray, np.ndarra
     return keys, held
 
 
-def ious(av: Avatar, masks: np.ndarray, frames: np.ndarray, refined: bool) -> list[float]:
+def ious(av: Avatar, masks: np.ndarray, frames: np.ndarray, refined: bool,
+         workers: int = 1) -> list[float]:
     """IoU of the avatar's mesh in each of `frames` (avatar frame indices) with its mask.
-    masks: (N, H, W) per sampled frame (indexed through ``av.sample_indices``)."""
-    out = []
-    for t in frames:
+    masks: (N, H, W) per sampled frame (indexed through ``av.sample_indices``); workers:
+    processes scoring frames side by side (`worker.parallel.map_frames`)."""
+    def one(t: int) -> float:
         v = av.posed(int(t), refined=refined)
-        out.append(silhouette.mesh_iou(v, av.faces, av.camera, masks[av.sample_indices[t]],
-                                       closed=True))
-    return out
+        return silhouette.mesh_iou(v, av.faces, av.camera, masks[av.sample_indices[t]],
+                                   closed=True)
+
+    return map_frames(one, [int(t) for t in frames], workers)
 
 
 def consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
               progress: Callable[[float], None] | None = None, rounds: int = ROUNDS,
               polish_after: tuple[int, ...] = POLISH_AFTER,
-              weights: offsets.OffsetWeights = WEIGHTS, sil_side: int | None = None) -> Avatar:
+              weights: offsets.OffsetWeights = WEIGHTS, sil_side: int | None = None,
+              workers: int = 1) -> Avatar:
     """The avatar with its consensus offsets D ((V, 3) metres, rest pose) fitted to the
     silhouettes of its key frames `keys`. After the rounds in `polish_after`, every
     frame's root translation is refit to its own silhouette with the clothed shape so far
     (`polish_translation`), so the returned avatar's bone poses differ too; `av` itself is
     not changed. masks: (N, H, W) per sampled frame; sil_side: silhouettes matched at most
-    this many pixels on the longer side (`offsets.working_scale`; None: full size)."""
+    this many pixels on the longer side (`offsets.working_scale`; None: full size);
+    workers: processes matching and polishing frames side by side
+    (`worker.parallel.map_frames`; the same answers)."""
     normals = vertex_normals(av.rest_vertices, av.faces).astype(np.float64)
     reg = offsets.regions(av.rest_vertices, av.faces)
     lap = offsets.laplacian(av.faces, len(av.rest_vertices))
@@ -64,14 +70,21 @@ def consensus(av: Avatar, masks: np.ndarray, keys: np.ndarray,
     max_px = MAX_MATCH_SHARE * max(av.camera.width, av.camera.height)
     scale = offsets.working_scale(av.camera, sil_side)
     for r in range(rounds):
-        obs = [offsets.observe(av, int(t), av.rest_vertices, d, normals,
-                               masks[av.sample_indices[t]], max_px, scale=scale) for t in keys]
+        def look(t: int, av: Avatar = av, d: np.ndarray = d) -> offsets.Observation:
+            return offsets.observe(av, t, av.rest_vertices, d, normals,
+                                   masks[av.sample_indices[t]], max_px, scale=scale)
+
+        obs = map_frames(look, [int(t) for t in keys], workers)
         d = offsets.solve(obs, d, reg.free, lap, mirror, av, weights)
         if r in polish_after:
             rest = av.rest_vertices + d[:, None] * normals
-            shifts = np.stack([polish_translation(av, t, rest, masks[av.sample_indices[t]],
-                                                  max_px, scale) for t in range(av.num_frames)])
-            av = av.with_root_shifts(shifts)
+
+            def polish(t: int, av: Avatar = av, rest: np.ndarray = rest) -> np.ndarray:
+                return polish_translation(av, t, rest, masks[av.sample_indices[t]], max_px,
+                                          scale)
+
+            av = av.with_root_shifts(np.stack(map_frames(polish, range(av.num_frames),
+                                                         workers)))
         if progress:
             progress((r + 1) / rounds)
     return replace(av, offsets=(d[:, None] * normals).astype(np.float32))

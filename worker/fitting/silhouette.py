@@ -78,10 +78,16 @@ def boundary_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
         frags = coverage(vertices, faces, camera)
     face_id = frags.face_id if isinstance(frags, Fragments) else frags
     m = (face_id >= 0).astype(np.uint8)
-    edge = m - cv2.erode(m, np.ones((3, 3), np.uint8))
-    ys, xs = np.nonzero(edge)
-    if len(xs) == 0:
+    # only the rendered pixels' box, one pixel wider, is eroded and searched: the same
+    # pixels in the same order as over the whole frame, in a fraction of the time
+    x0, y0, w, h = cv2.boundingRect(m)
+    if w == 0:
         return np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
+    x0, y0 = max(x0 - 1, 0), max(y0 - 1, 0)
+    x1, y1 = min(x0 + w + 2, m.shape[1]), min(y0 + h + 2, m.shape[0])
+    box = m[y0:y1, x0:x1]
+    ys, xs = np.nonzero(box - cv2.erode(box, np.ones((3, 3), np.uint8)))
+    ys, xs = ys + y0, xs + x0
     tri = faces[face_id[ys, xs]]  # (P, 3)
     xy, _ = camera.project(vertices)
     corners = xy[tri]  # (P, 3, 2)
@@ -107,13 +113,10 @@ def correspondences(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray,
 def misaligned(rendered: np.ndarray, observed: np.ndarray, stride: int = 1) -> np.ndarray:
     """(N, 2) float32 pixels where the two silhouettes disagree (optionally subsampled on a
     grid of `stride` px)."""
-    diff = np.logical_xor(rendered > 0, observed > 0)
-    if stride > 1:
-        keep = np.zeros_like(diff)
-        keep[::stride, ::stride] = True
-        diff &= keep
-    ys, xs = np.nonzero(diff)
-    return np.stack([xs, ys], 1).astype(np.float32)
+    step = max(stride, 1)  # only the grid's pixels are compared
+    ys, xs = np.nonzero(np.logical_xor(rendered[::step, ::step] > 0,
+                                       observed[::step, ::step] > 0))
+    return np.stack([xs * step, ys * step], 1).astype(np.float32)
 
 
 def resize_mask(mask: np.ndarray, s: float) -> np.ndarray:

@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from worker.body.avatar import Avatar
+from worker.parallel import map_frames
 from worker.render.camera import Camera
 from worker.render.raster import rasterize, vertex_normals
 
@@ -316,7 +317,7 @@ def push_pull(color: np.ndarray, known: np.ndarray) -> np.ndarray:
 def bake_texture(avatar: Avatar, images: Sequence[np.ndarray], masks: np.ndarray | None,
                  size: int = 1024, max_views: int = 24, found: np.ndarray | None = None,
                  erode_px: int | None = None, gutter_px: int | None = None,
-                 progress: Callable[[float], None] | None = None) -> Bake:
+                 progress: Callable[[float], None] | None = None, workers: int = 1) -> Bake:
     """Bake the avatar's texture from its frames.
 
     images: the sampled frames, (H, W, 3) uint8 RGB each, indexed by
@@ -326,7 +327,8 @@ def bake_texture(avatar: Avatar, images: Sequence[np.ndarray], masks: np.ndarray
         evenly over the usable ones (`found` (N,) bool, frames where the person was found).
     erode_px: pixels trimmed off the mask and depth-edge borders (default ~1/200 of the
         shorter image side, at least 2). gutter_px: texels the UV islands are extended by
-        (default S / 128, at least 2). progress: called with 0..1.
+        (default S / 128, at least 2). progress: called with 0..1. workers: as
+        `bake_shots`'.
     Returns a `Bake`; its texture is (S, S, 3) uint8.
     """
     t0 = time.perf_counter()
@@ -350,7 +352,7 @@ def bake_texture(avatar: Avatar, images: Sequence[np.ndarray], masks: np.ndarray
     views = pick_views(avatar.num_frames, max_views, usable)
     shots = [Shot(int(t), images[int(sample[t])],
                   masks[sample[t]] if masks is not None else None, cam) for t in views]
-    return bake_shots(avatar, shots, S, erode_px, gutter_px, progress, t0)
+    return bake_shots(avatar, shots, S, erode_px, gutter_px, progress, t0, workers)
 
 
 @dataclass(frozen=True)
@@ -367,11 +369,12 @@ class Shot:
 def bake_shots(avatar: Avatar, shots: Sequence[Shot], size: int = 1024, erode_px: int = 2,
                gutter_px: int | None = None,
                progress: Callable[[float], None] | None = None,
-               t0: float | None = None) -> Bake:
+               t0: float | None = None, workers: int = 1) -> Bake:
     """Bake the texture from any (pose, image, mask, camera) shots, e.g. the same frame seen
     by several calibrated cameras. erode_px: mask / depth-edge trim in pixels; gutter_px:
-    texels the UV islands are extended by (default S / 128, at least 2). Returns a `Bake`
-    whose ``views`` are the shots' frames."""
+    texels the UV islands are extended by (default S / 128, at least 2); workers:
+    processes sampling views side by side (`worker.parallel.map_frames`; the same
+    texture). Returns a `Bake` whose ``views`` are the shots' frames."""
     t0 = time.perf_counter() if t0 is None else t0
     S = int(size)
     if gutter_px is None:
@@ -382,17 +385,19 @@ def bake_shots(avatar: Avatar, shots: Sequence[Shot], size: int = 1024, erode_px
     N = len(tm.index)
     acc = np.zeros((N, 3), np.float32)
     wsum = np.zeros(N, np.float32)
-    posed: dict[int, np.ndarray] = {}
-    for k, shot in enumerate(shots):
-        if shot.frame not in posed:
-            posed[shot.frame] = avatar.posed(shot.frame)
-        sel, w, x, y = view_weights(posed[shot.frame], faces, tm.face, corners, tm.bary,
-                                    shot.camera, shot.mask, erode_px)
+
+    def sample(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        shot = shots[k]
+        sel, w, x, y = view_weights(avatar.posed(shot.frame), faces, tm.face, corners,
+                                    tm.bary, shot.camera, shot.mask, erode_px)
+        return sel, w, _bilinear(shot.image, x, y) if len(sel) else np.zeros((0, 3))
+
+    # each view is sampled on its own (in `workers` processes); summed here in order
+    for sel, w, colour in map_frames(sample, range(len(shots)), workers,
+                                     (lambda f: progress(0.9 * f)) if progress else None):
         if len(sel):
-            acc[sel] += w[:, None] * _bilinear(shot.image, x, y)
+            acc[sel] += w[:, None] * colour
             wsum[sel] += w
-        if progress is not None:
-            progress(0.9 * (k + 1) / max(len(shots), 1))
 
     # colour for what no frame saw (and a prior for what few saw): diffuse over the mesh
     V = len(avatar.rest_vertices)

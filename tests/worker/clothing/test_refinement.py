@@ -76,3 +76,10 @@ def test_refinement_leaves_its_input_alone():
     assert av.frame_offsets is None  # refine returns offsets; the avatar is not touched
     np.testing.assert_array_equal(av.offsets, normal_offsets(av, part_thickness(
         av, {"torso": 0.03, "upperleg": 0.025})))
+
+
+def test_refinement_in_two_processes_gives_the_same_offsets():
+    av, masks, _, out, _ = case()
+    seen: list[float] = []
+    np.testing.assert_array_equal(refine(av, masks, progress=seen.append, workers=2), out)
+    assert seen == [0.25, 0.5, 0.75, 1.0]

@@ -16,6 +16,7 @@ import numpy as np
 from worker.clothing.consensus import ious
 from worker.clothing.refinement import ROUNDS, learned_refine, refine
 from worker.context import JobContext
+from worker.parallel import stage_workers
 from worker.stages.monocular.shape import clothing_solver, outline_side
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
@@ -25,17 +26,19 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     av = need(state.avatar, "fitted body")
     masks = need(state.perception, "perception").masks
     frames = np.arange(av.num_frames)
+    workers = stage_workers(ctx.settings)
     before = state.frame_ious  # the consensus shape's own, when it ran
     if before is None or len(before) != av.num_frames:
-        before = ious(av, masks, frames, refined=False)
+        before = ious(av, masks, frames, refined=False, workers=workers)
     solver = clothing_solver(state)
     def progress(f: float) -> None:
         ctx.progress(0.95 * f)
 
-    offsets = (learned_refine(av, masks, progress) if solver == "learned"
-               else refine(av, masks, progress, sil_side=outline_side(state)))
+    offsets = (learned_refine(av, masks, progress, workers=workers) if solver == "learned"
+               else refine(av, masks, progress, sil_side=outline_side(state),
+                           workers=workers))
     av = replace(av, frame_offsets=offsets)
-    after = ious(av, masks, frames, refined=True)
+    after = ious(av, masks, frames, refined=True, workers=workers)
     mag = np.linalg.norm(av.frame_offsets, axis=2)
     ctx.metrics["frame_refinement"] = {
         "solver": solver,

@@ -15,6 +15,7 @@ import numpy as np
 
 from worker.clothing.consensus import ROUNDS, consensus, ious, learned_consensus, split_frames
 from worker.context import JobContext
+from worker.parallel import stage_workers
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
 
@@ -34,17 +35,18 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     naked = need(state.avatar, "fitted body")
     masks = need(state.perception, "perception").masks
     keys, held = split_frames(naked.num_frames)
-    before_keys = ious(naked, masks, keys, refined=False)
+    workers = stage_workers(ctx.settings)
+    before_keys = ious(naked, masks, keys, refined=False, workers=workers)
     solver = clothing_solver(state)
     if solver == "learned":
         av, info = learned_consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f))
         iterations, steps = info.iterations, info.step_mm
     else:
         av = consensus(naked, masks, keys, progress=lambda f: ctx.progress(0.9 * f),
-                       sil_side=outline_side(state))
+                       sil_side=outline_side(state), workers=workers)
         iterations, steps = ROUNDS, None
-    used_iou = ious(av, masks, keys, refined=False)
-    held_iou = ious(av, masks, held, refined=False)
+    scored = ious(av, masks, np.concatenate([keys, held]), refined=False, workers=workers)
+    used_iou, held_iou = scored[:len(keys)], scored[len(keys):]
     ctx.progress(1.0)
     mag = np.linalg.norm(av.offsets, axis=1)
     per_frame = np.zeros(av.num_frames)

@@ -11,6 +11,7 @@ from dataclasses import replace
 
 from worker.context import JobContext
 from worker.export.preview import write_png
+from worker.parallel import stage_workers
 from worker.stages.monocular.state import MonocularState
 from worker.stages.state import need
 from worker.texture.bake import bake_texture
@@ -26,7 +27,8 @@ def run(ctx: JobContext, state: MonocularState) -> MonocularState:
     size = state.options.texture_size
     t0 = time.perf_counter()
     bake = bake_texture(avatar, frames.images, per.masks, size=size, max_views=MAX_VIEWS,
-                        found=per.found, progress=lambda f: ctx.progress(0.95 * f))
+                        found=per.found, progress=lambda f: ctx.progress(0.95 * f),
+                        workers=stage_workers(ctx.settings))
     avatar = replace(avatar, texture=bake.texture)
     path = write_png(ctx.workdir / "texture.png", bake.texture)
     ctx.publish("texture.png", path, "image/png")

@@ -1,0 +1,88 @@
+"""Per-frame work spread over worker processes, one per core.
+
+The clothing stages fit, render and score each frame on its own (the frame refinement's
+fits, the consensus shape's correspondences and translation polishes, the IoUs): work
+that one Python process does on one core. `map_frames` runs such a function over its
+arguments in forked worker processes. Forking shares the caller's arrays (the avatar,
+the masks) with the workers without copying or pickling them: only each call's
+argument and its result travel. The workers are started for one `map_frames` call and
+joined before it returns, so their CPU time counts in the parent's
+``resource.RUSAGE_CHILDREN`` (`cpu_seconds`).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import resource
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+from doppel.settings import Settings
+
+A = TypeVar("A")
+R = TypeVar("R")
+
+_WORK: Callable[[Any], Any] | None = None  # the function of the `map_frames` call under way
+
+
+def _init() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core each: the workers are the parallelism
+
+
+def _call(arg: Any) -> Any:
+    assert _WORK is not None
+    return _WORK(arg)
+
+
+def cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and its joined child processes."""
+    own = time.process_time()
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own + ch.ru_utime + ch.ru_stime
+
+
+def stage_workers(settings: Settings) -> int:
+    """The worker processes `settings.stage_workers` asks for; 0: one per core this
+    process may run on (`os.sched_getaffinity`)."""
+    return settings.stage_workers or len(os.sched_getaffinity(0))
+
+
+def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,
+               progress: Callable[[float], None] | None = None) -> list[R]:
+    """[fn(a) for a in args], in order, in `workers` forked processes (in this process
+    when `workers` <= 1 or there is one argument). fn may be a closure: the workers
+    inherit it by the fork; each argument and result is pickled. progress: called with
+    the share done after each result."""
+    global _WORK
+    n = len(args)
+    if workers <= 1 or n < 2:
+        out = []
+        for i, a in enumerate(args):
+            out.append(fn(a))
+            if progress:
+                progress((i + 1) / n)
+        return out
+    if _WORK is not None:
+        raise RuntimeError("map_frames does not nest")
+    _WORK = fn
+    try:
+        pool = mp.get_context("fork").Pool(min(workers, n), initializer=_init)
+        try:
+            out = []
+            for i, r in enumerate(pool.imap(_call, args)):
+                out.append(r)
+                if progress:
+                    progress((i + 1) / n)
+            pool.close()
+        except BaseException:
+            pool.terminate()
+            raise
+        finally:
+            pool.join()  # reaped, so their CPU time counts in RUSAGE_CHILDREN
+    finally:
+        _WORK = None
+    return out
