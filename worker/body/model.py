@@ -112,25 +112,55 @@ class _SparseLbs(torch.autograd.Function):
     """Linear blend skinning with fixed sparse weights: v[t, s] = (sum_b W[s, b] A[b, t])
     [x_s; 1] for bone transforms A (B, T, 3, 4) flattened to (B, T * 12), rest points x
     (S, 3) and W a scipy CSR (S, B); differentiable in A and x. Written out by hand:
-    autograd's bmm for the blend's gradient cost 0.1 s a call on 53 frames."""
+    autograd's bmm for the blend's gradient cost 0.1 s a call on 53 frames.
+
+    The homogeneous coordinate j of each point goes into the weights instead of into a
+    dense (S, T * 3, 4) blend: v = sum_j (diag(x_j) W) A_j, one sparse product of
+    [diag(x_0) W, .., diag(x_3) W] (S, 4 B) with the A_j stacked (4 B, T * 3); the
+    gradient in A is that matrix's transpose times the output's gradient. The dense
+    blend and its outer product with the points were two thirds of this function's time
+    in the body fit (the outputs agree with the dense blend's to float32 rounding)."""
 
     @staticmethod
-    def forward(ctx, a: torch.Tensor, x: torch.Tensor, w, wt) -> torch.Tensor:
-        S, T = x.shape[0], a.shape[1] // 12
-        blend = torch.from_numpy(w @ a.detach().contiguous().numpy()).reshape(S, T * 3, 4)
-        hom = torch.cat([x.detach(), torch.ones(S, 1)], 1)
-        ctx.save_for_backward(blend, hom)
-        ctx.wt = wt
-        return (blend[..., :3] * hom[:, None, :3]).sum(-1) + blend[..., 3]  # (S, T * 3)
+    def forward(ctx, a: torch.Tensor, x: torch.Tensor, w, rows) -> torch.Tensor:
+        S, B, T3 = x.shape[0], a.shape[0], a.shape[1] // 4
+        hom = np.concatenate([x.detach().numpy(), np.ones((S, 1), np.float32)], 1)
+        scaled = _stacked(w, hom, rows, B)
+        a4 = a.detach().reshape(B, T3, 4).permute(2, 0, 1).reshape(4 * B, T3).contiguous()
+        ctx.scaled, ctx.w, ctx.a = scaled, w, a.detach()
+        return torch.from_numpy(np.asarray(scaled @ a4.numpy()))  # (S, T * 3)
 
     @staticmethod
     def backward(ctx, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None, None]:
-        blend, hom = ctx.saved_tensors
-        S = len(hom)
-        g_blend = g[:, :, None] * hom[:, None, :]  # (S, T * 3, 4)
-        g_a = torch.from_numpy(ctx.wt @ g_blend.reshape(S, -1).numpy())
-        g_x = (blend[..., :3] * g[:, :, None]).sum(1)
-        return g_a, g_x, None, None
+        S, (B, T12) = g.shape[0], ctx.a.shape
+        T3 = T12 // 4
+        gn = g.contiguous().numpy()
+        g_a4 = np.asarray(ctx.scaled.T @ gn)  # (4 B, T * 3)
+        g_a = torch.from_numpy(g_a4).reshape(4, B, T3).permute(1, 2, 0).reshape(B, T12)
+        a3 = ctx.a.reshape(B, T3, 4)[..., :3].reshape(B, T3 * 3).contiguous().numpy()
+        blend = torch.from_numpy(np.asarray(ctx.w @ a3)).reshape(S, T3, 3)
+        g_x = (blend * g[:, :, None]).sum(1)
+        return g_a.contiguous(), g_x, None, None
+
+
+def _stacked(w, hom: np.ndarray, rows: np.ndarray, num_bones: int):
+    """[diag(hom_0) w, .., diag(hom_3) w] as one CSR (S, 4 num_bones): w (S, B) CSR,
+    hom (S, 4) the points' homogeneous coordinates, rows (nnz,) each weight's row."""
+    import scipy.sparse as sp
+
+    S = w.shape[0]
+    counts = np.diff(w.indptr)
+    # row s holds its weights four times over, the j-th copy scaled by hom[s, j] and in
+    # columns j B .. j B + B - 1
+    data = (w.data[None] * hom[rows].T).astype(np.float32)  # (4, nnz)
+    pos = np.repeat(w.indptr[:-1], counts)
+    within = np.arange(w.nnz) - pos  # each weight's place in its row
+    dest = (4 * pos)[None] + np.arange(4)[:, None] * counts[rows][None] + within[None]
+    out_data = np.empty(4 * w.nnz, np.float32)
+    out_idx = np.empty(4 * w.nnz, np.int32)
+    out_data[dest.ravel()] = data.ravel()
+    out_idx[dest.ravel()] = (w.indices[None] + num_bones * np.arange(4)[:, None]).ravel()
+    return sp.csr_matrix((out_data, out_idx, 4 * w.indptr), shape=(S, 4 * num_bones))
 
 
 _SUBSET_WEIGHTS: dict[bytes, tuple] = {}
@@ -138,9 +168,9 @@ _SUBSET_WEIGHTS: dict[bytes, tuple] = {}
 
 def subset_weights(vertex_ids: torch.Tensor) -> tuple:
     """anny's skinning weights of some vertices (S,) int64 as scipy CSR float32 (S, B), with
-    the transpose (cached per subset, a few at a time). A vertex moves with 2.5 of anny's
-    104 bones on average, so this is about 40 times fewer products than the dense
-    weights."""
+    each stored weight's row (nnz,) int64 (cached per subset, a few at a time). A vertex
+    moves with 2.5 of anny's 104 bones on average, so this is about 40 times fewer
+    products than the dense weights."""
     import scipy.sparse as sp
 
     key = vertex_ids.numpy().tobytes()
@@ -150,7 +180,7 @@ def subset_weights(vertex_ids: torch.Tensor) -> tuple:
                           .astype(np.float32))
         if len(_SUBSET_WEIGHTS) >= 8:
             _SUBSET_WEIGHTS.pop(next(iter(_SUBSET_WEIGHTS)))
-        hit = _SUBSET_WEIGHTS[key] = (w, w.T.tocsr())
+        hit = _SUBSET_WEIGHTS[key] = (w, np.repeat(np.arange(w.shape[0]), np.diff(w.indptr)))
     return hit
 
 

@@ -77,13 +77,20 @@ class Camera:
         (pixels (..., 2), depth (...,)) in the points' dtype."""
         import torch
 
-        R = torch.as_tensor(self.R, dtype=points.dtype)
-        t = torch.as_tensor(self.t, dtype=points.dtype)
-        K = torch.as_tensor(self.K, dtype=points.dtype)
-        pc = points @ R.T + t
-        z = pc[..., 2].clamp(min=min_depth)
-        pix = (pc @ K.T)[..., :2] / z[..., None]
-        return pix, z
+        if not np.array_equal(self.K[2], [0.0, 0.0, 1.0]):
+            R = torch.as_tensor(self.R, dtype=points.dtype)
+            t = torch.as_tensor(self.t, dtype=points.dtype)
+            K = torch.as_tensor(self.K, dtype=points.dtype)
+            pc = points @ R.T + t
+            z = pc[..., 2].clamp(min=min_depth)
+            return (pc @ K.T)[..., :2] / z[..., None], z
+        # one product with P = K [R | t], whose third coordinate is then the depth: two
+        # thin (N, 3) x (3, 3) products were a tenth of a body fit step
+        P = torch.as_tensor(np.concatenate([self.K @ self.R, (self.K @ self.t)[:, None]], 1),
+                            dtype=points.dtype)
+        uvw = points @ P[:, :3].T + P[:, 3]
+        z = uvw[..., 2].clamp(min=min_depth)
+        return uvw[..., :2] / z[..., None], z
 
     def unproject(self, pixels: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) (col, row) with z-depth (...,) metres -> world points (..., 3)."""

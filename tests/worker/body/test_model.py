@@ -36,3 +36,23 @@ def test_pose_subset_is_differentiable():
     out = body.pose_subset(P, pheno, torch.arange(0, 13718, 50))
     out["vertices"].sum().backward()
     assert P.grad.abs().sum() > 0 and pheno.grad.abs().sum() > 0
+
+
+def test_sparse_skinning_and_its_gradients_match_a_dense_blend():
+    ids = torch.arange(0, 13718, 40)
+    x = body.rest_model(torch.full((6,), 0.5))["rest_vertices"][0, ids].detach()
+    A = torch.eye(4).repeat(3, 104, 1, 1) + 0.1 * torch.randn(3, 104, 4, 4)
+    W = body.model().dense_vertex_bone_weights[ids].float()  # (S, B)
+    g = torch.randn(3, len(ids), 3)
+    grads = []
+    for sparse in (True, False):
+        a, xx = A.clone().requires_grad_(True), x.clone().requires_grad_(True)
+        if sparse:
+            v = body.lbs_sparse(xx, body.subset_weights(ids), a)
+        else:  # autograd through the dense blend of the bones' transforms
+            blend = torch.einsum("sb,tbij->tsij", W, a[..., :3, :])
+            v = (blend[..., :3] @ xx[None, :, :, None])[..., 0] + blend[..., 3]
+        (v * g).sum().backward()
+        grads.append((v.detach(), a.grad, xx.grad))
+    for s, d in zip(*grads, strict=True):
+        assert torch.allclose(s, d, atol=1e-5, rtol=1e-5), float((s - d).abs().max())
