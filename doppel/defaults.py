@@ -141,8 +141,9 @@ MIN_DETECTION_RATE = 0.3
 DEVICE = "auto"
 # Torch threads per job. 0 means all cores.
 TORCH_THREADS = 0
-# Worker processes for the monocular clothing stages' per-frame work (fits, matches,
-# IoUs; `worker/parallel.py`). 0 means one per core.
+# Worker processes for the monocular clothing stages' and texture's per-frame work (fits,
+# matches, IoUs, views; `worker/parallel.py`). 0 means one per idle core (the cores less
+# the load average): on a loaded box extra processes only cost CPU time.
 STAGE_WORKERS = 0
 
 # --- Export formats ----------------------------------------------------------

@@ -122,7 +122,7 @@ class Settings(BaseSettings):
     torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
     stage_workers: int = Field(d.STAGE_WORKERS, ge=0, description="Processes for the "
                                "clothing stages' and the texture's per-frame work; 0 = one "
-                               "per core.")
+                               "per idle core.")
 
     webhook_secret: str = Field(d.WEBHOOK_SECRET, description="Signs the webhooks of jobs "
                                 "made without a key of the keyring (keys off, or keys from "

@@ -15,6 +15,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import resource
+import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
@@ -28,9 +29,9 @@ _WORK: Callable[[Any], Any] | None = None  # the function of the `map_frames` ca
 
 
 def _init() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one core each: the workers are the parallelism
+    torch = sys.modules.get("torch")  # not imported for work that does not use it
+    if torch is not None:
+        torch.set_num_threads(1)  # one core each: the workers are the parallelism
 
 
 def _call(arg: Any) -> Any:
@@ -46,9 +47,19 @@ def cpu_seconds() -> float:
 
 
 def stage_workers(settings: Settings) -> int:
-    """The worker processes `settings.stage_workers` asks for; 0: one per core this
-    process may run on (`os.sched_getaffinity`)."""
-    return settings.stage_workers or len(os.sched_getaffinity(0))
+    """The worker processes `settings.stage_workers` asks for; 0: one per idle core of
+    those this process may run on (`os.sched_getaffinity`): the cores less the
+    one-minute load average, this process's own core counted idle, at least 1.
+
+    On a box other jobs keep busy, workers gain nothing: Linux shares the cores between
+    sessions (autogroups), not processes, so a job's processes together get its
+    session's share. On the shared 2-core box (load 7-9, three other sessions busy) two
+    workers took the 720p clip's consensus and refinement from 41.9 to 47.6 s wall and
+    20.2 to 24.1 CPU s, the same answers: hence no workers while the box is loaded."""
+    if settings.stage_workers:
+        return settings.stage_workers
+    cores = len(os.sched_getaffinity(0))
+    return max(1, min(cores, int(cores - os.getloadavg()[0] + 1)))
 
 
 def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,

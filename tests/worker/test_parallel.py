@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from worker.parallel import cpu_seconds, map_frames
+from doppel.settings import Settings
+from worker.parallel import cpu_seconds, map_frames, stage_workers
 
 
 def test_map_frames_matches_a_loop_in_order_from_a_closure():
@@ -47,3 +48,12 @@ def test_an_error_in_a_worker_reaches_the_caller():
     with pytest.raises(ValueError, match="frame 2"):
         map_frames(fail, [0, 1, 2, 3], workers=2)
     assert map_frames(lambda i: i * 2, [1, 2], workers=2) == [2, 4]  # usable again
+
+
+def test_stage_workers_from_the_setting_or_the_idle_cores(monkeypatch):
+    assert stage_workers(Settings(stage_workers=3)) == 3
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.0, 1.0, 1.0))  # this job alone
+    assert stage_workers(Settings(stage_workers=0)) == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (7.5, 7.0, 6.0))  # a loaded box
+    assert stage_workers(Settings(stage_workers=0)) == 1
