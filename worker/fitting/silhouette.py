@@ -47,8 +47,9 @@ def boundary_pixels(mask: np.ndarray) -> np.ndarray:
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a > 0, b > 0
-    union = np.logical_or(a, b).sum()
-    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+    inter = np.count_nonzero(a & b)  # counting is several times faster than bool sums
+    union = np.count_nonzero(a) + np.count_nonzero(b) - inter
+    return float(inter / union) if union else 1.0
 
 
 def render_mask(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
