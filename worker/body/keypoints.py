@@ -24,6 +24,11 @@ ANNY_TO_MEDIAPIPE: tuple[tuple[int, float], ...] = (
     (-1, 0.0), (-1, 0.0),  # small toes
     (29, 0.6), (30, 0.6),  # heels
 )
+NAMES = ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder",
+         "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+         "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+         "left_big_toe", "right_big_toe", "left_small_toe", "right_small_toe", "left_heel",
+         "right_heel")  # anny's 23 keypoints, in order
 MP_INDEX = np.array([m for m, _ in ANNY_TO_MEDIAPIPE])
 WEIGHTS = np.array([w for _, w in ANNY_TO_MEDIAPIPE], np.float32)
 

@@ -28,7 +28,7 @@ ones included.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import roma
@@ -105,6 +105,16 @@ class FitConfig:
     reliability_px: float = 0.01
     """A view's median reprojection residual against the skeleton, as a share of the
     image's longer side, at which its weight halves (`view_reliability`)."""
+    vertex_step: int = 7
+    """Every this many anny vertices are skinned for the silhouette terms (the keypoints'
+    own support vertices always)."""
+    keyframes: int = 16
+    """With more fitted frames than this, the full schedule fits this many evenly spread
+    keyframes; every frame then starts from the keyframes' poses interpolated (the
+    phenotype theirs) and gets `refine_iters` Adam steps (no root-only stage, no
+    polish)."""
+    refine_iters: int = 60
+    """Adam steps of the all-frames refinement after a keyframe fit."""
 
 
 CONFIG = FitConfig()
@@ -164,21 +174,81 @@ def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
     return (kp[..., seg[:, 1], :] - kp[..., seg[:, 0], :]).norm(dim=-1)
 
 
+def keyframe_indices(T: int, k: int) -> np.ndarray:
+    """k (or T, when fewer) evenly spread frame indices of T, the first and last included."""
+    return np.unique(np.linspace(0, T - 1, min(T, k)).round().astype(np.int64))
+
+
+def interpolated(model: BodyModel, keys: np.ndarray, T: int) -> BodyModel:
+    """A model of T frames whose poses, root rotations and translations are
+    the keyframes' (model's frames sit at frame indices keys (K,)) interpolated (rotations
+    as normalised quaternion blends, on the shorter arc), held beyond the ends; the
+    phenotype is the keyframe model's."""
+    out = BodyModel(T, np.zeros((T, 3)), np.zeros((T, 3)))
+    t = np.arange(T)
+    hi = np.clip(np.searchsorted(keys, t), 1, len(keys) - 1) if len(keys) > 1 else \
+        np.zeros(T, np.int64)
+    lo = np.maximum(hi - 1, 0)
+    span = np.maximum(keys[hi] - keys[lo], 1)
+    a = torch.tensor(np.clip((t - keys[lo]) / span, 0, 1), dtype=torch.float32)
+    lo_t, hi_t = torch.tensor(lo), torch.tensor(hi)
+    with torch.no_grad():
+        for name in ("rv", "root"):
+            q = roma.rotvec_to_unitquat(getattr(model, name).detach())
+            q0, q1 = q[lo_t], q[hi_t]
+            q1 = torch.where(((q0 * q1).sum(-1, keepdim=True) < 0), -q1, q1)
+            w = a.reshape(-1, *([1] * (q0.dim() - 1)))
+            qi = torch.nn.functional.normalize(q0 * (1 - w) + q1 * w, dim=-1)  # nlerp
+            getattr(out, name).copy_(roma.unitquat_to_rotvec(qi))
+        tr = model.transl.detach()
+        out.transl.copy_(tr[lo_t] * (1 - a[:, None]) + tr[hi_t] * a[:, None])
+        out.pheno.copy_(model.pheno.detach())
+    return out
+
+
 def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         skeleton: np.ndarray, config: FitConfig = CONFIG,
         progress: Callable[[float], None] | None = None) -> tuple[BodyModel, dict]:
     """Fit the body to C fit views. xy: (C, T, 23, 2) px; conf: (C, T, 23); masks:
     (C, T, H, W) bool; skeleton: (T, 23, 3) metres (NaN: missing). Returns the model and
-    the energy terms after each phase."""
+    the energy terms after each phase. With more than `config.keyframes` frames: the
+    keyframes first, then every frame from their interpolation (`FitConfig.keyframes`)."""
+    T = conf.shape[1]
+    if T <= config.keyframes:
+        return _fit(cams, xy, conf, masks, skeleton, config, progress)
+    keys = keyframe_indices(T, config.keyframes)
+    share = len(keys) * sum((*config.iters, config.lbfgs_iters)) / (
+        len(keys) * sum((*config.iters, config.lbfgs_iters)) + T * config.refine_iters)
+    key_model, key_info = _fit(cams, xy[:, keys], conf[:, keys], masks[:, keys],
+                               skeleton[keys], config,
+                               (lambda f: progress(share * f)) if progress else None)
+    model, info = _fit(cams, xy, conf, masks, skeleton,
+                       replace(config, iters=(0, config.refine_iters), lbfgs_iters=0),
+                       (lambda f: progress(share + (1 - share) * f)) if progress else None,
+                       init=interpolated(key_model, keys, T))
+    return model, info | {"energy": key_info["energy"] + info["energy"],
+                          "lbfgs_kept": key_info["lbfgs_kept"],
+                          "keyframes": keys.tolist()}
+
+
+def _fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
+         skeleton: np.ndarray, config: FitConfig,
+         progress: Callable[[float], None] | None = None,
+         init: BodyModel | None = None) -> tuple[BodyModel, dict]:
+    """`fit`'s schedule on all the given frames, from `init` (or the triangulated torso)."""
     torch.manual_seed(0)
     iters, wt = config.iters, config.weights
     C, T = conf.shape[:2]
     m = body.model()
-    reg = body.keypoint_regressor()
-    with torch.no_grad():
-        kp_rest = reg(m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1, 1)))[0]
-    root_rv, transl = init_root(skeleton, ((kp_rest[11] + kp_rest[12]) / 2).numpy())
-    model = BodyModel(T, root_rv, transl)
+    if init is None:
+        reg = body.keypoint_regressor()
+        with torch.no_grad():
+            kp_rest = reg(m(pose_parameters=torch.eye(4).repeat(1, len(m.bone_labels), 1,
+                                                                 1)))[0]
+        root_rv, transl = init_root(skeleton, ((kp_rest[11] + kp_rest[12]) / 2).numpy())
+        model = BodyModel(T, root_rv, transl)
+    else:
+        model = init
     ok3 = torch.tensor(np.isfinite(skeleton).all(-1), dtype=torch.float32)  # (T, 23)
     X = torch.tensor(np.nan_to_num(skeleton), dtype=torch.float32)
     Lt = torch.tensor(np.nanmedian(segment_lengths(torch.tensor(skeleton)).numpy(), 0),
@@ -203,14 +273,15 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
     vw = torch.tensor(view_reliability(cams, xy, conf, skeleton,
                                        config.reliability_px * max(W, H)), dtype=torch.float32)
     pose_prior = prior.pose_energy(config.solver)
-    sub = torch.arange(0, m.template_vertices.shape[-2], 7)
+    subset = body.vertex_subset(torch.arange(0, m.template_vertices.shape[-2],
+                                             config.vertex_step))
     torso = torch.tensor([5, 6, 11, 12])
     ext = torch.tensor(EXTREMITIES)
     history: list[dict] = []
 
     def energy(stage: int) -> tuple[torch.Tensor, dict]:
-        out = model()
-        kp = reg(out)  # (T, 23, 3)
+        out = model.forward_subset(subset)
+        kp = subset.keypoints(out["vertices"])  # (T, 23, 3)
         d2 = ((kp - X) ** 2).sum(-1)
         w3 = ok3 if stage else ok3 * torch.isin(torch.arange(23), torso)
         e3d = (w3 * gmof(d2, config.sigma_3d_m)).sum() / (w3.sum() + 1e-6) / 0.05**2
@@ -226,7 +297,7 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         if stage:
             L = segment_lengths(kp)
             ebone = ((L - Lt) ** 2 * Lok).sum(-1).mean() / 0.02**2
-            v = out["vertices"][:, sub]
+            v = out["vertices"][:, subset.surface]
             esil, ecov = kp.new_zeros(()), kp.new_zeros(())
             for c, cam in enumerate(cams):
                 pv, _ = cam.project_torch(v)
@@ -262,9 +333,14 @@ def fit(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, masks: np.ndarray,
         return total, terms
 
     n_total = iters[0] + iters[1] + config.lbfgs_iters
-    history += run_adam([(0, iters[0], [model.root, model.transl], config.lr),
-                         (1, iters[1], list(model.parameters()), config.lr)],
+    plan = [(0, iters[0], [model.root, model.transl], config.lr)] if iters[0] else []
+    history += run_adam(plan + [(1, iters[1], list(model.parameters()), config.lr)],
                         energy, progress, n_total)
+    if not config.lbfgs_iters:
+        if progress:
+            progress(1.0)
+        return model, {"energy": history, "lbfgs_kept": False,
+                       "view_weights": [round(float(x), 3) for x in vw]}
     # polish with L-BFGS (strong Wolfe); kept only when it lowers the energy and stays finite
     before = {k: v.detach().clone() for k, v in model.state_dict().items()}
     with torch.no_grad():

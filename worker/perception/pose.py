@@ -58,10 +58,15 @@ CROP_SIDE = 384  # pixels of the square crop the tracker sees
 
 
 def detect(frames: Frames, min_visible: float, progress=None,
-           track: np.ndarray | None = None) -> Perception:
+           track: np.ndarray | None = None, smooth: bool = True) -> Perception:
     """MediaPipe Pose (video mode, segmentation on) over the frames, following the most
     prominent person (or the given `track`: (N, 3) x0, y0, side of a square crop per
     frame, px, e.g. a multi-view capture's chosen person).
+
+    smooth: MediaPipe's temporal filters of the landmarks and the mask. They take the
+    frames for 30 fps video, so on frames sampled further apart they lag fast motion (the
+    real Pose2Sim capture, 6 frames 0.28 s apart: the views' leave-one-out disagreement
+    16.2 px smoothed, 13.7 unsmoothed).
 
     The tracker follows whoever it locked onto first, and on a wide frame that can be a
     small bystander. So a few probe frames are first looked at on their own; the largest
@@ -80,6 +85,7 @@ def detect(frames: Frames, min_visible: float, progress=None,
     found = np.zeros(n, bool)
     with mp.solutions.pose.Pose(
         static_image_mode=False, model_complexity=1, enable_segmentation=True,
+        smooth_landmarks=smooth, smooth_segmentation=smooth,
         min_detection_confidence=0.5, min_tracking_confidence=0.5,
     ) as pose:
         for i, img in enumerate(frames.images):

@@ -32,10 +32,25 @@ def test_known_principal_point_errors_are_recovered():
     cams, xy, conf = _scene()
     truth = np.array([[0, 0], [9.0, -4.0], [-6.0, 7.0], [3.0, 5.0]])
     wrong = [R.shifted(c, -s) for c, s in zip(cams, truth, strict=True)]  # as "calibrated"
-    d, info = R.refine(wrong, xy, conf, 10.0)
-    assert info["applied"], info
+    d = R.estimate_shifts(wrong, xy, conf, 10.0)
     assert np.abs(d - truth).max() < 2.0, d  # up to what the triangulation can tell apart
+    # the bundle adjustment may explain a shift by a small turn instead: judged by the
+    # views' agreement
+    p, info = R.refine(wrong, xy, conf, 10.0)
+    assert info["applied"], info
     assert info["disagreement_px_after"] < 0.5 * info["disagreement_px_before"]
+    assert (p[0, :6] == 0).all()  # the first view's pose holds the world
+
+
+def test_a_turned_and_moved_camera_is_put_back():
+    cams, xy, conf = _scene(2)
+    wrong = list(cams)
+    wrong[2] = R.adjusted(cams[2], np.array([0.01, -0.008, 0.005, 0.02, -0.01, 0.015,
+                                            0, 0, 0.01]))
+    before = R.loo_disagreement(wrong, xy, conf, 10.0)
+    p, info = R.refine(wrong, xy, conf, 10.0)
+    after = R.loo_disagreement(R.moved(wrong, p), xy, conf, 10.0)
+    assert info["applied"] and after.max() < 0.3 * before.max(), (before, after)
 
 
 def test_an_exact_rig_is_left_alone():
@@ -48,9 +63,12 @@ def test_an_exact_rig_is_left_alone():
 
 # measured here (10 frames a view at 720x1280, the file as read): leave-one-camera-out
 # medians 16.9 / 20.1 / 21.5 / 19.0 px, mean 19.4; re-aimed on all 10 frames 12.4 / 17.8 /
-# 12.0 / 15.4, mean 14.4 (shifts cam02 (-4.7, -4.2), cam03 (12.1, 7.8), cam04 (3.6, -3.5))
+# 12.0 / 15.4, mean 14.4 (shifts cam02 (-4.7, -4.2), cam03 (12.1, 7.8), cam04 (3.6, -3.5));
+# bundle-adjusted on all 10 (session 9) 11.1 / 17.1 / 12.0 / 14.1, mean 13.6: in sample,
+# and still far from the few px of a calibration that explained the detections
 LOO_MEAN_AS_CALIBRATED_PX = 19.4
 LOO_MEAN_REAIMED_CEILING_PX = 16.0
+LOO_MEAN_ADJUSTED_CEILING_PX = 15.0
 
 
 @pytest.mark.real
@@ -70,9 +88,11 @@ def test_real_qualisys_capture_reprojects_and_re_aims():
     tau = 0.02 * 1280
     loo = R.loo_disagreement(cams, xy, conf, tau)
     assert np.isfinite(loo).all() and loo.mean() < LOO_MEAN_AS_CALIBRATED_PX + 3.0, loo
-    d, info = R.refine(cams, xy, conf, tau)
-    assert info["applied"], info
+    d = R.estimate_shifts(cams, xy, conf, tau)
     after = R.loo_disagreement([R.shifted(c, s) for c, s in zip(cams, d, strict=True)], xy,
                                conf, tau)
     assert after.mean() < LOO_MEAN_REAIMED_CEILING_PX, after
     assert np.abs(d).max() < R.MAX_SHIFT * 1280
+    p, _ = R.bundle_adjust(cams, xy, conf, tau)
+    adjusted = R.loo_disagreement(R.moved(cams, p), xy, conf, tau)
+    assert adjusted.mean() < LOO_MEAN_ADJUSTED_CEILING_PX, adjusted

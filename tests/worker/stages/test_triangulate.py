@@ -1,6 +1,6 @@
 """The triangulation stage on a synthetic rig whose calibration has two principal points
-off: the shifts are reported, and applied (the later stages get the re-aimed cameras)
-only with DOPPEL_MULTIVIEW_REAIM_CAMERAS."""
+off: the cameras' bundle adjustment is reported, and applied (the later stages get the
+moved cameras) only with DOPPEL_MULTIVIEW_REAIM_CAMERAS."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def _state(T: int = 8) -> MultiviewState:
 
 
 @pytest.mark.parametrize("reaim", [False, True])
-def test_principal_point_shifts_are_reported_and_applied_when_asked(tmp_path, reaim):
+def test_camera_moves_are_reported_and_applied_when_asked(tmp_path, reaim):
     state = _state()
     ctx = JobContext("t", state.options, [], tmp_path / "work",
                      Settings(multiview_reaim_cameras=reaim), Quiet(),
@@ -51,18 +51,18 @@ def test_principal_point_shifts_are_reported_and_applied_when_asked(tmp_path, re
     ctx.begin_stage(0)
     out = triangulate.run(ctx, state)
     m = ctx.metrics["triangulation"]["camera_refinement"]
-    got = np.array(list(m["principal_point_shift_px"].values()))
-    # up to what 8 frames of one synthetic person can tell apart from moving the world
-    assert np.abs(got - TRUTH).max() < 4.0, got
+    assert set(m["moves"]) == {"cam00", "cam01", "cam02", "cam03"}
+    assert m["moves"]["cam00"]["rotation_deg"] == 0 and m["moves"]["cam00"]["centre_mm"] == [
+        0, 0, 0]  # the first view holds the world
     assert m["disagreement_px_after"] < 0.5 * m["disagreement_px_before"], m
     assert m["applied"] is reaim
-    moved = np.array([c.K[:2, 2] - w.K[:2, 2] for c, w in
-                      zip(out.views.cameras, state.views.cameras, strict=True)])
+    moved = [not (np.allclose(c.K, w.K) and np.allclose(c.R, w.R) and np.allclose(c.t, w.t))
+             for c, w in
+             zip(out.views.cameras, state.views.cameras, strict=True)]
     if reaim:
-        np.testing.assert_allclose(moved, got, atol=0.006)  # reported to 0.01 px
-        assert out.views.records[1]["principal_point_shift_px"] == m[
-            "principal_point_shift_px"]["cam01"]
+        assert moved[1] and moved[2]
+        assert out.views.records[1]["refined"] == m["moves"]["cam01"]
         after = ctx.metrics["triangulation"]["reprojection_px_median"]
         assert max(after.values()) < 0.5 * max(m["reprojection_px_median_as_calibrated"].values())
     else:
-        assert (moved == 0).all() and "reported only" in m["reason"]
+        assert not any(moved) and "reported only" in m["reason"]

@@ -42,7 +42,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     for c, f in enumerate(frames):
         pers.append(detect(f, ctx.settings.min_visible_landmarks,
                            lambda p, c=c: ctx.progress(0.1 + (c + p) / C * 0.8),
-                           track=tracks[c]))
+                           track=tracks[c], smooth=False))
     seen = np.stack([p.found for p in pers])  # (C, N)
     fitted = np.flatnonzero(seen[fit].sum(0) >= 2)
     ctx.metrics["perception"] = {

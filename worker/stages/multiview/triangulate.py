@@ -18,11 +18,10 @@ bystander) is looked at again for everyone in it (`worker.multiview.association.
 the person found where the triangulated skeleton projects replaces it (counted in
 ``frames_found_again``); otherwise it is dropped, its mask cleared in
 ``detections.masks``, and counted in ``frames_of_another_person``. With three or more fit
-views, the principal-point shifts that would re-aim their cameras to agree with the
-detections are estimated (`worker.multiview.refinement`) and reported in
-``camera_refinement``; with ``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` they are applied (when
-they lower the disagreement on held-back frames) and the later stages use the re-aimed
-cameras.
+views, a bundle adjustment of their cameras (pose, principal point, focal length, near
+the file's) to the detections is estimated (`worker.multiview.refinement`) and reported in
+``camera_refinement``; with ``DOPPEL_MULTIVIEW_REAIM_CAMERAS`` it is applied (when it
+lowers the disagreement on held-back frames) and the later stages use the moved cameras.
 """
 
 from __future__ import annotations
@@ -80,24 +79,24 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
             "check that the calibration belongs to these views (camera names, order, units)")
     # re-aim the fit views from their own detections (`worker.multiview.refinement`)
     reaim = ctx.settings.multiview_reaim_cameras
-    shifts, refined = refinement.refine([cams[i] for i in fit_idx], xy[fit_idx],
-                                        conf[fit_idx], tau, final=reaim)
+    moves, refined = refinement.refine([cams[i] for i in fit_idx], xy[fit_idx],
+                                       conf[fit_idx], tau, final=reaim)
     med_calibrated = med
     if refined["applied"] and not reaim:
         refined |= {"applied": False, "reason": "reported only (DOPPEL_MULTIVIEW_REAIM_CAMERAS "
-                    "is off): the real capture's silhouettes did not follow the shifts"}
+                    "is off): on the real capture it did not lower the held-out view's "
+                    "error"}
     if refined["applied"]:
         cams, records = list(cams), list(views.records)
         for k, i in enumerate(fit_idx):
-            cams[i] = refinement.shifted(cams[i], shifts[k])
-            records[i] = records[i] | {"K": cams[i].K.tolist(), "principal_point_shift_px": [
-                round(float(v), 2) for v in shifts[k]]}
+            cams[i] = refinement.adjusted(cams[i], moves[k])
+            records[i] = records[i] | {"K": cams[i].K.tolist(), "R": cams[i].R.tolist(),
+                                       "t": cams[i].t.tolist(), "refined": _move(moves[k])}
         views = replace(views, cameras=cams, records=records)
         X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
         err, med = reprojection_px(cams, X, xy, conf)
         valid = np.isfinite(X).all(-1)
-    refined["principal_point_shift_px"] = {
-        names[i]: [round(float(v), 2) for v in shifts[k]] for k, i in enumerate(fit_idx)}
+    refined["moves"] = {names[i]: _move(moves[k]) for k, i in enumerate(fit_idx)}
     refined["reprojection_px_median_as_calibrated"] = {
         n: round(float(e), 2) for n, e in zip(names, med_calibrated, strict=True)}
     ctx.progress(0.65)
@@ -153,3 +152,11 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "camera_refinement": refined,
     }
     return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
+
+
+def _move(p: np.ndarray) -> dict:
+    """A camera move (9,) (`refinement.adjusted`) in plain units."""
+    return {"rotation_deg": round(float(np.degrees(np.linalg.norm(p[:3]))), 3),
+            "centre_mm": [round(float(v) * 1000, 1) for v in p[3:6]],
+            "principal_point_px": [round(float(v), 2) for v in p[6:8]],
+            "focal_change_percent": round(float(np.expm1(p[8]) * 100), 3)}
