@@ -37,6 +37,7 @@ REFERENCE_LEVELS = D.schedule((0.08, 0.04, 0.02), steps=3, lambda_r=(10.0, 5.0))
 # per-frame residual: one level at 40 mm, the last weights of the schedule
 FRAME_LEVELS = [D.Level(0.04, 80.0, 5.0, 2, 12.0)]
 SMOOTH_FRAMES = 1.0  # Gaussian sigma of the per-frame residuals, frames
+FRAME_FITS = 16  # frames (evenly spread) whose residual is fitted; the others interpolated
 
 
 def skinning_transforms(avatar: Avatar, t: int) -> np.ndarray:
@@ -81,11 +82,14 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
                   fit_views: np.ndarray, levels: list[D.Level] | None = None,
                   frame_levels: list[D.Level] | None = None, smooth: float = SMOOTH_FRAMES,
                   progress: Callable[[float], None] | None = None,
-                  ) -> tuple[Avatar, Deformed]:
+                  frame_fits: int = FRAME_FITS) -> tuple[Avatar, Deformed]:
     """The avatar deformed to the fit views' part masks (its ``offsets`` and
     ``frame_offsets`` set; `avatar` itself is not changed), and what the fit found.
 
-    cameras: C views; masks: (C, T, H, W) bool; fit_views: (C,) bool.
+    cameras: C views; masks: (C, T, H, W) bool; fit_views: (C,) bool. The per-frame
+    residuals are fitted on at most `frame_fits` evenly spread frames (the reference
+    frame among them) and interpolated linearly (in the rest pose) between them; the
+    surfaces of the other frames are the avatar's posed with those residuals.
     """
     levels = REFERENCE_LEVELS if levels is None else levels
     frame_levels = FRAME_LEVELS if frame_levels is None else frame_levels
@@ -112,21 +116,38 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
     surfaces = np.empty((T, len(rest), 3))
     surfaces[r] = res.vertices
     residual = np.zeros((T, len(rest), 3))
-    for t in range(T):
+    keys = np.union1d(np.linspace(0, T - 1, min(T, frame_fits)).round().astype(int), [r])
+    for k, t in enumerate(keys):
         if t == r:
             continue
-        base = avatar.posed(t, refined=False).astype(np.float64)
+        base = avatar.posed(int(t), refined=False).astype(np.float64)
         tg = part_masks(base, avatar.faces, labels, cams, fmasks[:, t])
         ft = D.fit(base, rest, avatar.faces, labels, adj, cams, tg, frame_levels)
         surfaces[t] = ft.vertices
-        residual[t] = unpose(avatar, t, ft.vertices) - rest - avatar.offsets
+        residual[t] = unpose(avatar, int(t), ft.vertices) - rest - avatar.offsets
         if progress is not None:
-            progress(share + (1 - share) * (t + 1) / T)
-    if T > 1 and smooth > 0:
-        residual = gaussian_filter1d(residual, smooth, axis=0, mode="nearest")
+            progress(share + (1 - share) * (k + 1) / len(keys))
+    if len(keys) < T:  # the frames between fitted ones: their residuals interpolated
+        residual = _interp_frames(residual[keys], keys, T)
+    if len(keys) > 1 and smooth > 0:  # smoothed over the fitted frames' spacing
+        residual = gaussian_filter1d(residual, smooth * T / len(keys), axis=0, mode="nearest")
     avatar = replace(avatar, frame_offsets=residual.astype(np.float32))
+    for t in np.setdiff1d(np.arange(T), keys):
+        surfaces[t] = avatar.posed(int(t)).astype(np.float64)
     return avatar, Deformed(r, surfaces, targets, res.levels, reference_s,
                             time.perf_counter() - t0)
+
+
+def _interp_frames(values: np.ndarray, keys: np.ndarray, T: int) -> np.ndarray:
+    """values (K, ...) at frames keys (K,) ascending, linearly interpolated to all T frames
+    (held beyond the ends): (T, ...)."""
+    hi = np.clip(np.searchsorted(keys, np.arange(T)), 1, max(len(keys) - 1, 1))
+    lo = hi - 1
+    if len(keys) == 1:
+        return np.repeat(values, T, 0)
+    a = np.clip((np.arange(T) - keys[lo]) / (keys[hi] - keys[lo]), 0, 1)
+    a = a.reshape(-1, *([1] * (values.ndim - 1)))
+    return values[lo] * (1 - a) + values[hi] * a
 
 
 def scores(vertices: np.ndarray, faces: np.ndarray, cameras: list[Camera], masks: np.ndarray

@@ -118,6 +118,14 @@ def refine(cams: list[Camera], xy: np.ndarray, conf: np.ndarray, thresh_px: floa
     return (bundle_adjust(cams, xy, conf, thresh_px)[0] if final else p), info
 
 
+def camera_move(p: np.ndarray) -> dict:
+    """A camera move (9,) (`adjusted`) in plain units, for ``metrics.json``."""
+    return {"rotation_deg": round(float(np.degrees(np.linalg.norm(p[:3]))), 3),
+            "centre_mm": [round(float(v) * 1000, 1) for v in p[3:6]],
+            "principal_point_px": [round(float(v), 2) for v in p[6:8]],
+            "focal_change_percent": round(float(np.expm1(p[8]) * 100), 3)}
+
+
 def moved(cams: list[Camera], p: np.ndarray) -> list[Camera]:
     """Every camera moved by its row of p (C, 9) (`adjusted`)."""
     return [adjusted(c, q) for c, q in zip(cams, p, strict=True)]

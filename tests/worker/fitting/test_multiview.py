@@ -42,3 +42,29 @@ def test_a_view_that_disagrees_with_the_skeleton_weighs_less():
     w = view_reliability(cams, xy, np.ones(xy.shape[:-1]), X, 6.4)
     assert np.isclose(w.mean(), 1.0)
     assert w[2] < 0.1 * w[0] and np.allclose(w[[0, 1, 3]], w[0])
+
+
+def test_keyframe_poses_are_interpolated_to_every_frame():
+    from worker.fitting.model import BodyModel
+    from worker.fitting.multiview import interpolated, keyframe_indices
+
+    keys = keyframe_indices(9, 3)
+    assert keys.tolist() == [0, 4, 8]
+    rng = np.random.default_rng(1)
+    km = BodyModel(3, rng.normal(0, 0.3, (3, 3)), rng.normal(0, 1, (3, 3)))
+    with torch.no_grad():
+        km.rv.copy_(torch.tensor(rng.normal(0, 0.3, km.rv.shape), dtype=torch.float32))
+        km.pheno.copy_(torch.arange(6.0))
+    full = interpolated(km, keys, 9)
+    R = roma.rotvec_to_rotmat
+    for k, t in enumerate(keys):  # the keyframes themselves unchanged
+        torch.testing.assert_close(R(full.rv[t]), R(km.rv[k]), atol=1e-5, rtol=0)
+        torch.testing.assert_close(full.transl[t], km.transl[k])
+    torch.testing.assert_close(full.transl[2], (km.transl[0] + km.transl[1]) / 2)
+    # halfway between two keyframes: the rotation halfway along the arc between them
+    mid = R(full.root[6])
+    a, b = R(km.root[1]), R(km.root[2])
+    d_a = roma.rotmat_geodesic_distance(mid, a)
+    d_b = roma.rotmat_geodesic_distance(mid, b)
+    torch.testing.assert_close(d_a, d_b, atol=1e-4, rtol=0)
+    torch.testing.assert_close(full.pheno, km.pheno)

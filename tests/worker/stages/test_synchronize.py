@@ -1,7 +1,9 @@
-"""The synchronisation stage on the real Pose2Sim capture: cam03 runs a little late."""
+"""The synchronisation stage on the real Pose2Sim capture: cam03 runs a little late, and
+the window's detections refine the rig's cameras."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from api_schemas.jobs import MultiviewOptions
@@ -29,13 +31,23 @@ def test_the_late_view_of_the_real_capture_is_shifted(tmp_path):
     ctx.begin_stage(1)
     synced = synchronize.run(ctx, ingested)
     m = ctx.metrics["synchronization"]
-    # measured over the whole 100 frames: cam03 2 frames late, the others in step; the
-    # bystander behind cam02 is not taken for the person
-    assert m["offsets_frames"] == {"cam01": 0, "cam02": 0, "cam03": 2, "cam04": 0}
+    # measured over the whole 100 frames: cam03 3 frames late (2 with MediaPipe's temporal
+    # filters on, which lag), the others in step; the bystander behind cam02 is not taken
+    # for the person
+    assert m["offsets_frames"] == {"cam01": 0, "cam02": 0, "cam03": 3, "cam04": 0}
     assert m["applied"] and m["disagreement_px_after"] < m["disagreement_px_before"]
     assert m["frames_of_another_person"]["cam02"] > 0
     after = [f.indices.tolist() for f in synced.views.frames]
-    assert after[0] == before[0] and after[2] == [i + 2 for i in before[0]]
+    assert after[0] == before[0] and after[2] == [i + 3 for i in before[0]]
+    # the rig's bundle adjustment, on the window's frames but the sampled ones (measured
+    # with 6 sampled frames: 14.2 -> 9.9 px on the held-back frames)
+    cr = m["camera_refinement"]
+    assert cr["applied"] and cr["sampled_frames_left_out"], cr
+    assert cr["disagreement_px_after"] < 0.8 * cr["disagreement_px_before"], cr
+    assert cr["moves"]["cam01"]["rotation_deg"] == 0  # the first view holds the world
+    moved = [not np.allclose(a.K, b.K) for a, b in zip(synced.views.cameras,
+                                                         ingested.views.cameras, strict=True)]
+    assert all(moved) and synced.views.records[2]["refined"] == cr["moves"]["cam03"]
     assert all(len(f.images) == len(before[0]) for f in synced.views.frames)
     assert synced.video_frames is synced.views.frames[0]  # the overlay's video follows
     assert any("not synchronised" in w for w in ctx.warnings)

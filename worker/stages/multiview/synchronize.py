@@ -16,8 +16,17 @@ bound, 50 gave 1 to 4 frames, the whole 100 frames 2 frames for cam03 and 0 for 
 The cost is a detection per frame of the window and view (about 3x a default job's
 perception for 4 views of 100 frames), so this is off unless asked for.
 
-Returns the state with its views' frames decoded again when offsets are applied; adds
-``metrics["synchronization"]``.
+The same detections then refine the rig's calibration (`worker.multiview.refinement.refine`:
+a bundle adjustment of every camera's pose, principal point and focal length near the
+file's, over the window's frames once synchronised, the job's own sampled frames left out so
+that a held-out view is not scored on what moved its camera), kept when it lowers the
+views' leave-one-out disagreement on held-back frames by 10 % (when fewer than
+`MIN_REFINE_FRAMES` others remain, the sampled frames are used too, and said so). On the
+real Pose2Sim capture it took the job frames' leave-one-out disagreement from 13.9 / 10.3
+/ 16.5 / 14.1 px to 8.8 / 8.5 / 9.8 / 12.5 (cam01..04).
+
+Returns the state with its views' frames decoded again when offsets are applied and the
+cameras moved when the refinement is applied; adds ``metrics["synchronization"]``.
 """
 
 from __future__ import annotations
@@ -28,17 +37,20 @@ import numpy as np
 
 from doppel.media import Frames
 from worker.context import JobContext
-from worker.multiview import sync
+from worker.multiview import refinement, sync
+from worker.multiview.refinement import camera_move
 from worker.multiview.skeleton import (
     AGREEMENT_RADIUS,
     INLIER_SHARE,
     other_person,
     triangulate,
+    unswap,
     view_targets,
 )
 from worker.multiview.views import decode_at
 from worker.perception.pose import detect
-from worker.stages.multiview.state import MultiviewState
+from worker.render.camera import Camera
+from worker.stages.multiview.state import MultiviewState, Views
 from worker.stages.state import need
 
 WINDOW_FRAMES = 120  # consecutive source frames searched (the whole clip when shorter)
@@ -46,6 +58,8 @@ MAX_OFFSET_S = 0.2  # the largest offset searched, seconds
 # offsets are applied only when they lower the mean disagreement by this share and px
 MIN_GAIN_SHARE = 0.05
 MIN_GAIN_PX = 0.5
+# the rig's refinement leaves the job's sampled frames out when this many others remain
+MIN_REFINE_FRAMES = 20
 
 
 def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
@@ -65,7 +79,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     xy, conf = [], []
     for c in range(C):
         per = detect(decode(c, window), ctx.settings.min_visible_landmarks,
-                     lambda p, c=c: ctx.progress(0.8 * (c + p) / C))
+                     lambda p, c=c: ctx.progress(0.8 * (c + p) / C), smooth=False)
         a, b = view_targets([per], np.arange(n))  # one view at a time: its masks go
         xy.append(a[0])
         conf.append(b[0])
@@ -92,6 +106,12 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         ctx.warn("the views were not synchronised: " + ", ".join(
             f"{nm} {int(o):+d}" for nm, o in zip(names, offsets, strict=True) if o) +
             f" frames (at {fps:g} fps) against {names[ref]}, removed")
+    cams, refined = _refine_rig(views, xy_a, conf_a, offsets if applied else
+                                np.zeros_like(offsets), window, tau)
+    if refined["applied"]:
+        views = replace(views, cameras=cams, records=[
+            r | {"K": c.K.tolist(), "R": c.R.tolist(), "t": c.t.tolist(), "refined": mv}
+            for r, c, mv in zip(views.records, cams, refined["moves"].values(), strict=True)])
     ctx.metrics["synchronization"] = {
         "window_frames": [window[0], window[-1]],
         "offsets_frames": {nm: int(o) for nm, o in zip(names, offsets, strict=True)},
@@ -102,9 +122,32 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
                                                                  strict=True)},
         "disagreement_px_before": round(float(before), 2),
         "disagreement_px_after": round(float(after), 2),
+        "camera_refinement": refined,
     }
     ctx.progress(1.0)
     return replace(state, views=views)
+
+
+def _refine_rig(views: Views, xy: np.ndarray, conf: np.ndarray,
+                offsets: np.ndarray, window: list[int], tau: float
+                ) -> tuple[list[Camera], dict]:
+    """Every camera's bundle adjustment from the window's detections xy (C, N, J, 2), conf
+    (C, N, J) once shifted by offsets (C,), leaving out the job's sampled frames: the
+    cameras (moved when applied) and the report."""
+    cams, names = views.cameras, views.names
+    lo = max(0, -int(offsets.min()))
+    hi = min(len(window), len(window) - int(offsets.max()))
+    xs = np.stack([xy[c, lo + o:hi + o] for c, o in enumerate(offsets)])
+    cs = np.stack([conf[c, lo + o:hi + o] for c, o in enumerate(offsets)])
+    sampled = np.isin(np.asarray(window[lo:hi]), views.frames[views.first_fit].indices)
+    left_out = (~sampled).sum() >= MIN_REFINE_FRAMES
+    if left_out:
+        xs, cs = xs[:, ~sampled], cs[:, ~sampled]
+    xs, cs, _ = unswap(cams, xs, cs, AGREEMENT_RADIUS * tau)
+    moves, info = refinement.refine(cams, xs, cs, tau)
+    info |= {"frames": int(xs.shape[1]), "sampled_frames_left_out": bool(left_out),
+             "moves": {n: camera_move(m) for n, m in zip(names, moves, strict=True)}}
+    return (refinement.moved(cams, moves) if info["applied"] else cams), info
 
 
 def _first(f: Frames, k: int) -> Frames:

@@ -91,12 +91,14 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         for k, i in enumerate(fit_idx):
             cams[i] = refinement.adjusted(cams[i], moves[k])
             records[i] = records[i] | {"K": cams[i].K.tolist(), "R": cams[i].R.tolist(),
-                                       "t": cams[i].t.tolist(), "refined": _move(moves[k])}
+                                       "t": cams[i].t.tolist(),
+                                       "refined": refinement.camera_move(moves[k])}
         views = replace(views, cameras=cams, records=records)
         X, info = triangulate([cams[i] for i in fit_idx], xy[fit_idx], conf[fit_idx], tau)
         err, med = reprojection_px(cams, X, xy, conf)
         valid = np.isfinite(X).all(-1)
-    refined["moves"] = {names[i]: _move(moves[k]) for k, i in enumerate(fit_idx)}
+    refined["moves"] = {names[i]: refinement.camera_move(moves[k])
+                        for k, i in enumerate(fit_idx)}
     refined["reprojection_px_median_as_calibrated"] = {
         n: round(float(e), 2) for n, e in zip(names, med_calibrated, strict=True)}
     ctx.progress(0.65)
@@ -153,10 +155,3 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     }
     return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
 
-
-def _move(p: np.ndarray) -> dict:
-    """A camera move (9,) (`refinement.adjusted`) in plain units."""
-    return {"rotation_deg": round(float(np.degrees(np.linalg.norm(p[:3]))), 3),
-            "centre_mm": [round(float(v) * 1000, 1) for v in p[3:6]],
-            "principal_point_px": [round(float(v), 2) for v in p[6:8]],
-            "focal_change_percent": round(float(np.expm1(p[8]) * 100), 3)}
