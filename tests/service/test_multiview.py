@@ -17,12 +17,13 @@ from worker.export import validate
 
 CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
 # Bounds around what this machine kind measured on the real capture with these options (6
-# frames, cam04 held out, no deformation; issue 18, session 7: held-out naked-body IoU 0.746
-# against MediaPipe's mask (0.589 before the views' left/right labels were made to agree
-# and the silhouettes weighed more), fit-view triangulation reprojection 11.8 px mean at
-# 725x1280 (26.8 px before)): a floor and a ceiling with some room.
-HELD_OUT_IOU_FLOOR = 0.70
-REPROJECTION_PX_CEILING = 16.0
+# frames, cam04 held out, no deformation; issue 18, session 9: held-out naked-body IoU
+# 0.759 against MediaPipe's mask (session 7: 0.746; 0.589 before the views' left/right
+# labels were made to agree and the silhouettes weighed more), fit-view triangulation
+# reprojection 9.4 px mean at 725x1280 (session 7: 11.8, before that 26.8), with
+# MediaPipe's temporal filters off): a floor and a ceiling with some room.
+HELD_OUT_IOU_FLOOR = 0.73
+REPROJECTION_PX_CEILING = 12.0
 
 
 def post(client, paths, options: dict):

@@ -58,6 +58,7 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
                                                frames.source_fps),
         "energy": info["energy"],
         "lbfgs_polish_kept": info["lbfgs_kept"],
+        "keyframes": info.get("keyframes"),  # None: every frame had the full schedule
         "view_weights": dict(zip([names[i] for i in idx], info["view_weights"], strict=True)),
     }
     ctx.progress(1.0)
