@@ -103,8 +103,8 @@ class Settings(BaseSettings):
     multiview_frames_mib: int = Field(d.MULTIVIEW_FRAMES_MIB,
                                       description="Multi-view frames' memory budget, MiB.")
     multiview_reaim_cameras: bool = Field(d.MULTIVIEW_REAIM_CAMERAS, description="Multi-view: "
-                                          "apply the cameras' bundle adjustment to the "
-                                          "detections (always reported).")
+                                          "apply the fit views' camera bundle adjustment "
+                                          "in the triangulation stage (always reported).")
     min_image_side: int = Field(d.MIN_IMAGE_SIDE, description="Shortest accepted photo side "
                                 "(image job), pixels.")
     implicit_weights: Path | None = Field(None, description="The image job's implicit "
