@@ -57,8 +57,7 @@ def test_camera_moves_are_reported_and_applied_when_asked(tmp_path, reaim):
     assert m["disagreement_px_after"] < 0.5 * m["disagreement_px_before"], m
     assert m["applied"] is reaim
     moved = [not (np.allclose(c.K, w.K) and np.allclose(c.R, w.R) and np.allclose(c.t, w.t))
-             for c, w in
-             zip(out.views.cameras, state.views.cameras, strict=True)]
+             for c, w in zip(out.views.cameras, state.views.cameras, strict=True)]
     if reaim:
         assert moved[1] and moved[2]
         assert out.views.records[1]["refined"] == m["moves"]["cam01"]
