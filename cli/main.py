@@ -439,3 +439,7 @@ def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
     from worker.bench.suite import run_bench
 
     return run_bench(Path(args.cases), Path(args.out), settings)
+
+
+if __name__ == "__main__":  # `python -m cli.main` as `python -m cli`
+    sys.exit(main())
