@@ -194,7 +194,7 @@ def _oracle_rows(label: str, state: Any, truth: GroundTruth, settings: Settings,
     state: the photo's state after the body fit; samples, icp_points, resolution: as
     `run_image_case`'s."""
     from worker.implicit import net
-    from worker.implicit.reconstruct import body_surface
+    from worker.implicit.reconstruct import body_surface, thin_vertices
 
     naked = need(state.avatar, "fitted body")
     frames = need(state.frames, "frames")
@@ -209,7 +209,8 @@ def _oracle_rows(label: str, state: Any, truth: GroundTruth, settings: Settings,
     t0 = time.perf_counter()
     weights = settings.implicit_weights or net.WEIGHTS
     v, f, *_ = body_surface(net.load(weights), bv, bf, naked.rest_vertices, K, mask,
-                            frames.images[0], resolution or ImageOptions().resolution)
+                            frames.images[0], resolution or ImageOptions().resolution,
+                            thin=thin_vertices(naked))
     secs = time.perf_counter() - t0
     for method, (mv, mf), extra in (("true naked body", (bv, bf), {}),
                                     ("implicit on the true body", (v, f),
