@@ -17,7 +17,8 @@ from worker.export import validate
 STANDING = REAL / "photos_icon" / "slack_trial2-000150.png"
 # Floors below what this photo measured on the shared 2-core box (`doppel run`, classical,
 # texture 512 px): clothed silhouette IoU 0.935 against the photo's mask (the naked fitted
-# body 0.865); texels seen in the photo 0.274.
+# body 0.865); texels seen in the photo 0.274. Session 9's one-photo body fit (texture
+# 256 px): clothed 0.941, naked 0.827 (its pose prior is stronger), texels seen 0.286.
 FLOORS = {"iou": 0.90, "iou_naked": 0.80, "texels_seen": 0.22}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}

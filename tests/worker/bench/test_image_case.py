@@ -21,6 +21,11 @@ from worker.implicit.net import WEIGHTS
 # P2S); the ceiling is about 1.6 x the body's. Session 8 (5000 samples, ICP on 1000 points):
 # the true naked body 1.3 mm, the implicit surface around the true body 6.5 mm.
 P2S_CEILING_MM = 60.0
+# Session 9, the one-photo body fit (`worker.stages.image.bodyfit.PHOTO`), as this test runs
+# (2000 samples, ICP on 500 points): the fit's PA-MPJPE 13.7 mm (22.7 with the video's
+# schedule), the implicit surface 10.8 mm P2S after ICP (14.8 before, 5000 / 1000).
+PA_MPJPE_CEILING_MM = 18.0
+IMPLICIT_ICP_CEILING_MM = 13.0
 
 
 def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
@@ -40,10 +45,12 @@ def test_a_rendered_photo_scored_for_the_implicit_method(tmp_path):
         assert 0.5 < r["normal_consistency"] <= 1
         # ICP under rotation too starts where the strict alignment ends: no worse
         assert 0 < r["p2s_mm_icp"] <= r["p2s_mm"] + 1.0
-    # every arm, leg, foot and the head kept (the body's core holds them); the hands are
-    # thinner than the 2 cm cells (lost on 8 of 10 real photos with the retrained weights)
-    assert set(imp["limbs_missing_names"]) <= {"hand.L", "hand.R"}, imp["limb_coverage"]
+    # every limb kept, the hands too (the body's core holds them, the hands' from a
+    # shallower depth)
+    assert imp["limbs_missing"] == 0, imp["limb_coverage"]
     assert imp["components"] == 1
+    assert body["pa_mpjpe_mm"] < PA_MPJPE_CEILING_MM
+    assert imp["p2s_mm_icp"] < IMPLICIT_ICP_CEILING_MM
     assert imp["p2s_mm"] < body["p2s_mm"]  # the clothed surface is nearer the truth
     # the diagnostic rows: the true body is nearer the clothed truth than the fit, and the
     # network does better around it than around the fit
