@@ -143,8 +143,11 @@ DEVICE = "auto"
 TORCH_THREADS = 0
 # Worker processes for the monocular clothing stages' and texture's per-frame work (fits,
 # matches, IoUs, views; `worker/parallel.py`). 0 means one per idle core (the cores less
-# the load average): on a loaded box extra processes only cost CPU time.
-STAGE_WORKERS = 0
+# the load average). 1 (in this process) is the default: on the quiet 2-core box the real
+# GIF's job took 29.6 s wall with 1 and 41.5 s with 2 (its refinement 4.2 vs 12.3 s: each
+# process's numpy and torch threads then contend for the same two cores); on a loaded
+# box extra processes only cost CPU time.
+STAGE_WORKERS = 1
 
 # --- Export formats ----------------------------------------------------------
 # Blender (Debian's `blender`, run headless) converts the .glb to FBX; found on PATH.

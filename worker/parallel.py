@@ -17,7 +17,8 @@ import os
 import resource
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any, TypeVar
 
 from doppel.settings import Settings
@@ -32,6 +33,25 @@ def _init() -> None:
     torch = sys.modules.get("torch")  # not imported for work that does not use it
     if torch is not None:
         torch.set_num_threads(1)  # one core each: the workers are the parallelism
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """torch on one thread inside the block (restored after). Per-frame work is many small
+    torch calls between numpy ones; on more threads each call wakes the others, which
+    then spin: on the real GIF with torch on both cores the frame refinement took 36.7 s
+    wall and 71 CPU s in this process, against 5.9 s and 5.9 CPU s on one thread (the
+    same job, `doppel bench speed`, quiet 2-core box)."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _call(arg: Any) -> Any:
@@ -65,17 +85,18 @@ def stage_workers(settings: Settings) -> int:
 def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,
                progress: Callable[[float], None] | None = None) -> list[R]:
     """[fn(a) for a in args], in order, in `workers` forked processes (in this process
-    when `workers` <= 1 or there is one argument). fn may be a closure: the workers
-    inherit it by the fork; each argument and result is pickled. progress: called with
-    the share done after each result."""
+    when `workers` <= 1 or there is one argument), torch on one thread in each. fn may
+    be a closure: the workers inherit it by the fork; each argument and result is
+    pickled. progress: called with the share done after each result."""
     global _WORK
     n = len(args)
     if workers <= 1 or n < 2:
         out = []
-        for i, a in enumerate(args):
-            out.append(fn(a))
-            if progress:
-                progress((i + 1) / n)
+        with one_torch_thread():  # as each worker process runs (`_init`)
+            for i, a in enumerate(args):
+                out.append(fn(a))
+                if progress:
+                    progress((i + 1) / n)
         return out
     if _WORK is not None:
         raise RuntimeError("map_frames does not nest")
