@@ -154,4 +154,3 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "camera_refinement": refined,
     }
     return replace(state, views=views, detections=det, skeleton=Skeleton(X, xy, conf))
-
