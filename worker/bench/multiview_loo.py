@@ -23,7 +23,6 @@ import json
 import pickle
 import shutil
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -31,10 +30,11 @@ from typing import Any
 import numpy as np
 
 from api_schemas.jobs import MultiviewOptions
+from api_schemas.kinds import JobKind
 from doppel.settings import Settings, get_settings
 from worker.bench.suite import BenchReporter
 from worker.context import JobContext
-from worker.stages import multiview as mv
+from worker.pipeline import PIPELINES, Stage, run_stages
 from worker.stages.multiview.state import Detections, MultiviewState
 from worker.stages.state import need
 
@@ -46,23 +46,18 @@ def capture_inputs(capture: Path) -> list[Path]:
     return [*videos, *cal[:1]]
 
 
+def _stages(*names: str) -> list[Stage]:
+    """The multiview job's own stages of these names, in the job's order."""
+    return [st for st in PIPELINES[JobKind.multiview].stages if st.name in names]
+
+
 def _context(capture: Path, opts: MultiviewOptions, settings: Settings, out: Path,
-             label: str, stages: list[str]) -> JobContext:
+             label: str, stages: list[Stage]) -> JobContext:
     ctx = JobContext(job_id=label, options=opts, inputs=capture_inputs(capture),
                      workdir=Path(tempfile.mkdtemp(prefix="doppel-loo-")), settings=settings,
                      reporter=BenchReporter(out, label))
-    ctx.plan = [(s, 1.0) for s in stages]
+    ctx.plan = [(st.name, st.weight) for st in stages]
     return ctx
-
-
-def _timed(ctx: JobContext, index: int, run: Any, state: MultiviewState) -> MultiviewState:
-    ctx.begin_stage(index)
-    cpu0, t0 = time.process_time(), time.perf_counter()
-    state = run(ctx, state)
-    ctx.metrics.setdefault("stages", {})[ctx.plan[index][0]] = {
-        "cpu_s": round(time.process_time() - cpu0, 2),
-        "wall_s": round(time.perf_counter() - t0, 2)}
-    return state
 
 
 def prepare(capture: Path, frames: int, settings: Settings, out: Path,
@@ -74,13 +69,9 @@ def prepare(capture: Path, frames: int, settings: Settings, out: Path,
     if key is not None and key.exists():
         return pickle.loads(key.read_bytes())
     opts = MultiviewOptions(max_frames=frames, texture_size=256, synchronize=synchronize)
-    stages = [("ingest", mv.ingest.run), ("perception", mv.perception.run)]
-    if synchronize:
-        stages.insert(1, ("synchronization", mv.synchronize.run))
-    ctx = _context(capture, opts, settings, out, "prepare", [n for n, _ in stages])
-    state = MultiviewState(opts)
-    for i, (_, run) in enumerate(stages):
-        state = _timed(ctx, i, run, state)
+    stages = _stages("ingest", "perception", *(["synchronization"] if synchronize else []))
+    ctx = _context(capture, opts, settings, out, "prepare", stages)
+    state = run_stages(ctx, stages, MultiviewState(opts))
     res = (state, ctx.metrics)
     if key is not None:
         key.parent.mkdir(parents=True, exist_ok=True)
@@ -109,13 +100,10 @@ def run_held_out(state: MultiviewState, held: int, settings: Settings, out: Path
     """One row: triangulation, body fit (and deformation) with view `held` left out."""
     s = hold_out(state, held)
     names = need(s.views, "views").names
-    stages = [("triangulation", mv.triangulate.run), ("body fit", mv.bodyfit.run)]
-    if deformation:
-        stages.append(("deformation", mv.deform.run))
+    stages = _stages("triangulation", "body fit", *(["deformation"] if deformation else []))
     ctx = _context(capture, s.options, settings, out / names[held], f"loo/{names[held]}",
-                   [n for n, _ in stages])
-    for i, (_, run) in enumerate(stages):
-        s = _timed(ctx, i, run, s)
+                   stages)
+    s = run_stages(ctx, stages, s)
     m = ctx.metrics
     tri, bf, n = m["triangulation"], m["body_fit"], names[held]
     row: dict[str, Any] = {

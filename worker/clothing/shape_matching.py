@@ -28,6 +28,7 @@ from worker.body import parts
 from worker.body.avatar import Avatar
 from worker.clothing import deformation as D
 from worker.clothing.partmasks import part_masks
+from worker.fitting.motion import interpolate_frames, keyframe_indices
 from worker.render.camera import Camera
 
 # The paper's levels and lambda_m; lambda_r ends at 5 instead of 0.8: measured on the
@@ -116,7 +117,7 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
     surfaces = np.empty((T, len(rest), 3))
     surfaces[r] = res.vertices
     residual = np.zeros((T, len(rest), 3))
-    keys = np.union1d(np.linspace(0, T - 1, min(T, frame_fits)).round().astype(int), [r])
+    keys = np.union1d(keyframe_indices(T, frame_fits), [r])
     for k, t in enumerate(keys):
         if t == r:
             continue
@@ -128,7 +129,7 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
         if progress is not None:
             progress(share + (1 - share) * (k + 1) / len(keys))
     if len(keys) < T:  # the frames between fitted ones: their residuals interpolated
-        residual = _interp_frames(residual[keys], keys, T)
+        residual = interpolate_frames(residual[keys], keys, T)
     if len(keys) > 1 and smooth > 0:  # smoothed over the fitted frames' spacing
         residual = gaussian_filter1d(residual, smooth * T / len(keys), axis=0, mode="nearest")
     avatar = replace(avatar, frame_offsets=residual.astype(np.float32))
@@ -136,18 +137,6 @@ def deform_avatar(avatar: Avatar, cameras: list[Camera], masks: np.ndarray,
         surfaces[t] = avatar.posed(int(t)).astype(np.float64)
     return avatar, Deformed(r, surfaces, targets, res.levels, reference_s,
                             time.perf_counter() - t0)
-
-
-def _interp_frames(values: np.ndarray, keys: np.ndarray, T: int) -> np.ndarray:
-    """values (K, ...) at frames keys (K,) ascending, linearly interpolated to all T frames
-    (held beyond the ends): (T, ...)."""
-    hi = np.clip(np.searchsorted(keys, np.arange(T)), 1, max(len(keys) - 1, 1))
-    lo = hi - 1
-    if len(keys) == 1:
-        return np.repeat(values, T, 0)
-    a = np.clip((np.arange(T) - keys[lo]) / (keys[hi] - keys[lo]), 0, 1)
-    a = a.reshape(-1, *([1] * (values.ndim - 1)))
-    return values[lo] * (1 - a) + values[hi] * a
 
 
 def scores(vertices: np.ndarray, faces: np.ndarray, cameras: list[Camera], masks: np.ndarray

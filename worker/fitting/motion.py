@@ -1,10 +1,38 @@
-"""Motion over time: joint acceleration over unevenly spaced samples, and jitter."""
+"""Motion over time: keyframes and what lies between them, joint acceleration over unevenly
+spaced samples, and jitter."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from worker.body.avatar import Avatar
+
+
+def keyframe_indices(T: int, k: int) -> np.ndarray:
+    """k (or T, when fewer) evenly spread frame indices of T, the first and last included."""
+    return np.unique(np.linspace(0, T - 1, min(T, k)).round().astype(np.int64))
+
+
+def between(keys: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each of T frames lies among keyframes at frame indices keys (K,) ascending:
+    (lo (T,), hi (T,) positions in keys of the keyframes before and after it; a (T,) its
+    share of the way from lo to hi, 0 before the first keyframe and 1 after the last, so
+    that a blend is held beyond the ends)."""
+    t = np.arange(T)
+    if len(keys) < 2:
+        z = np.zeros(T, np.int64)
+        return z, z, np.zeros(T)
+    hi = np.clip(np.searchsorted(keys, t), 1, len(keys) - 1)
+    lo = hi - 1
+    return lo, hi, np.clip((t - keys[lo]) / (keys[hi] - keys[lo]), 0, 1)
+
+
+def interpolate_frames(values: np.ndarray, keys: np.ndarray, T: int) -> np.ndarray:
+    """values (K, ...) at frame indices keys (K,) ascending, linearly interpolated to all
+    T frames (held beyond the ends): (T, ...)."""
+    lo, hi, a = between(keys, T)
+    a = a.reshape(-1, *([1] * (values.ndim - 1)))
+    return values[lo] * (1 - a) + values[hi] * a
 
 
 def acceleration(joints, times_s):

@@ -39,6 +39,7 @@ from worker.body import model as body
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
 from worker.fitting.model import BodyModel
+from worker.fitting.motion import between, keyframe_indices
 from worker.fitting.optimise import gmof, run_adam
 from worker.multiview.skeleton import reprojection_px
 from worker.render.camera import Camera
@@ -174,23 +175,14 @@ def segment_lengths(kp: torch.Tensor) -> torch.Tensor:
     return (kp[..., seg[:, 1], :] - kp[..., seg[:, 0], :]).norm(dim=-1)
 
 
-def keyframe_indices(T: int, k: int) -> np.ndarray:
-    """k (or T, when fewer) evenly spread frame indices of T, the first and last included."""
-    return np.unique(np.linspace(0, T - 1, min(T, k)).round().astype(np.int64))
-
-
 def interpolated(model: BodyModel, keys: np.ndarray, T: int) -> BodyModel:
     """A model of T frames whose poses, root rotations and translations are
     the keyframes' (model's frames sit at frame indices keys (K,)) interpolated (rotations
     as normalised quaternion blends, on the shorter arc), held beyond the ends; the
     phenotype is the keyframe model's."""
     out = BodyModel(T, np.zeros((T, 3)), np.zeros((T, 3)))
-    t = np.arange(T)
-    hi = np.clip(np.searchsorted(keys, t), 1, len(keys) - 1) if len(keys) > 1 else \
-        np.zeros(T, np.int64)
-    lo = np.maximum(hi - 1, 0)
-    span = np.maximum(keys[hi] - keys[lo], 1)
-    a = torch.tensor(np.clip((t - keys[lo]) / span, 0, 1), dtype=torch.float32)
+    lo, hi, share = between(keys, T)
+    a = torch.tensor(share, dtype=torch.float32)
     lo_t, hi_t = torch.tensor(lo), torch.tensor(hi)
     with torch.no_grad():
         for name in ("rv", "root"):

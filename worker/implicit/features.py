@@ -63,17 +63,20 @@ class Scene:
         s = np.einsum("nk,nk->n", points - self.body[i], self.normals[i])
         return np.where(s < 0, -d, d), i
 
-    def point_inputs(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def point_inputs(self, points: np.ndarray, sdf: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The network's per-point inputs for points (N, 3), camera coordinates: grid
         coordinates (N, 3) x, y, z in -1..1 over the box; crop coordinates (N, 2) in -1..1;
         extra (N, 2): the clipped body signed distance / `SDF_SCALE_M` and the depth
-        relative to the box centre / half its depth. All float32."""
+        relative to the box centre / half its depth. All float32. sdf: the points'
+        `body_sdf` (N,) metres when the caller has it already."""
         gc = 2 * (points - self.lo) / (self.hi - self.lo) - 1
         pix = points @ self.K.T
         pix = pix[:, :2] / pix[:, 2:3]
         x0, y0, side = self.crop
         uv = 2 * (pix - [x0, y0]) / side - 1
-        sdf, _ = self.body_sdf(points)
+        if sdf is None:
+            sdf, _ = self.body_sdf(points)
         mid, half = (self.lo + self.hi) / 2, (self.hi - self.lo) / 2
         extra = np.stack([np.clip(sdf / SDF_SCALE_M, -1, 1), (points[:, 2] - mid[2]) / half[2]],
                          1)

@@ -17,7 +17,7 @@ import torch
 from worker.body.avatar import Avatar
 from worker.body.parts import PART_INDEX, vertex_parts
 from worker.fitting import silhouette
-from worker.implicit.features import SDF_SCALE_M, make_scene
+from worker.implicit.features import make_scene
 from worker.implicit.mesh import (
     front_back_uv,
     largest_component,
@@ -72,14 +72,12 @@ def body_occupancy(net: ImplicitNet, body: np.ndarray, faces: np.ndarray, rest: 
     out = np.empty(len(pts), np.float32)
     core = np.empty(len(pts), bool)
     for s in range(0, len(pts), CHUNK):
-        gc, uv, extra = (torch.from_numpy(x)[None] for x in sc.point_inputs(pts[s:s + CHUNK]))
+        sdf, near = sc.body_sdf(pts[s:s + CHUNK])  # once for the inputs and the core
+        gc, uv, extra = (torch.from_numpy(x)[None]
+                         for x in sc.point_inputs(pts[s:s + CHUNK], sdf))
         out[s:s + CHUNK] = torch.sigmoid(net.decode(maps, gc, uv, extra))[0].numpy()
-        # the body's signed distance is the first extra input (clipped at SDF_SCALE_M,
-        # farther than CORE_DEPTH_M)
-        sdf = extra[0, :, 0].numpy() * SDF_SCALE_M
         core[s:s + CHUNK] = sdf < -CORE_DEPTH_M
         if thin is not None:
-            _, near = sc.body_sdf(pts[s:s + CHUNK])
             core[s:s + CHUNK] |= thin[near] & (sdf < -THIN_CORE_DEPTH_M)
     if with_core:
         out[core] = np.maximum(out[core], CORE_LEVEL)

@@ -129,27 +129,26 @@ def label_frame(depths: list[np.ndarray | None], observed: list[np.ndarray | Non
         labels[loose & ok] = near[loose & ok]
         labels[loose & ~ok] = owner[loose & ~ok]
     found = [k for k in range(P) if observed[k] is not None]
-    if own_px > 0 and len(found) > 1:  # found people's masks past their bodies
+    drawn = [k for k in found if depths[k] is not None]  # found and their body rendered
+    own_rules = own_px > 0 and len(found) > 1
+    to_body = {k: cv2.distanceTransform((~np.isfinite(depths[k])).astype(np.uint8),
+                                        cv2.DIST_L2, 3)
+               for k in drawn if own_rules or (missed and np.isfinite(spill_px))}
+    if own_rules:  # found people's masks past their bodies
         to_mask = {j: cv2.distanceTransform((observed[j] == 0).astype(np.uint8),
                                             cv2.DIST_L2, 3) for j in found}
-        for k in found:
-            if depths[k] is None:
-                continue
-            body = np.isfinite(depths[k])
-            d = cv2.distanceTransform((~body).astype(np.uint8), cv2.DIST_L2, 3)
+        for k in drawn:
+            d = to_body[k]
             for j in found:
                 if j != k:  # nearer k's body than j's own mask
-                    keep = (owner == k) & (labels == j) & ~body & (d <= own_px) \
+                    keep = (owner == k) & (labels == j) & (d > 0) & (d <= own_px) \
                         & (d < to_mask[j])
                     labels[keep] = k
     if missed:  # nobody Pose missed takes a pixel of somebody it found (`label_frame`)
         kept = owner >= 0
         if np.isfinite(spill_px):
-            for k in range(P):
-                if observed[k] is not None and depths[k] is not None:
-                    off = cv2.distanceTransform((~np.isfinite(depths[k])).astype(np.uint8),
-                                                cv2.DIST_L2, 3) > spill_px
-                    kept &= ~((owner == k) & off)
+            for k in drawn:
+                kept &= ~((owner == k) & (to_body[k] > spill_px))
         taken = np.isin(labels, missed) & kept
         labels[taken] = owner[taken]
     return labels, front

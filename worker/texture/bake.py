@@ -386,10 +386,14 @@ def bake_shots(avatar: Avatar, shots: Sequence[Shot], size: int = 1024, erode_px
     acc = np.zeros((N, 3), np.float32)
     wsum = np.zeros(N, np.float32)
 
+    # each frame posed once (a calibrated capture has a shot per camera of each frame);
+    # forked workers inherit them
+    posed = {f: avatar.posed(f) for f in dict.fromkeys(shot.frame for shot in shots)}
+
     def sample(k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         shot = shots[k]
-        sel, w, x, y = view_weights(avatar.posed(shot.frame), faces, tm.face, corners,
-                                    tm.bary, shot.camera, shot.mask, erode_px)
+        sel, w, x, y = view_weights(posed[shot.frame], faces, tm.face, corners, tm.bary,
+                                    shot.camera, shot.mask, erode_px)
         return sel, w, _bilinear(shot.image, x, y) if len(sel) else np.zeros((0, 3))
 
     # each view is sampled on its own (in `workers` processes); summed here in order

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from worker.fitting.motion import acceleration
+from worker.fitting.motion import acceleration, interpolate_frames
 
 
 def test_acceleration_over_uneven_samples_is_exact_for_a_parabola():
@@ -12,3 +12,18 @@ def test_acceleration_over_uneven_samples_is_exact_for_a_parabola():
     acc = acceleration(x[:, None, :], t)
     assert acc.shape == (3, 1, 3)
     assert np.allclose(acc[:, 0], a, atol=1e-9)
+
+
+def test_values_between_keyframes_are_linear_and_held_at_the_ends():
+    """The multi-view deformation's per-frame residuals between its fitted frames."""
+    keys = np.array([1, 4, 6])
+    values = np.array([[0.0, 1.0], [3.0, 4.0], [5.0, -2.0]])[:, None]  # (K, 1, 2)
+    out = interpolate_frames(values, keys, 8)
+    assert out.shape == (8, 1, 2)
+    np.testing.assert_allclose(out[keys], values)
+    np.testing.assert_allclose(out[0], values[0])  # held before the first
+    np.testing.assert_allclose(out[7], values[2])  # and after the last
+    np.testing.assert_allclose(out[2, 0], [1.0, 2.0])
+    np.testing.assert_allclose(out[5, 0], [4.0, 1.0])
+    np.testing.assert_allclose(interpolate_frames(values[:1], keys[:1], 3),
+                               np.repeat(values[:1], 3, 0))

@@ -46,7 +46,8 @@ def test_a_view_that_disagrees_with_the_skeleton_weighs_less():
 
 def test_keyframe_poses_are_interpolated_to_every_frame():
     from worker.fitting.model import BodyModel
-    from worker.fitting.multiview import interpolated, keyframe_indices
+    from worker.fitting.motion import keyframe_indices
+    from worker.fitting.multiview import interpolated
 
     keys = keyframe_indices(9, 3)
     assert keys.tolist() == [0, 4, 8]
