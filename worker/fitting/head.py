@@ -17,11 +17,15 @@ Energy: Geman-McClure reprojection of the landmarks in percent of the face's hei
 the landmarks whose surface faces the camera in the current pose (FaceMesh also places
 the far side of a turned face, a guess rather than a view);
 L1 on the action weights (most actions are off most of the time) and their change between
-frames; L2 on the shape displacements; the rotation's change between frames. Poses start
-from OpenCV's PnP on the neutral face. The shape is fitted on the key frames (every other
-found frame) with their poses and expressions; then the shape is frozen and every frame's
-pose and expression are fitted, so the held-out frames' reprojection scores a shape that
-never saw them.
+consecutive fitted frames (per sampled frame between them, `action_change`); L2 on the
+shape displacements. Poses start from OpenCV's PnP on the neutral face; nothing ties one
+frame's pose to the next (a smoothness on the rotation pulled distant views together: the
+bench's head clip turns 30 degrees a sampled frame, and its two runs of found frames, 120
+degrees apart, were neighbours in the fitted order; it left the held-out heads 6-34
+degrees off the truth, where PnP alone is 0.4-9.9 off). The shape is fitted on the key
+frames (every other found frame) with their poses and expressions; then the shape is
+frozen and every frame's pose and expression are fitted, so the held-out frames'
+reprojection scores a shape that never saw them.
 
 The rigid motion is expressed in anny's world: frame t's bones are ``M_t @ rest_bone_poses``
 (`HeadFit.world`), so an `Avatar` of the head video is the body moved as one piece with the
@@ -67,8 +71,6 @@ class HeadWeights:
     """Mean squared change of the action weights between consecutive frames."""
     shape: float = 0.02
     """Mean squared shape displacement, in cm^2."""
-    rotation_dt: float = 5.0
-    """Mean squared change of the rotation vector between consecutive frames, rad^2."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,17 @@ def similarity_free(points: np.ndarray) -> np.ndarray:
     return np.eye(3 * k) - B @ np.linalg.pinv(B)
 
 
+def action_change(weights: torch.Tensor, when: torch.Tensor) -> torch.Tensor:
+    """Mean squared change of the action weights (S, 52) between consecutive fitted frames,
+    each pair's divided by how many sampled frames apart they are (`when`, (S,) sampled-frame
+    indices): a random walk's variance grows with the time between two frames, and frames
+    with no face between them are further apart than their order says. 0 for one frame."""
+    if len(when) < 2:
+        return weights.sum() * 0
+    gap = (when[1:] - when[:-1]).clamp(min=1.0)
+    return (((weights[1:] - weights[:-1]) ** 2).mean(1) / gap).mean()
+
+
 def _pnp(P: np.ndarray, xy: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation vector and translation (camera frame) of points P (N, 3) seen at xy."""
     ok, rv, tv = cv2.solvePnP(P.astype(np.float64), xy.astype(np.float64), K, None,
@@ -225,6 +238,7 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
     act = torch.nn.Parameter(torch.full((T, len(names)), -4.0))
     disp_cm = torch.nn.Parameter(torch.zeros(L, 3))
     frames_now = {"sel": torch.tensor(np.flatnonzero(key))}
+    when = torch.tensor(used, dtype=torch.float32)  # sampled-frame index of each fitted frame
 
     def place(sel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(pixels (S, L, 2), visibility weight (S, L) in 0..1, no gradient)."""
@@ -251,15 +265,12 @@ def fit_head(track: FaceTrack, camera: Camera, rest_vertices: np.ndarray, faces:
         e_rep = (gmof((r ** 2).sum(-1), 3.0) * vis).sum() / vis.sum().clamp(min=1.0)
         w = torch.sigmoid(act[sel])
         e_l1 = w.mean()
-        e_dt = ((w[1:] - w[:-1]) ** 2).mean() if len(sel) > 1 else w.sum() * 0
-        e_rdt = ((rv[sel][1:] - rv[sel][:-1]) ** 2).sum(-1).mean() if len(sel) > 1 \
-            else w.sum() * 0
+        e_dt = action_change(w, when[sel])
         e_shape = (disp_cm ** 2).sum(-1).mean()
         terms = {"reprojection": e_rep, "actions_l1": e_l1, "actions_dt": e_dt,
-                 "rotation_dt": e_rdt, "shape": e_shape}
+                 "shape": e_shape}
         loss = (weights.reproj * e_rep + weights.actions_l1 * e_l1
-                + weights.actions_dt * e_dt + weights.rotation_dt * e_rdt
-                + weights.shape * e_shape)
+                + weights.actions_dt * e_dt + weights.shape * e_shape)
         return loss, terms
 
     total = sum(iters)

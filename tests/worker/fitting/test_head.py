@@ -95,3 +95,25 @@ def test_the_shape_keeps_no_motion_of_the_whole_face():
     kept = Q @ bump.ravel()
     assert np.allclose(Q @ kept, kept, atol=1e-9)  # a projector
     assert np.linalg.norm(kept) > 0.5 * np.linalg.norm(bump)
+
+
+def test_a_fast_turn_seen_in_two_runs_keeps_each_frames_pose():
+    """The bench's head clip: a whole turn in 12 sampled frames (30 degrees each), the face
+    found in frames 0-2 and 10-11 only. Each frame's pose comes from its own landmarks; a
+    smoothness between consecutive fitted frames had pulled frames 2 and 10 (120 degrees
+    apart) together, leaving them 20-50 degrees off."""
+    cam = Camera(intrinsics(480, 480, fov_y_deg=40.0), ANNY_TO_CAMERA, np.zeros(3), 480, 480)
+    body = rest_body(cam)
+    names, _ = action_deltas()
+    yaw = np.array([0.0, 30.0, 60.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -60.0, -30.0])
+    rot = np.stack([np.zeros(12), np.zeros(12), yaw], 1)
+    centre = landmark_points(body.rest_vertices, body.faces)[:468].mean(0)
+    track = _track(body.rest_vertices, body.faces, np.zeros((12, len(names)), np.float32),
+                   rot, cam, centre)
+    track = FaceTrack(track.landmarks, track.boxes,
+                      np.isin(np.arange(12), [0, 1, 2, 10, 11]), track.size)
+    fit = fit_head(track, cam, body.rest_vertices, body.faces, iters=(150, 100))
+    for t, i in enumerate(fit.used):
+        true = Rotation.from_euler("xyz", rot[i], degrees=True)
+        off = (Rotation.from_matrix(fit.world[t, :3, :3]) * true.inv()).magnitude()
+        assert np.degrees(off) < 3.0, (i, np.degrees(off))
