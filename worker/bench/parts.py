@@ -12,10 +12,11 @@ head's own shape is also scored with the head aligned on its own (translation IC
 head part's vertices after the body's alignment, ``head_local_p2s_mm``), in the body
 video's frames and, for the parts run, in the head video's held-out frames
 (``head_video_p2s_mm``: the avatar moved through the head video, as the face texture is
-baked), and the hands in their own videos the way `worker.bench.hands` scores a hand fit
-(each fitted frame rigidly aligned on the true hand, ``hands_video_p2s_mm``, mean of the
-two hands). The parts run also gives the head fit's FaceMesh landmark reprojection on its
-held-out head frames, scaled to a 720-pixel-high frame (``landmark_px_720p``).
+baked; started at the true head's centre, `head_video_p2s`), and the hands in their own
+videos the way `worker.bench.hands` scores a hand fit (each fitted frame rigidly aligned on
+the true hand, ``hands_video_p2s_mm``, mean of the two hands). The parts run also gives the
+head fit's FaceMesh landmark reprojection on its held-out head frames, scaled to a
+720-pixel-high frame (``landmark_px_720p``).
 
 Against seed 004's protocol (section 4.1, Table 1): its P2S is the point-to-surface distance
 (cm) between the reconstructed surface and the true one of four Mixamo characters, per part
@@ -74,12 +75,18 @@ def head_video_p2s(avatar: Avatar, truth: GroundTruth, frames: Sequence[int],
                    head: np.ndarray) -> float:
     """Mean P2S (mm) of the head part's vertices (`head`, (V,) bool) of an avatar moved
     through the head video (its camera, its frames) against that clip's truth, each frame
-    aligned by translation ICP alone (the sizes are the body's)."""
+    aligned by translation alone (the sizes are the body's): the head's centre put on the
+    true naked head's (same topology, same vertices), then translation ICP. The head video's
+    focal length is assumed, so the fit can place the head tens of centimetres off in
+    depth; ICP from there can settle on the hair or the shoulders (on the bench's head clip
+    it scored a better-posed head 11.5 mm against 3.9 from the centre)."""
     out = []
     for t in frames:
-        gv, gf = truth.mesh(int(avatar.frame_indices[t]))
+        i = int(avatar.frame_indices[t])
+        gv, gf = truth.mesh(i)
         surf = M.Surface(gv, gf)
         pv = avatar.camera.to_camera(avatar.posed(int(t)))[head]
+        pv = pv + (truth.mesh(i, naked=True)[0][head].mean(0) - pv.mean(0))
         out.append(surf.closest(translation_icp(pv, surf))[1].mean() * M.MM)
     return float(np.mean(out))
 
