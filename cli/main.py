@@ -92,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     br = bs.add_parser("run", help="run every case through the pipeline and score it")
     br.add_argument("--cases", default="var/bench")
     br.add_argument("--out", default="var/bench-results")
+    br.add_argument("--solvers", default="learned,classical",
+                    help="body-fit solvers each monocular case and real clip runs with, "
+                         "comma separated (rows side by side)")
+    br.add_argument("--variants", default="full,no_refinement,naked",
+                    help="monocular variants, comma separated")
+    br.add_argument("--no-real", action="store_true", help="skip the real clips")
     bt = bs.add_parser("speed", help="time the monocular job stage by stage on real clips")
     bt.add_argument("files", nargs="*", type=Path,
                     help="clips to time (default: the real clips beside the checkout and a "
@@ -436,9 +442,17 @@ def cmd_bench(args: argparse.Namespace, settings: Settings) -> int:
 
         clips = {f.stem: f for f in args.files} if args.files else default_clips(args.out)
         return run_speed(clips, args.out, settings, json.loads(args.options))
-    from worker.bench.suite import run_bench
+    from worker.bench.suite import SOLVERS, VARIANTS, run_bench
 
-    return run_bench(Path(args.cases), Path(args.out), settings)
+    variants = [v for v in args.variants.split(",") if v]
+    solvers = [s for s in args.solvers.split(",") if s]
+    for asked, known, what in ((variants, VARIANTS, "variant"), (solvers, SOLVERS, "solver")):
+        if not asked or set(asked) - set(known):
+            print(f"doppel: unknown {what} in {','.join(asked) or 'nothing'}; choose from "
+                  f"{', '.join(known)}", file=sys.stderr)
+            return 2
+    return run_bench(Path(args.cases), Path(args.out), settings, variants=variants,
+                     real={} if args.no_real else None, solvers=solvers)
 
 
 if __name__ == "__main__":  # `python -m cli.main` as `python -m cli`

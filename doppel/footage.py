@@ -8,6 +8,7 @@ from pathlib import Path
 REAL_ROOT = Path("shared/data/real")
 SELF_ROTATION = "self_rotation_iper/input.gif"
 WALK = "walk_sports2d/demo.mp4"
+SINGLE_PERSON_3DPW = "clips_3dpw/single_person_demo.mp4"
 
 
 def find_real(rel: str) -> Path | None:

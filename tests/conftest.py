@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 
 from doppel.redis_server import EmbeddedRedis
-from tests.helpers.clips import SELF_ROTATION, WALK, gif_frames, write_video
+from tests.helpers.clips import (
+    SELF_ROTATION,
+    SINGLE_PERSON_3DPW,
+    WALK,
+    gif_frames,
+    write_video,
+)
 from tests.helpers.stacks import stack_env
 from tests.servers import REAL, Api, SeaweedS3, Worker
 
@@ -92,7 +98,7 @@ def clips(root) -> dict[str, Path]:
     """Files to upload: the real clip, a long one (for cancel and kill), and bad ones."""
     d = root / "clips"
     d.mkdir()
-    out = {"real": SELF_ROTATION, "walk": WALK}
+    out = {"real": SELF_ROTATION, "walk": WALK, "3dpw": SINGLE_PERSON_3DPW}
     frames = gif_frames() if SELF_ROTATION.exists() else []
     if frames:
         # 14 turns of the real clip at 512 px: ~25 s of perception, time to cancel or kill

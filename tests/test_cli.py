@@ -53,7 +53,11 @@ def test_invalid_options_exit_2_with_a_message(tmp_path, clips, capsys):
               "--options", '{"texture_size": 256}'],
              "invalid --options: texture_size: Input should be 512, 1024 or 2048"),
             (["bench", "speed", str(clips["real"]), "--out", str(tmp_path / "s"),
-              "--options", "{not json"], "invalid --options: not JSON")):
+              "--options", "{not json"], "invalid --options: not JSON"),
+            (["bench", "run", "--out", str(tmp_path / "s"), "--solvers", "learned,fast"],
+             "unknown solver in learned,fast; choose from learned, classical"),
+            (["bench", "run", "--out", str(tmp_path / "s"), "--variants", "fast"],
+             "unknown variant in fast; choose from full, no_refinement, naked")):
         assert main(args) == 2
         err = capsys.readouterr().err
         assert said in err and "tagged-union" not in err, err  # the option, not our types

@@ -11,6 +11,7 @@ from tests.servers import REAL
 
 SELF_ROTATION = REAL / "self_rotation_iper" / "input.gif"
 WALK = REAL / "walk_sports2d" / "demo.mp4"
+SINGLE_PERSON_3DPW = REAL / "clips_3dpw" / "single_person_demo.mp4"
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> Path:

@@ -24,10 +24,16 @@ pytestmark = pytest.mark.real
 # Ceilings on the body fit, about 1.5 x what it measured on the shared 2-core box (one
 # torch thread): keypoint error p90 9.2 px and joint jitter 10.6 mm/frame on the
 # self-rotation clip, 6.3 px and 5.7 mm/frame on the walk.
+# The 3DPW single-person clip (a man dribbling, hand-held camera, 12 fps, 1080x1920), 10
+# of its 40 frames (0.9 s apart), without refinement: held-out IoU 0.872, texels seen
+# 0.667, keypoint error p90 23.6 px (one frame of the ten 97 px off: the fast dribble),
+# jitter 28.7 mm/frame (the frames lie 0.9 s apart); 28 s for the job on the shared box.
 FLOORS = {"real": {"iou_held_out": 0.87, "texels_seen": 0.5},
-          "walk": {"iou_held_out": 0.80, "texels_seen": 0.2}}
+          "walk": {"iou_held_out": 0.80, "texels_seen": 0.2},
+          "3dpw": {"iou_held_out": 0.85, "texels_seen": 0.6}}
 CEILINGS = {"real": {"keypoint_p90_px": 14.0, "jitter_mm": 16.0},
-            "walk": {"keypoint_p90_px": 10.0, "jitter_mm": 9.0}}
+            "walk": {"keypoint_p90_px": 10.0, "jitter_mm": 9.0},
+            "3dpw": {"keypoint_p90_px": 35.0, "jitter_mm": 43.0}}
 ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.png",
              "texture.png", "metrics.json", "keypoints.json", "preview.png"}
 
@@ -35,6 +41,8 @@ ARTIFACTS = {"avatar.glb", "frames.glb", "body.json", "overlay.mp4", "turntable.
 @pytest.mark.parametrize("clip, options", [
     ("real", {"kind": "monocular", "max_frames": 24, "texture_size": 512}),
     ("walk", {"kind": "monocular", "max_frames": 40, "texture_size": 512,
+              "frame_refinement": False}),
+    ("3dpw", {"kind": "monocular", "max_frames": 10, "texture_size": 512,
               "frame_refinement": False}),
 ])
 def test_avatar_through_the_service(client, clips, clip, options, tmp_path):

@@ -17,6 +17,11 @@ spaced frames, MPJPE / PA-MPJPE (mm) on all frames, silhouette IoU on the frames
 of the consensus shape, texture PSNR when the avatar has a texture, seconds per stage
 and peak memory (MiB).
 
+Monocular cases and real clips run once per body-fit solver (`SOLVERS`: the learned and
+the classical one, option `solver`), so each row names its variant and solver
+("full, learned") and the solver table puts the two side by side with the body fit's CPU
+seconds and their ratio.
+
 The real clips in ../shared/data/real (when present) run the full pipeline and report
 what needs no ground truth: held-out IoU against MediaPipe's masks, keypoint error (px),
 joint jitter (mm/frame), seconds per stage against the video's duration, peak memory.
@@ -46,7 +51,7 @@ import numpy as np
 
 from api_schemas.jobs import MonocularOptions
 from api_schemas.kinds import AVAILABLE_KINDS, JobKind
-from doppel.footage import SELF_ROTATION, WALK, find_real
+from doppel.footage import SELF_ROTATION, SINGLE_PERSON_3DPW, WALK, find_real
 from doppel.settings import Settings
 from worker.bench import report
 from worker.bench.people import run_alone, run_two_people, with_alone
@@ -82,6 +87,9 @@ VARIANTS: dict[str, dict[str, bool]] = {
 }
 # Real clips (name -> path under shared/data/real), see `doppel.footage`.
 REAL_CLIPS = {"self_rotation_iper": SELF_ROTATION, "walk_sports2d": WALK}
+# `doppel bench run`'s real clips: those and the 3DPW single-person clip (40 frames)
+BENCH_REAL_CLIPS = REAL_CLIPS | {"3dpw_single_person": SINGLE_PERSON_3DPW}
+SOLVERS = ("learned", "classical")  # the body fit's solvers (option `solver`) compared
 SURFACE_FRAMES = 5  # frames per run scored for the surface metrics
 
 
@@ -346,30 +354,68 @@ def real_scores(ctx: JobContext) -> dict[str, Any]:
 
 
 def run_real_clips(clips: dict[str, Path | None], out: Path, settings: Settings,
-                   options: dict[str, Any] | None = None,
+                   options: dict[str, Any] | None = None, suffix: str = "",
                    ) -> tuple[list[tuple[str, dict[str, Any] | str]],
                               list[tuple[str, dict[str, Any]]], int]:
     """The full monocular pipeline on each clip (name -> path, None: not found), artifacts
-    into out/<name>/full. Returns (rows for `real_table`: scores or why there are none,
-    rows for `timing_table`, how many runs failed)."""
+    into out/<name>/full (out/<name><suffix>/full with a suffix, e.g. ", classical", which
+    also ends each row's label). Returns (rows for `real_table`: scores or why there are
+    none, rows for `timing_table`, how many runs failed)."""
     rows: list[tuple[str, dict[str, Any] | str]] = []
     timings: list[tuple[str, dict[str, Any]]] = []
     failures = 0
     for name, path in clips.items():
+        label = name + suffix
         if path is None:
-            rows.append((name, "not found"))
+            rows.append((label, "not found"))
             continue
-        (run,) = run_variants(Path(path), out / name, settings, ["full"], name,
+        folder = label.replace(", ", "-").replace(" ", "-")
+        (run,) = run_variants(Path(path), out / folder, settings, ["full"], label,
                               shared_prefix=False, base=options)
         if run.ctx is None:
             failures += 1
-            rows.append((name, f"failed: {run.error}"))
+            rows.append((label, f"failed: {run.error}"))
             continue
         r = real_scores(run.ctx) | {"clip": name, "path": str(path)}
-        rows.append((name, r))
-        timings.append((name, r))
+        if options and "solver" in options:
+            r["solver"] = options["solver"]
+        rows.append((label, r))
+        timings.append((label, r))
         run.ctx = run.state = None  # free the frames and fits before the next clip
     return rows, timings, failures
+
+
+def body_fit_cpu_s(stages: dict[str, dict]) -> float | None:
+    """The body fit stage's CPU seconds (None where it did not run or was not timed)."""
+    return stages.get("body fit", {}).get("cpu_s")
+
+
+def solver_table(rows: Sequence[dict[str, Any]]) -> str:
+    """Learned against classical on the same runs: one line per case or clip (and
+    variant) that ran with both solvers, each solver's PA-MPJPE (synthetic cases),
+    held-out IoU, keypoint error and body fit CPU seconds, and the ratio of the learned
+    body fit's CPU seconds to the classical one's. rows: dicts with case, method
+    ("<variant>, <solver>"), solver, body_fit_cpu_s and any of pa_mpjpe_mm, iou,
+    keypoint_error_px_mean."""
+    by: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
+    for r in rows:
+        if "solver" not in r:
+            continue
+        variant = str(r.get("method", "")).rsplit(", ", 1)[0]
+        by.setdefault((str(r["case"]), variant), {})[str(r["solver"])] = r
+    out = []
+    for (case, variant), pair in by.items():
+        if not {"learned", "classical"} <= set(pair):
+            continue
+        lrn, cls = pair["learned"], pair["classical"]
+        lc, cc = lrn.get("body_fit_cpu_s"), cls.get("body_fit_cpu_s")
+        out.append([case, variant]
+                   + [x.get(k) for k in ("pa_mpjpe_mm", "iou", "keypoint_error_px_mean")
+                      for x in (lrn, cls)]
+                   + [lc, cc, lc / cc if lc is not None and cc else None])
+    return table(["Case", "Variant", "PA-MPJPE mm learned", "classical", "IoU learned",
+                  "classical", "KP err px learned", "classical", "Body fit CPU s learned",
+                  "classical", "learned / classical"], out, decimals=3)
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[Any]], decimals: int = 2) -> str:
@@ -430,10 +476,13 @@ def real_table(rows: Sequence[tuple[str, dict[str, Any] | str]]) -> str:
 def run_bench(cases: Path, out: Path, settings: Settings, *,
               variants: Sequence[str] = tuple(VARIANTS),
               real: dict[str, Path | None] | None = None, shared_prefix: bool = True,
-              surface_frames: int = SURFACE_FRAMES) -> int:
+              surface_frames: int = SURFACE_FRAMES,
+              solvers: Sequence[str] = SOLVERS) -> int:
     """Run and score every case under `cases` (and the real clips), tables to stdout,
     reports into `out`. real: clip name -> path (None: not found); default: looked up
-    in ../shared (`find_real_clips`); {} skips them.
+    in ../shared (`find_real_clips(BENCH_REAL_CLIPS)`); {} skips them. solvers: the body
+    fit's solvers each monocular case and real clip runs with (rows "<variant>,
+    <solver>", artifacts in <case>/<solver>/<variant>).
 
     Returns 0, 1 when a pipeline run failed (its traceback is in <run>/error.txt), 2 when
     `cases` holds no generated case.
@@ -495,33 +544,53 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
                 timings.append((f"{name}/full", s))
             continue
         truth = GroundTruth.load(case_dir, clip)
-        for run in run_variants(case_dir / clip["inputs"][0], out / name, settings, variants,
-                                name, shared_prefix):
-            variant = run.label.split("/")[-1]
-            if run.ctx is None:
-                failures += 1
-                scores.append({"case": name, "method": f"{variant}: failed", "kind": kind,
-                               "error": run.error})
-                continue
-            t0 = time.perf_counter()
-            s = {"case": name, "method": variant, "kind": kind}
-            s |= score_run(run.ctx, run.state, truth, surface_frames)
-            s["scoring_s"] = round(time.perf_counter() - t0, 2)
-            s["warnings"] = list(run.ctx.warnings)
-            (out / name / variant / "scores.json").write_text(json.dumps(s, indent=1))
-            scores.append(s)
-            timings.append((f"{name}/{variant}", s))
-            run.ctx = run.state = None  # free the frames and fits before the next run
-    real_rows, real_times, real_failures = run_real_clips(
-        find_real_clips() if real is None else real, out, settings)
-    failures += real_failures
-    timings += [(f"{name} (real)", r) for name, r in real_times]
+        for solver in solvers:
+            for run in run_variants(case_dir / clip["inputs"][0], out / name / solver,
+                                    settings, variants, f"{name}/{solver}", shared_prefix,
+                                    base={"solver": solver}):
+                variant = run.label.split("/")[-1]
+                method = f"{variant}, {solver}"
+                if run.ctx is None:
+                    failures += 1
+                    scores.append({"case": name, "method": f"{method}: failed", "kind": kind,
+                                   "error": run.error})
+                    continue
+                t0 = time.perf_counter()
+                s = {"case": name, "method": method, "kind": kind, "solver": solver}
+                s |= score_run(run.ctx, run.state, truth, surface_frames)
+                s["scoring_s"] = round(time.perf_counter() - t0, 2)
+                s["body_fit_cpu_s"] = body_fit_cpu_s(run.ctx.metrics.get("stages", {}))
+                s["warnings"] = list(run.ctx.warnings)
+                (out / name / solver / variant / "scores.json").write_text(
+                    json.dumps(s, indent=1))
+                scores.append(s)
+                timings.append((f"{name}/{variant}, {solver}", s))
+                run.ctx = run.state = None  # free the frames and fits before the next run
+    real_rows: list[tuple[str, dict[str, Any] | str]] = []
+    clips = find_real_clips(BENCH_REAL_CLIPS) if real is None else real
+    for solver in solvers:
+        rows, real_times, real_failures = run_real_clips(clips, out, settings,
+                                                         {"solver": solver}, f", {solver}")
+        real_rows += rows
+        failures += real_failures
+        timings += [(f"{name} (real)", r) for name, r in real_times]
     print("\n## Synthetic cases (vs ground truth)\n")
     main = report.write_report(scores, out / "scores.json", out / "scores.md")
     real_md = real_table(real_rows) if real_rows else ""
     if real_md:
         print("\n## Real clips (no ground truth)\n")
         print(real_md)
+    pairs = [s for s in scores if "solver" in s] + [
+        {"case": r["clip"], "method": f"real, {r['solver']}", "solver": r["solver"],
+         "iou": r.get("iou_held_out_mediapipe"),
+         "keypoint_error_px_mean": r.get("keypoint_error_px_mean"),
+         "body_fit_cpu_s": r.get("stages_cpu_s", {}).get("body fit")}
+        for _, r in real_rows if isinstance(r, dict) and "solver" in r]
+    solver_md = solver_table(pairs)
+    if len(solver_md.splitlines()) > 2:
+        print("\n## Learned vs classical body fit (same cases)\n")
+        print(solver_md)
+    (out / "solvers.md").write_text(solver_md + "\n")
     (out / "real.md").write_text(real_md + "\n")
     (out / "real.json").write_text(json.dumps(
         {"units": {"*_px*": "pixels", "*_mm_per_frame": "mm/frame", "*_s": "seconds",
@@ -535,5 +604,6 @@ def run_bench(cases: Path, out: Path, settings: Settings, *,
             "times appear in each variant.\n\n" if shared_prefix else "")
     (out / "report.md").write_text(
         f"# Benchmark {time.strftime('%Y-%m-%d %H:%M')}\n\n## Synthetic cases\n\n{main}\n\n"
-        f"## Real clips\n\n{real_md or 'none'}\n\n## Seconds per stage\n\n{note}{times}\n")
+        f"## Real clips\n\n{real_md or 'none'}\n\n## Learned vs classical body fit\n\n"
+        f"{solver_md}\n\n## Seconds per stage\n\n{note}{times}\n")
     return 1 if failures else 0

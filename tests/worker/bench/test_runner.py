@@ -24,7 +24,14 @@ from worker.bench.scores import (
     surface_scores,
     texture_psnr,
 )
-from worker.bench.suite import BenchReporter, case_kind, run_bench, score_run, timing_table
+from worker.bench.suite import (
+    BenchReporter,
+    case_kind,
+    run_bench,
+    score_run,
+    solver_table,
+    timing_table,
+)
 from worker.body.avatar import Avatar
 from worker.body.model import FIT_BONES
 from worker.context import JobContext
@@ -230,3 +237,26 @@ def test_missing_cases_tell_the_user_to_generate(tmp_path, capsys):
     assert "doppel bench generate" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert run_bench(tmp_path / "empty", tmp_path / "out", Settings(), real={}) == 2
+
+
+def test_the_solver_table_pairs_learned_with_classical_on_the_same_case():
+    rows = [
+        {"case": "walking", "method": "full, learned", "solver": "learned",
+         "pa_mpjpe_mm": 33.5, "iou": 0.9, "body_fit_cpu_s": 30.0},
+        {"case": "walking", "method": "full, classical", "solver": "classical",
+         "pa_mpjpe_mm": 32.4, "iou": 0.91, "body_fit_cpu_s": 60.0},
+        {"case": "walking", "method": "naked, learned", "solver": "learned",
+         "pa_mpjpe_mm": 40.0, "body_fit_cpu_s": 30.0},  # no classical run: no line
+        {"case": "walk", "method": "real, classical", "solver": "classical", "iou": 0.82,
+         "keypoint_error_px_mean": 6.2, "body_fit_cpu_s": 40.0},
+        {"case": "walk", "method": "real, learned", "solver": "learned", "iou": 0.83,
+         "keypoint_error_px_mean": 5.2, "body_fit_cpu_s": 10.0},
+        {"case": "multiview", "method": "full"},  # no solver: not compared
+    ]
+    lines = solver_table(rows).splitlines()
+    assert len(lines) == 4, lines
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    assert cells[0] == ["walking", "full", "33.500", "32.400", "0.900", "0.910", "-", "-",
+                        "30.000", "60.000", "0.500"]
+    assert cells[1] == ["walk", "real", "-", "-", "0.830", "0.820", "5.200", "6.200",
+                        "10.000", "40.000", "0.250"]
