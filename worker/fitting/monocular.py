@@ -17,7 +17,7 @@ options when given, else a 50-degree field of view is assumed (reported in metri
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import roma
@@ -29,7 +29,12 @@ from worker.body import model as body
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
 from worker.fitting.model import BodyModel
-from worker.fitting.motion import acceleration
+from worker.fitting.motion import (
+    acceleration,
+    interpolate_frames,
+    interpolate_rotvecs,
+    keyframe_indices,
+)
 from worker.fitting.optimise import gmof, run_adam
 from worker.perception.pose import Perception
 from worker.render.camera import Camera
@@ -62,6 +67,16 @@ class FitWeights:
     difference at 33 frames a second (200 / 33.3^4, tuned on the real GIF); in physical
     units so that a sparsely sampled walk is not frozen by the large steps between its
     samples."""
+    ground: float = 0.0
+    """Feet on a floor plane fitted with the body (one plane for the clip, the camera
+    still): per frame where feet are seen, the squared height of the lowest seen foot
+    point above the plane and of any seen foot point below it, in (5 cm)^2; 0: no
+    plane."""
+
+
+GROUND_SIGMA_M = 0.05  # the ground term's unit: squared heights in (5 cm)^2
+FOOT_POINTS = slice(15, 23)  # anny's ankles, toes and heels among its 23 keypoints
+FOOT_SEEN = 0.3  # a foot point counts as seen above this confidence (visibility x weight)
 
 
 @dataclass(frozen=True)
@@ -93,6 +108,14 @@ class FitConfig:
     MediaPipe's world landmarks, `torso_rotation`)."""
     pheno_lr: float = 1.0
     """The phenotype's Adam step in stages 1 and 2 is the stage's `lr` times this."""
+    warm_stride: int = 0
+    """Warm start over time: with a stride k > 1 the full schedule first fits every k-th
+    frame (the first and last included), then every frame starts from the keyframes'
+    fit blended to it (`motion.interpolate_rotvecs`, translations linearly, the
+    phenotype and floor shared) and runs `warm_iters` steps of stages 1 and 2; 0 or 1:
+    every frame from the start pose."""
+    warm_iters: tuple[int, int] = (10, 20)
+    """Adam steps of stages 1 and 2 over all frames after a warm start."""
 
 
 CONFIG = FitConfig()
@@ -193,6 +216,9 @@ class FitProblem:
     info: dict
     subset: body.VertexSubset
     posed: dict[str, torch.Tensor]
+    floor: torch.Tensor | None = None
+    """The floor plane (3,): tilts a, b and height d of the plane n . p = d with n along
+    (a, b, 1), anny's world, metres; None without the ground term."""
 
 
 def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
@@ -202,9 +228,38 @@ def fit(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     back for the front, `keypoints.facing_flips`). Returns the fitted model and a dict:
     energy terms per stage, torso_m, flips (T,) bool, targets (keypoints (T, 23, 2) px,
     confidences (T, 23)). used: (T,) indices of the fitted frames among the sampled."""
+    k = config.warm_stride
+    T = len(used)
+    if k <= 1 or T < 3 * k:
+        prob = fit_problem(frames, per, used, cam, config)
+        history = run_adam(prob.plan, prob.energy, progress)
+        return prob.model, {"energy": history} | prob.info
+    keys = keyframe_indices(T, -(-(T - 1) // k) + 1)
+    first = fit_problem(frames, per, used[keys], cam, replace(config, warm_stride=0))
+    cost = [len(keys) * sum(n for _, n, _, _ in first.plan), T * sum(config.warm_iters)]
+    share = cost[0] / sum(cost)
+    history = run_adam(first.plan, first.energy,
+                       progress and (lambda f: progress(share * f)))
     prob = fit_problem(frames, per, used, cam, config)
-    history = run_adam(prob.plan, prob.energy, progress)
-    return prob.model, {"energy": history} | prob.info
+    warm_start(prob, first, keys)
+    plan = [(stage, n, params, lr) for (stage, _, params, lr), n
+            in zip(prob.plan[1:], config.warm_iters, strict=True)]
+    history = history[:1] + run_adam(plan, prob.energy,
+                                     progress and (lambda f: progress(share + (1 - share) * f)))
+    return prob.model, {"energy": history, "warm_keyframes": int(len(keys))} | prob.info
+
+
+def warm_start(prob: FitProblem, first: FitProblem, keys: np.ndarray) -> None:
+    """Set `prob`'s pose, root, translation, phenotype and floor to those of `first`, a fit
+    of the keyframes keys (K,) (indices among prob's frames), blended between them."""
+    T, src, dst = prob.model.frames, first.model, prob.model
+    with torch.no_grad():
+        dst.rv.copy_(torch.tensor(interpolate_rotvecs(src.rv.numpy(), keys, T)))
+        dst.root.copy_(torch.tensor(interpolate_rotvecs(src.root.numpy(), keys, T)))
+        dst.transl.copy_(torch.tensor(interpolate_frames(src.transl.numpy(), keys, T)))
+        dst.pheno.copy_(src.pheno)
+        if prob.floor is not None and first.floor is not None:
+            prob.floor.copy_(first.floor)
 
 
 def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
@@ -258,6 +313,16 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
     # the targets' constant parts: torso-only confidences for stage 0, MediaPipe's limb
     # directions and their confidences
     conf_torso = conf * torch.isin(torch.arange(23), torso)
+    floor = None
+    use_floor = config.weights.ground > 0 or config.polish_weights.ground > 0
+    if use_floor:
+        # the floor starts level under the start pose's lowest foot point (median frame)
+        R0 = roma.rotvec_to_rotmat(torch.tensor(root_rv)).numpy()
+        feet0 = np.einsum("tij,pj->tpi", R0, kp_rest[FOOT_POINTS]) + transl[:, None]
+        floor = torch.nn.Parameter(torch.tensor(
+            [0.0, 0.0, float(np.median(feet0[..., 2].min(1)))], dtype=torch.float32))
+    foot_seen = conf[:, FOOT_POINTS] > FOOT_SEEN
+    feet_frames = foot_seen.any(1)
     d_mp = world[:, seg[:, 1]] - world[:, seg[:, 0]]
     cseg = conf[:, seg[:, 0]] * conf[:, seg[:, 1]]
 
@@ -299,17 +364,39 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
                       "pheno": epheno}
             total = total + W.sil * esil + W.cover * ecov + W.prior * eprior \
                 + W.accel * eacc + W.pheno * epheno
+            if floor is not None and feet_frames.any():
+                eg = ground_energy(kp[:, FOOT_POINTS], foot_seen, floor)
+                terms["ground"] = eg
+                total = total + W.ground * eg
         return total, terms
 
     def everything(lr: float) -> list[dict]:
-        return [{"params": [model.rv, model.root, model.transl]},
+        body_params = [model.rv, model.root, model.transl] + ([floor] if use_floor else [])
+        return [{"params": body_params},
                 {"params": [model.pheno], "lr": lr * config.pheno_lr}]
 
     plan = [(0, iters[0], [{"params": [model.root, model.transl]}], lrs[0]),
             (1, iters[1], everything(lrs[1]), lrs[1]),
             (2, iters[2], everything(lrs[2]), lrs[2])]
     return FitProblem(model, energy, plan, {"torso_m": torso_m, "flips": flips,
-                                             "targets": (xy_np, conf_np)}, subset, posed)
+                                             "targets": (xy_np, conf_np)}, subset, posed,
+                      floor)
+
+
+def ground_energy(feet: torch.Tensor, seen: torch.Tensor, floor: torch.Tensor
+                  ) -> torch.Tensor:
+    """Feet on the floor: per frame with a seen foot point, the squared height of the
+    lowest seen one above the plane (a foot stands on it) plus the squared depth of every
+    seen one below it, in `GROUND_SIGMA_M` squared, averaged over those frames.
+    feet: (T, P, 3) metres, anny's world; seen: (T, P) bool; floor: (3,) as
+    `FitProblem.floor`."""
+    n = torch.cat([floor[:2], torch.ones(1)])
+    n = n / n.norm()
+    h = feet @ n - floor[2]  # (T, P) metres above the plane
+    frames = seen.any(1)
+    lowest = torch.where(seen, h, torch.full_like(h, 1e3)).min(1).values[frames]
+    below = (torch.relu(-h) ** 2 * seen).sum(1)[frames]
+    return (lowest**2 + below).mean() / GROUND_SIGMA_M**2
 
 
 def nearest(points: torch.Tensor, cand: torch.Tensor) -> torch.Tensor:

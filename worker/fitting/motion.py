@@ -35,6 +35,22 @@ def interpolate_frames(values: np.ndarray, keys: np.ndarray, T: int) -> np.ndarr
     return values[lo] * (1 - a) + values[hi] * a
 
 
+def interpolate_rotvecs(rotvecs: np.ndarray, keys: np.ndarray, T: int) -> np.ndarray:
+    """Rotation vectors (K, ..., 3) at frame indices keys (K,) ascending, blended to all T
+    frames along the shortest turn between the keyframes around each (held beyond the
+    ends): (T, ..., 3). A linear blend of rotation vectors would take the long way round
+    where a body turning on the spot crosses half a turn."""
+    import roma
+    import torch
+
+    lo, hi, a = between(keys, T)
+    r = torch.as_tensor(rotvecs, dtype=torch.float64)
+    R_lo, R_hi = roma.rotvec_to_rotmat(r[lo]), roma.rotvec_to_rotmat(r[hi])
+    rel = roma.rotmat_to_rotvec(R_lo.transpose(-1, -2) @ R_hi)
+    w = torch.as_tensor(a).reshape(-1, *([1] * (r.ndim - 1)))
+    return roma.rotmat_to_rotvec(R_lo @ roma.rotvec_to_rotmat(w * rel)).numpy()
+
+
 def acceleration(joints, times_s):
     """Second derivative of joint positions over unevenly spaced samples.
 

@@ -4,6 +4,8 @@ classical one both land on the keypoints."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -59,3 +61,37 @@ def test_both_solvers_fit_the_keypoints(solver):
 
 
 CEILING_PX = {"learned": 7.0, "classical": 7.0}
+
+
+def test_the_lowest_seen_foot_point_stands_on_the_floor():
+    floor = torch.tensor([0.0, 0.0, 0.1])  # level, 10 cm up
+    feet = torch.zeros(2, 8, 3)
+    feet[..., 2] = torch.linspace(0.1, 0.3, 8)  # frame 0: its lowest point on the floor
+    feet[1, :, 2] += 0.05  # frame 1: floating 5 cm
+    seen = torch.ones(2, 8, dtype=torch.bool)
+    # (0 + 1) / 2 frames in (5 cm)^2
+    assert float(monocular.ground_energy(feet, seen, floor)) == pytest.approx(0.5, abs=1e-5)
+    seen[1, :] = False  # frame 1's feet unseen: only frame 0 counts
+    assert float(monocular.ground_energy(feet, seen, floor)) == pytest.approx(0.0, abs=1e-6)
+    feet[0, 3, 2] = 0.0  # a seen point 10 cm under the floor: lowest and below both count
+    assert float(monocular.ground_energy(feet, seen, floor)) == pytest.approx(8.0, abs=1e-4)
+
+
+def test_a_warm_start_fits_keyframes_first_and_lands_on_the_keypoints():
+    frames, per = _evidence()
+    # nine frames (the three poses three times), keyframes about every 3rd: 0, 3, 5, 8
+    frames = Frames(frames.images * 3, np.arange(9), 3.0, 3.0, (W, H), 1.0, 9)
+    per = Perception(*(np.concatenate([a] * 3)[:9] for a in (per.landmarks, per.world,
+                                                               per.masks, per.found)))
+    cam = monocular.camera_for(frames, None)
+    cfg = dataclasses.replace(monocular.LEARNED, warm_stride=3, warm_iters=(20, 20),
+                              weights=dataclasses.replace(monocular.LEARNED.weights,
+                                                          ground=0.3))
+    model, info = monocular.fit(frames, per, np.arange(9), cam, cfg)
+    assert info["warm_keyframes"] == 4 and len(info["energy"]) == 3
+    assert "ground" in info["energy"][1]
+    with torch.no_grad():
+        uv, _ = cam.project_torch(body.keypoint_regressor()(model()))
+    xy, conf = info["targets"]
+    err = np.linalg.norm(uv.numpy() - xy, axis=-1)[conf > 0.5]
+    assert np.median(err) < CEILING_PX["learned"], np.median(err)
