@@ -116,6 +116,10 @@ class FitConfig:
     every frame from the start pose."""
     warm_iters: tuple[int, int] = (10, 20)
     """Adam steps of stages 1 and 2 over all frames after a warm start."""
+    ground_moves_root: bool = False
+    """The ground term moves only the translations and the floor (the feet carried
+    rigidly with the root's translation), not the pose: the legs are not bent to reach
+    the floor."""
 
 
 CONFIG = FitConfig()
@@ -365,7 +369,10 @@ def fit_problem(frames: Frames, per: Perception, used: np.ndarray, cam: Camera,
             total = total + W.sil * esil + W.cover * ecov + W.prior * eprior \
                 + W.accel * eacc + W.pheno * epheno
             if floor is not None and feet_frames.any():
-                eg = ground_energy(kp[:, FOOT_POINTS], foot_seen, floor)
+                feet = kp[:, FOOT_POINTS]
+                if config.ground_moves_root:
+                    feet = feet.detach() + (model.transl - model.transl.detach())[:, None]
+                eg = ground_energy(feet, foot_seen, floor)
                 terms["ground"] = eg
                 total = total + W.ground * eg
         return total, terms
