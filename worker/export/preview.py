@@ -25,6 +25,7 @@ from worker.render.camera import Camera, look_at_camera
 from worker.render.raster import (
     interpolate_vertex,
     lambert,
+    lambert_at,
     rasterize,
     shade_texture,
     vertex_normals,
@@ -48,14 +49,25 @@ def shaded_fit(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
     vertices: (V, 3) metres (world); faces: (F, 3). Returns (image (H, W, 3) float32 RGB
     0-255, mask (H, W) bool).
     """
+    mask, shade = _fit_shade(vertices, faces, camera)
+    img = np.zeros(mask.shape + (3,), np.float32)
+    img[mask] = shade[:, None] * np.asarray(color, np.float32)
+    return img, mask
+
+
+def _fit_shade(vertices: np.ndarray, faces: np.ndarray, camera: Camera
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """`shaded_fit`'s coverage (H, W) bool and Lambert intensity (N,) float32 of its N
+    covered pixels (row-major order), computed at those pixels alone: at 720 px most of
+    a frame is background."""
     frags = rasterize(vertices, faces, camera, cull_backfaces=True)  # closed mesh: 2x faster
-    n = interpolate_vertex(frags, faces, vertex_normals(vertices, faces))
+    mask = frags.mask
+    corner = vertex_normals(vertices, faces)[np.asarray(faces)[frags.face_id[mask]]]
+    n = np.einsum("nk,nkc->nc", frags.bary[mask], corner.astype(np.float32))
     centre = np.asarray(vertices, np.float64).mean(0)
     to_cam = camera.center - centre
     light = to_cam / np.linalg.norm(to_cam) + np.array([0.0, 0.0, 0.6])
-    shade = lambert(frags, n, camera, light, ambient=0.35, two_sided=False)
-    img = shade[..., None] * np.asarray(color, np.float32)
-    return img, frags.mask
+    return mask, lambert_at(n, light, ambient=0.35)
 
 
 def overlay_frames(avatar: Avatar, images: Sequence[np.ndarray], alpha: float = 0.55,
@@ -70,16 +82,18 @@ def overlay_frames(avatar: Avatar, images: Sequence[np.ndarray], alpha: float = 
     cam = avatar.camera
     scale = min(1.0, max_side / max(cam.width, cam.height))
     rcam = cam.scaled(scale) if scale < 1.0 else cam
+    color = np.asarray(FIT_COLOR, np.float32)
     out = []
     T = avatar.num_frames
     for t in range(T):
         img = np.asarray(images[int(avatar.sample_indices[t])])
         if scale < 1.0:
             img = cv2.resize(img, (rcam.width, rcam.height), interpolation=cv2.INTER_AREA)
-        fit, mask = shaded_fit(avatar.posed(t), avatar.faces, rcam)
-        blend = img.astype(np.float32)
-        blend[mask] = (1.0 - alpha) * blend[mask] + alpha * fit[mask]
-        out.append(np.clip(np.rint(blend), 0, 255).astype(np.uint8))
+        mask, shade = _fit_shade(avatar.posed(t), avatar.faces, rcam)
+        blend = np.array(img, np.uint8)  # only the covered pixels change
+        mixed = (1.0 - alpha) * img[mask].astype(np.float32) + alpha * (shade[:, None] * color)
+        blend[mask] = np.clip(np.rint(mixed), 0, 255).astype(np.uint8)
+        out.append(blend)
         if progress is not None:
             progress((t + 1) / T)
     return out

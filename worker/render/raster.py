@@ -361,19 +361,34 @@ def lambert(frags: Fragments, normals: np.ndarray, camera: Camera,
     normals: (H, W, 3) interpolated world normals (need not be unit). light_dir: (3,) world
     direction from the surface *towards* the light (a distant light). ambient: share of the
     light that does not depend on orientation. two_sided: flip normals facing away from the
-    camera first (sheets, open garments).
+    camera first (sheets, open garments). Only the covered pixels are shaded (`lambert_at`).
     """
+    m = frags.mask
+    view = None
+    if two_sided:
+        rows, cols = np.nonzero(m)
+        pix = np.stack([cols, rows], axis=-1).astype(np.float64)
+        view = camera.center - camera.unproject(pix, frags.depth[m].astype(np.float64))
+    out = np.zeros(m.shape, np.float32)
+    out[m] = lambert_at(np.asarray(normals)[m], light_dir, ambient, view)
+    return out
+
+
+def lambert_at(normals: np.ndarray, light_dir: np.ndarray, ambient: float = 0.3,
+               view: np.ndarray | None = None) -> np.ndarray:
+    """Lambertian intensity (N,) float32 in [0, 1] of surface points with normals (N, 3)
+    (need not be unit); light_dir: (3,) world direction towards a distant light; view:
+    (N, 3) directions from each point towards the camera, to flip the normals facing away
+    from it (two-sided surfaces), or None."""
     n = np.asarray(normals, dtype=np.float64)
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    if two_sided:
-        view = camera.center - world_positions(frags, camera)
-        flip = np.einsum("hwc,hwc->hw", n, np.nan_to_num(view)) < 0
-        n = np.where(flip[..., None], -n, n)
+    if view is not None:
+        flip = np.einsum("nc,nc->n", n, view) < 0
+        n = np.where(flip[:, None], -n, n)
     light = np.asarray(light_dir, dtype=np.float64)
     light = light / np.linalg.norm(light)
     diffuse = np.clip(n @ light, 0.0, 1.0)
-    out = ambient + (1.0 - ambient) * diffuse
-    return np.where(frags.mask, out, 0.0).astype(np.float32)
+    return (ambient + (1.0 - ambient) * diffuse).astype(np.float32)
 
 
 def shade_vertex_colors(frags: Fragments, faces: np.ndarray, colors: np.ndarray,
