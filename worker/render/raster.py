@@ -20,6 +20,9 @@ import numpy as np
 from worker.render.camera import Camera
 
 _MAX_PAIRS = 1 << 22  # candidate (triangle, pixel) pairs processed at once
+# the per-triangle edge data `_edge_values` takes. The hot gathers use np.take: on numpy
+# 2.4 it is 1.3x (1-D) to 4x ((N, 3) rows) faster than indexing with an index array
+_EDGE_KEYS = ("ax", "ay", "dx", "dy", "sign")
 
 
 @dataclass(frozen=True)
@@ -138,23 +141,24 @@ def _spans(s: dict, first: int, stop: int) -> tuple[np.ndarray, ...]:
     bh = s["bh"][first:stop]
     r = int(bh.sum())
     f = first + np.repeat(np.arange(stop - first), bh)
-    yi = s["ymin"][f] + np.arange(r, dtype=np.int64) - np.repeat(np.cumsum(bh) - bh, bh)
+    yi = (np.take(s["ymin"], f) + np.arange(r, dtype=np.int64)
+          - np.repeat(np.cumsum(bh) - bh, bh))
     y = yi.astype(np.float64)
-    x0 = s["xmin"][f].astype(np.float64)
-    x1 = s["xmax"][f].astype(np.float64)
+    x0 = np.take(s["xmin"], f).astype(np.float64)
+    x1 = np.take(s["xmax"], f).astype(np.float64)
     ok = np.ones(r, bool)
     ax, ay, dx, dy1, tie, q, g_dx, flat = s["edges"]
     for k in range(3):
-        t = tie[k][f]
-        dyk = y - ay[k][f]
-        c = ax[k][f] + dx[k][f] * dyk / dy1[k][f]
-        qk = q[k][f]
+        t = np.take(tie[k], f)
+        dyk = y - np.take(ay[k], f)
+        c = np.take(ax[k], f) + np.take(dx[k], f) * dyk / np.take(dy1[k], f)
+        qk = np.take(q[k], f)
         # q > 0: the edge bounds the row on the left (x > c), q < 0 on the right
         x0 = np.maximum(x0, np.where(qk > 0, np.where(t, np.ceil(c), np.floor(c) + 1), x0))
         x1 = np.minimum(x1, np.where(qk < 0, np.where(t, np.floor(c), np.ceil(c) - 1), x1))
         # a horizontal edge keeps or drops the whole row
-        g = g_dx[k][f] * dyk
-        ok &= ~flat[k][f] | (g > 0) | ((g == 0) & t)
+        g = np.take(g_dx[k], f) * dyk
+        ok &= ~np.take(flat[k], f) | (g > 0) | ((g == 0) & t)
     n = np.where(ok, x1 - x0 + 1, 0).clip(0).astype(np.int64)
     start = np.where(n > 0, x0, 0).astype(np.int64)  # (empty rows' bounds may be +-inf)
     f_px = np.repeat(f, n)
@@ -174,8 +178,8 @@ def _covered(s: dict, edges: bool = True):
         stop = int(np.searchsorted(cum, base + _MAX_PAIRS, side="right"))
         stop = max(stop, start + 1)
         f, px, py = _spans(s, start, stop)
-        e = _edge_values(px.astype(np.float64), py.astype(np.float64), s["ax"][f],
-                         s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f]) if edges else None
+        e = _edge_values(px.astype(np.float64), py.astype(np.float64),
+                         *(np.take(s[k], f, axis=0) for k in _EDGE_KEYS)) if edges else None
         yield f, px, py, e
         start = stop
 
@@ -194,32 +198,39 @@ def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
     depth_buf = np.full(H * W, np.inf, dtype=np.float32)
     fid_buf = np.full(H * W, -1, dtype=np.int32)
     s = _setup(vertices, faces, camera, cull_backfaces, near)
-    if s is None:
+    if s is None or len(s["tri"]) == 0:
         return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W),
                          np.zeros((H, W, 3), np.float32))
     zf = s["z"]
     tf = faces[s["tri"]]
-    key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
+    # the z-buffer covers the drawn triangles' box only (most of a frame is background)
+    bx0, by0 = int(s["xmin"].min()), int(s["ymin"].min())
+    bw = int(s["xmax"].max()) - bx0 + 1
+    bh = int((s["ymin"] + s["bh"]).max()) - by0
+    key_buf = np.full(bh * bw, np.iinfo(np.int64).max, dtype=np.int64)
     for f, px, py, e in _covered(s):
         b = e / _sum3(e)[:, None]
-        d = (1.0 / _sum3(b / zf[tf[f]])).astype(np.float32)
+        d = (1.0 / _sum3(b / np.take(zf, np.take(tf, f, axis=0)))).astype(np.float32)
         key = (d.view(np.int32).astype(np.int64) << 32) | f.astype(np.int64)
-        np.minimum.at(key_buf, py * W + px, key)
+        np.minimum.at(key_buf, (py - by0) * bw + (px - bx0), key)
 
-    hit = key_buf != np.iinfo(np.int64).max
-    local = (key_buf[hit] & 0xFFFFFFFF).astype(np.int64)
-    fid_buf[hit] = s["tri"][local].astype(np.int32)
-    depth_buf[hit] = (key_buf[hit] >> 32).astype(np.int32).view(np.float32)
+    box = np.nonzero(key_buf != np.iinfo(np.int64).max)[0]
+    won = key_buf[box]
+    local = (won & 0xFFFFFFFF).astype(np.int64)
+    py, px = np.divmod(box, bw)
+    py += by0
+    px += bx0
+    idx = py * W + px
+    fid_buf[idx] = s["tri"][local].astype(np.int32)
+    depth_buf[idx] = (won >> 32).astype(np.int32).view(np.float32)
 
     bary = np.zeros((H * W, 3), dtype=np.float32)
-    idx = np.nonzero(hit)[0]
     if len(idx):
         f = local
-        py, px = np.divmod(idx, W)
         e = _edge_values(px.astype(np.float64), py.astype(np.float64),
-                         s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
+                         *(np.take(s[k], f, axis=0) for k in _EDGE_KEYS))
         b = e / _sum3(e)[:, None]
-        wz = b / zf[tf[f]]
+        wz = b / np.take(zf, np.take(tf, f, axis=0))
         bary[idx] = (wz / _sum3(wz)[:, None]).astype(np.float32)
     return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W), bary.reshape(H, W, 3))
 
@@ -239,7 +250,7 @@ def coverage(vertices: np.ndarray, faces: np.ndarray, camera: Camera, closed: bo
     s = _setup(vertices, faces, camera, closed, near)
     if s is not None:
         for f, px, py, _ in _covered(s, edges=False):
-            fid[py * W + px] = s["tri"][f]
+            fid[py * W + px] = np.take(s["tri"], f)
     return fid.reshape(H, W)
 
 
