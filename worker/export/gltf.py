@@ -486,8 +486,9 @@ def frames_glb(avatar: Avatar, name: str = "frames") -> bytes:
     nodes = []
     for t in range(T):
         v = avatar.posed(t).astype(np.float64)
-        n = vertex_normals(v, avatar.faces)[split.source]
-        pos = points_to_gltf(v[split.source]).astype(np.float32)
+        # np.take: several times faster than indexing rows with an index array
+        n = np.take(vertex_normals(v, avatar.faces), split.source, axis=0)
+        pos = points_to_gltf(np.take(v, split.source, axis=0)).astype(np.float32)
         attrs = {"POSITION": b.accessor(pos, "VEC3", FLOAT, ARRAY_BUFFER, minmax=True),
                  "NORMAL": b.accessor(points_to_gltf(n).astype(np.float32), "VEC3", FLOAT,
                                       ARRAY_BUFFER),

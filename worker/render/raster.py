@@ -347,7 +347,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (V, 3) float64 (right-hand rule winding)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
+    a, b, c = (np.take(v, f[:, k], axis=0) for k in range(3))  # (`_EDGE_KEYS`: np.take)
+    fn = np.cross(b - a, c - a)  # length = 2 * area
     corner = f.T.ravel()  # every face once per corner
     n = np.stack([np.bincount(corner, np.tile(fn[:, c], 3), minlength=len(v))
                   for c in range(3)], 1)

@@ -190,8 +190,9 @@ def view_weights(vertices: np.ndarray, faces: np.ndarray, texel_face: np.ndarray
     drawn[frags.face_id[frags.mask]] = True
     vis_v = np.zeros(V, bool)
     vis_v[faces[drawn].ravel()] = True
-    near = vis_v[faces].any(1)  # drawn faces and their neighbours (sub-pixel triangles)
-    cand = np.flatnonzero(near[texel_face])
+    fv = np.take(vis_v, faces)
+    near = fv[:, 0] | fv[:, 1] | fv[:, 2]  # drawn faces and their neighbours (sub-pixel ones)
+    cand = np.flatnonzero(np.take(near, texel_face))
     empty = np.zeros(0, np.float32)
     if len(cand) == 0:
         return np.zeros(0, np.int64), empty, empty, empty
@@ -200,10 +201,12 @@ def view_weights(vertices: np.ndarray, faces: np.ndarray, texel_face: np.ndarray
     ray = camera.center[None] - np.asarray(vertices, np.float64)
     cos = np.einsum("vc,vc->v", n, ray) / np.maximum(np.linalg.norm(ray, axis=1), 1e-9)
     attr = np.concatenate([pix, z[:, None], cos[:, None]], 1).astype(np.float32)  # (V, 4)
-    corners = texel_corners[cand]
-    b = bary[cand]
-    t = (b[:, 0:1] * attr[corners[:, 0]] + b[:, 1:2] * attr[corners[:, 1]]
-         + b[:, 2:3] * attr[corners[:, 2]])  # (M, 4)
+    # np.take: several times faster than indexing rows with an index array
+    corners = np.take(texel_corners, cand, axis=0)
+    b = np.take(bary, cand, axis=0)
+    t = (b[:, 0:1] * np.take(attr, corners[:, 0], axis=0)
+         + b[:, 1:2] * np.take(attr, corners[:, 1], axis=0)
+         + b[:, 2:3] * np.take(attr, corners[:, 2], axis=0))  # (M, 4)
     x, y, zt, ct = t[:, 0], t[:, 1], t[:, 2], t[:, 3]
     c_min = np.float32(np.sin(np.radians(MIN_GRAZING_DEG)))
     c_full = np.float32(np.sin(np.radians(MIN_GRAZING_DEG + 10.0)))
