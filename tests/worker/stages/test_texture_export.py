@@ -20,7 +20,7 @@ from worker.stages import export
 from worker.stages.monocular import MonocularState, texture
 
 
-def test_texture_then_export(tmp_path):
+def test_texture_then_export(tmp_path, monkeypatch):
     av = dataclasses.replace(synthetic_avatar())
     images, masks, frames, per = stage_inputs(av)
     n = len(images)
@@ -40,7 +40,14 @@ def test_texture_then_export(tmp_path):
     np.testing.assert_array_equal(cv2.imread(str(path))[..., ::-1], av.texture)
 
     ctx.begin_stage(1)
+    monkeypatch.setattr(export, "idle_cores", lambda: 1)  # the overlay drawn here
     assert export.run(ctx, state) is state
+    assert ctx.metrics["export"]["overlay_in_child"] is False
+    drawn_here = rec.artifacts["overlay.mp4"][0].read_bytes()
+    monkeypatch.setattr(export, "idle_cores", lambda: 2)  # in a child, beside the rest
+    assert export.run(ctx, state) is state
+    assert ctx.metrics["export"]["overlay_in_child"] is True
+    assert rec.artifacts["overlay.mp4"][0].read_bytes() == drawn_here
     want = {"avatar.glb": "model/gltf-binary", "frames.glb": "model/gltf-binary",
             "body.json": "application/json", "overlay.mp4": "video/mp4",
             "turntable.png": "image/png"}
