@@ -95,16 +95,17 @@ def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfac
     x = np.where(ok_v, xy[:, 0], 0.0)
     y = np.where(ok_v, xy[:, 1], 0.0)
     f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
-    x0, x1, x2, y0, y1, y2 = x[f0], x[f1], x[f2], y[f0], y[f1], y[f2]
+    x0, x1, x2 = np.take(x, f0), np.take(x, f1), np.take(x, f2)
+    y0, y1, y2 = np.take(y, f0), np.take(y, f1), np.take(y, f2)
     area2 = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
-    keep = ok_v[f0] & ok_v[f1] & ok_v[f2] & (area2 != 0)
+    keep = np.take(ok_v, f0) & np.take(ok_v, f1) & np.take(ok_v, f2) & (area2 != 0)
     if cull_backfaces:
         # Outward (right-hand) normal towards the camera <=> clockwise on screen with y down
         # <=> negative area2 in (col, row) coordinates.
         keep &= area2 < 0
     cand = np.nonzero(keep)[0]
-    xc = (x0[cand], x1[cand], x2[cand])
-    yc = (y0[cand], y1[cand], y2[cand])
+    xc = tuple(np.take(c, cand) for c in (x0, x1, x2))
+    yc = tuple(np.take(c, cand) for c in (y0, y1, y2))
     xmin = np.ceil(np.minimum(np.minimum(xc[0], xc[1]), xc[2])).clip(0, W)
     xmax = np.floor(np.maximum(np.maximum(xc[0], xc[1]), xc[2])).clip(-1, W - 1)
     ymin = np.ceil(np.minimum(np.minimum(yc[0], yc[1]), yc[2])).clip(0, H)
@@ -112,20 +113,22 @@ def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfac
     bw = (xmax - xmin + 1).astype(np.int64)
     bh = (ymax - ymin + 1).astype(np.int64)
     sel = np.nonzero((bw > 0) & (bh > 0))[0]
-    tri = cand[sel]
-    ax, ay, dx, dy, sign, area2 = _edge_setup(tuple(c[sel] for c in xc),
-                                              tuple(c[sel] for c in yc), faces[tri])
+    tri = np.take(cand, sel)
+    ax, ay, dx, dy, sign, area2 = _edge_setup(tuple(np.take(c, sel) for c in xc),
+                                              tuple(np.take(c, sel) for c in yc),
+                                              np.take(faces, tri, axis=0))
     orient = np.sign(area2)
     # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
     # triangles on either side of a shared edge never both own a centre lying on it).
     s2 = sign * orient[:, None]
     ndx, ndy = dx * s2, dy * s2
     tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
-    bw, bh = bw[sel], bh[sel]
+    bw, bh = np.take(bw, sel), np.take(bh, sel)
     return {"z": z.astype(np.float64), "ax": ax, "ay": ay, "dx": dx, "dy": dy,
             "sign": sign, "orient": orient, "tie": tie, "tri": tri, "bw": bw,
-            "counts": bw * bh, "bh": bh, "xmin": xmin[sel].astype(np.int64),
-            "xmax": xmax[sel].astype(np.int64), "ymin": ymin[sel].astype(np.int64),
+            "counts": bw * bh, "bh": bh, "xmin": np.take(xmin, sel).astype(np.int64),
+            "xmax": np.take(xmax, sel).astype(np.int64),
+            "ymin": np.take(ymin, sel).astype(np.int64),
             # per edge (3, N), for the row spans: crossing data, which side it bounds
             "edges": (ax.T.copy(), ay.T.copy(), dx.T.copy(),
                       np.where(dy == 0, 1.0, dy).T.copy(), tie.T.copy(),
