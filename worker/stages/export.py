@@ -6,10 +6,10 @@ multi-view job's also lists every calibrated camera), ``overlay.mp4`` (the fit o
 frames of the video or of the first fit view) and ``turntable.png`` (front, side and back
 of the textured avatar). When the Khronos validator is installed
 (`worker.export.validate`) both .glb files are checked (in Node processes started as soon
-as they are written, so the check runs beside the overlay's rendering). With a core to
-spare (`worker.parallel.idle_cores`) the overlay is drawn in a child process from the
-start of the stage, beside the .glb files and the turntable. and the counts land
-in ``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
+as they are written, so the check runs beside the overlay's rendering) and the counts land
+in ``metrics["export"]["validation"]``. With a core to spare (`worker.parallel.idle_cores`)
+the overlay is drawn in a child process from the start of the stage, beside the .glb files
+and the turntable. Adds ``metrics["export"]``; the state is unchanged.
 
 The options ``formats`` and ``skeleton`` (`api_schemas.jobs`) add files: ``avatar.fbx``
 (Blender converts avatar.glb: `worker.export.blender`), ``motion.bvh``
@@ -153,6 +153,7 @@ def run(ctx: JobContext, state: S) -> S:
         if drawing is not None:  # drawn beside this process: wait for it
             try:
                 codec["overlay"] = drawing.result()
+                codec["in_child"] = "yes"
                 return overlay_path
             except RuntimeError:
                 pass  # drawn again here
@@ -176,7 +177,7 @@ def run(ctx: JobContext, state: S) -> S:
         "wall_s": out.walls,
         "overlay_codec": codec.get("overlay"),
         # drawn in a child process beside the rest (its wall_s is then the time waited)
-        "overlay_in_child": drawing is not None,
+        "overlay_in_child": "in_child" in codec,
         "glb_vertices": int(len(gltf.split_seams(avatar.faces, avatar.face_uv,
                                                  avatar.uv).source)),
         "joints": len(rigged.bone_labels),
