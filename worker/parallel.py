@@ -78,52 +78,8 @@ def stage_workers(settings: Settings) -> int:
     20.2 to 24.1 CPU s, the same answers: hence no workers while the box is loaded."""
     if settings.stage_workers:
         return settings.stage_workers
-    return idle_cores()
-
-
-def idle_cores() -> int:
-    """The cores this process may run on (`os.sched_getaffinity`) less the one-minute
-    load average, this process's own core counted idle; at least 1."""
     cores = len(os.sched_getaffinity(0))
     return max(1, min(cores, int(cores - os.getloadavg()[0] + 1)))
-
-
-class Background:
-    """fn() run in a forked child process while this one goes on; `result` waits for it.
-
-    The child inherits everything by the fork (fn may be a closure over the avatar and
-    the frames); only the result travels back, pickled. `result` joins the child, so its
-    CPU time counts in `cpu_seconds`."""
-
-    def __init__(self, fn: Callable[[], R]) -> None:
-        ctx = mp.get_context("fork")
-        self._recv, send = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_run_and_send, args=(fn, send), daemon=True)
-        self._proc.start()
-        send.close()
-
-    def result(self) -> Any:
-        """fn's return value; raises RuntimeError when the child failed or died."""
-        try:
-            ok, value = self._recv.recv()
-        except EOFError:
-            ok, value = False, "the child process died"
-        finally:
-            self._recv.close()
-            self._proc.join()
-        if not ok:
-            raise RuntimeError(f"background work failed: {value}")
-        return value
-
-
-def _run_and_send(fn: Callable[[], Any], send: Any) -> None:
-    _init()
-    try:
-        send.send((True, fn()))
-    except BaseException as e:  # the parent re-raises it
-        send.send((False, f"{type(e).__name__}: {e}"))
-    finally:
-        send.close()
 
 
 def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from doppel.settings import Settings
-from worker.parallel import Background, cpu_seconds, map_frames, stage_workers
+from worker.parallel import cpu_seconds, map_frames, stage_workers
 
 
 def test_map_frames_matches_a_loop_in_order_from_a_closure():
@@ -57,26 +57,3 @@ def test_stage_workers_from_the_setting_or_the_idle_cores(monkeypatch):
     assert stage_workers(Settings(stage_workers=0)) == 2
     monkeypatch.setattr(os, "getloadavg", lambda: (7.5, 7.0, 6.0))  # a loaded box
     assert stage_workers(Settings(stage_workers=0)) == 1
-
-
-def test_background_returns_the_childs_result_and_counts_its_cpu():
-    data = np.random.default_rng(1).normal(size=200)
-
-    def work() -> tuple[float, int]:
-        t0 = time.process_time()
-        while time.process_time() - t0 < 0.3:
-            pass
-        return float(data @ data), os.getpid()
-
-    all0 = cpu_seconds()
-    value, pid = Background(work).result()
-    assert value == float(data @ data) and pid != os.getpid()
-    assert cpu_seconds() - all0 >= 0.28  # the child's 0.3 s, joined
-
-
-def test_background_failure_is_raised_in_the_parent():
-    def fail() -> None:
-        raise ValueError("no frames")
-
-    with pytest.raises(RuntimeError, match="ValueError: no frames"):
-        Background(fail).result()

@@ -7,9 +7,7 @@ frames of the video or of the first fit view) and ``turntable.png`` (front, side
 of the textured avatar). When the Khronos validator is installed
 (`worker.export.validate`) both .glb files are checked (in Node processes started as soon
 as they are written, so the check runs beside the overlay's rendering) and the counts land
-in ``metrics["export"]["validation"]``. With a core to spare (`worker.parallel.idle_cores`)
-the overlay is drawn in a child process from the start of the stage, beside the .glb files
-and the turntable. Adds ``metrics["export"]``; the state is unchanged.
+in ``metrics["export"]["validation"]``. Adds ``metrics["export"]``; the state is unchanged.
 
 The options ``formats`` and ``skeleton`` (`api_schemas.jobs`) add files: ``avatar.fbx``
 (Blender converts avatar.glb: `worker.export.blender`), ``motion.bvh``
@@ -35,7 +33,6 @@ from worker.body.mixamo import to_mixamo
 from worker.context import JobContext
 from worker.export import blender, bvh, gltf, preview, validate, vrm
 from worker.export.body_json import body_record
-from worker.parallel import Background, idle_cores
 from worker.stages.state import need
 
 
@@ -121,12 +118,6 @@ def run(ctx: JobContext, state: S) -> S:
 
     formats = list(getattr(state.options, "formats", ["glb"]))
     skeleton = getattr(state.options, "skeleton", "anny")
-    codec: dict[str, str] = {}
-    overlay_path = wd / "overlay.mp4"
-    # with a core to spare the overlay (most of the stage's time) is drawn and encoded in
-    # a child process while this one writes the other files
-    drawing = (Background(lambda: preview.overlay_video(avatar, frames.images, overlay_path))
-               if idle_cores() >= 2 else None)
     rigged = rig(out, avatar, skeleton)
     # photos around a person are no sequence: the avatar gets no animation, its rest pose
     glb = timed("avatar.glb", lambda: gltf.write_avatar_glb(rigged, wd / "avatar.glb",
@@ -145,29 +136,18 @@ def run(ctx: JobContext, state: S) -> S:
 
     out.start_validation({"avatar.glb": glb, "frames.glb": fglb})
     timed("body.json", body_json, "application/json", 0.4)
-
-    def turntable() -> Path:
-        return preview.write_png(wd / "turntable.png", preview.turntable(avatar))
+    codec: dict[str, str] = {}
 
     def overlay() -> Path:
-        if drawing is not None:  # drawn beside this process: wait for it
-            try:
-                codec["overlay"] = drawing.result()
-                codec["in_child"] = "yes"
-                return overlay_path
-            except RuntimeError:
-                pass  # drawn again here
+        path = wd / "overlay.mp4"
         codec["overlay"] = preview.overlay_video(
-            avatar, frames.images, overlay_path,
-            progress=lambda f: ctx.progress(0.4 + 0.45 * f))
-        return overlay_path
+            avatar, frames.images, path, progress=lambda f: ctx.progress(0.4 + 0.45 * f))
+        return path
 
-    if drawing is not None:  # the turntable first, while the child draws
-        timed("turntable.png", turntable, "image/png", 0.5)
-        timed("overlay.mp4", overlay, "video/mp4", 0.95)
-    else:
-        timed("overlay.mp4", overlay, "video/mp4", 0.85)
-        timed("turntable.png", turntable, "image/png", 0.95)
+    timed("overlay.mp4", overlay, "video/mp4", 0.85)
+    timed("turntable.png", lambda: preview.write_png(wd / "turntable.png",
+                                                     preview.turntable(avatar)),
+          "image/png", 0.95)
 
     checked = {"avatar.glb": glb, "frames.glb": fglb}
     checked |= extra_formats(ctx, out, rigged, glb, formats)
@@ -176,8 +156,6 @@ def run(ctx: JobContext, state: S) -> S:
         "bytes": out.files,
         "wall_s": out.walls,
         "overlay_codec": codec.get("overlay"),
-        # drawn in a child process beside the rest (its wall_s is then the time waited)
-        "overlay_in_child": "in_child" in codec,
         "glb_vertices": int(len(gltf.split_seams(avatar.faces, avatar.face_uv,
                                                  avatar.uv).source)),
         "joints": len(rigged.bone_labels),

@@ -15,12 +15,12 @@ from tests.helpers.avatars import synthetic_avatar
 from tests.helpers.reporters import Recorder
 from tests.helpers.textures import stage_inputs
 from worker.context import JobContext
-from worker.export import preview, validate
+from worker.export import validate
 from worker.stages import export
 from worker.stages.monocular import MonocularState, texture
 
 
-def test_texture_then_export(tmp_path, monkeypatch):
+def test_texture_then_export(tmp_path):
     av = dataclasses.replace(synthetic_avatar())
     images, masks, frames, per = stage_inputs(av)
     n = len(images)
@@ -40,13 +40,7 @@ def test_texture_then_export(tmp_path, monkeypatch):
     np.testing.assert_array_equal(cv2.imread(str(path))[..., ::-1], av.texture)
 
     ctx.begin_stage(1)
-    monkeypatch.setattr(export, "idle_cores", lambda: 2)  # the overlay drawn in a child
     assert export.run(ctx, state) is state
-    assert ctx.metrics["export"]["overlay_in_child"] is True
-    drawn_here = preview.overlay_video(av, frames.images, tmp_path / "here.mp4")
-    assert drawn_here == ctx.metrics["export"]["overlay_codec"]
-    assert (rec.artifacts["overlay.mp4"][0].read_bytes()
-            == (tmp_path / "here.mp4").read_bytes())  # the same file as drawn here
     want = {"avatar.glb": "model/gltf-binary", "frames.glb": "model/gltf-binary",
             "body.json": "application/json", "overlay.mp4": "video/mp4",
             "turntable.png": "image/png"}
