@@ -20,6 +20,9 @@ import numpy as np
 from worker.render.camera import Camera
 
 _MAX_PAIRS = 1 << 22  # candidate (triangle, pixel) pairs processed at once
+# the per-triangle edge data `_edge_values` takes. The hot gathers use np.take: on numpy
+# 2.4 it is 1.3x (1-D) to 4x ((N, 3) rows) faster than indexing with an index array
+_EDGE_KEYS = ("ax", "ay", "dx", "dy", "sign")
 
 
 @dataclass(frozen=True)
@@ -92,16 +95,17 @@ def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfac
     x = np.where(ok_v, xy[:, 0], 0.0)
     y = np.where(ok_v, xy[:, 1], 0.0)
     f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
-    x0, x1, x2, y0, y1, y2 = x[f0], x[f1], x[f2], y[f0], y[f1], y[f2]
+    x0, x1, x2 = np.take(x, f0), np.take(x, f1), np.take(x, f2)
+    y0, y1, y2 = np.take(y, f0), np.take(y, f1), np.take(y, f2)
     area2 = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
-    keep = ok_v[f0] & ok_v[f1] & ok_v[f2] & (area2 != 0)
+    keep = np.take(ok_v, f0) & np.take(ok_v, f1) & np.take(ok_v, f2) & (area2 != 0)
     if cull_backfaces:
         # Outward (right-hand) normal towards the camera <=> clockwise on screen with y down
         # <=> negative area2 in (col, row) coordinates.
         keep &= area2 < 0
     cand = np.nonzero(keep)[0]
-    xc = (x0[cand], x1[cand], x2[cand])
-    yc = (y0[cand], y1[cand], y2[cand])
+    xc = tuple(np.take(c, cand) for c in (x0, x1, x2))
+    yc = tuple(np.take(c, cand) for c in (y0, y1, y2))
     xmin = np.ceil(np.minimum(np.minimum(xc[0], xc[1]), xc[2])).clip(0, W)
     xmax = np.floor(np.maximum(np.maximum(xc[0], xc[1]), xc[2])).clip(-1, W - 1)
     ymin = np.ceil(np.minimum(np.minimum(yc[0], yc[1]), yc[2])).clip(0, H)
@@ -109,20 +113,22 @@ def _setup(vertices: np.ndarray, faces: np.ndarray, camera: Camera, cull_backfac
     bw = (xmax - xmin + 1).astype(np.int64)
     bh = (ymax - ymin + 1).astype(np.int64)
     sel = np.nonzero((bw > 0) & (bh > 0))[0]
-    tri = cand[sel]
-    ax, ay, dx, dy, sign, area2 = _edge_setup(tuple(c[sel] for c in xc),
-                                              tuple(c[sel] for c in yc), faces[tri])
+    tri = np.take(cand, sel)
+    ax, ay, dx, dy, sign, area2 = _edge_setup(tuple(np.take(c, sel) for c in xc),
+                                              tuple(np.take(c, sel) for c in yc),
+                                              np.take(faces, tri, axis=0))
     orient = np.sign(area2)
     # Tie rule on the edge direction after normalising the winding (antisymmetric, so two
     # triangles on either side of a shared edge never both own a centre lying on it).
     s2 = sign * orient[:, None]
     ndx, ndy = dx * s2, dy * s2
     tie = (ndy > 0) | ((ndy == 0) & (ndx < 0))
-    bw, bh = bw[sel], bh[sel]
+    bw, bh = np.take(bw, sel), np.take(bh, sel)
     return {"z": z.astype(np.float64), "ax": ax, "ay": ay, "dx": dx, "dy": dy,
             "sign": sign, "orient": orient, "tie": tie, "tri": tri, "bw": bw,
-            "counts": bw * bh, "bh": bh, "xmin": xmin[sel].astype(np.int64),
-            "xmax": xmax[sel].astype(np.int64), "ymin": ymin[sel].astype(np.int64),
+            "counts": bw * bh, "bh": bh, "xmin": np.take(xmin, sel).astype(np.int64),
+            "xmax": np.take(xmax, sel).astype(np.int64),
+            "ymin": np.take(ymin, sel).astype(np.int64),
             # per edge (3, N), for the row spans: crossing data, which side it bounds
             "edges": (ax.T.copy(), ay.T.copy(), dx.T.copy(),
                       np.where(dy == 0, 1.0, dy).T.copy(), tie.T.copy(),
@@ -138,23 +144,24 @@ def _spans(s: dict, first: int, stop: int) -> tuple[np.ndarray, ...]:
     bh = s["bh"][first:stop]
     r = int(bh.sum())
     f = first + np.repeat(np.arange(stop - first), bh)
-    yi = s["ymin"][f] + np.arange(r, dtype=np.int64) - np.repeat(np.cumsum(bh) - bh, bh)
+    yi = (np.take(s["ymin"], f) + np.arange(r, dtype=np.int64)
+          - np.repeat(np.cumsum(bh) - bh, bh))
     y = yi.astype(np.float64)
-    x0 = s["xmin"][f].astype(np.float64)
-    x1 = s["xmax"][f].astype(np.float64)
+    x0 = np.take(s["xmin"], f).astype(np.float64)
+    x1 = np.take(s["xmax"], f).astype(np.float64)
     ok = np.ones(r, bool)
     ax, ay, dx, dy1, tie, q, g_dx, flat = s["edges"]
     for k in range(3):
-        t = tie[k][f]
-        dyk = y - ay[k][f]
-        c = ax[k][f] + dx[k][f] * dyk / dy1[k][f]
-        qk = q[k][f]
+        t = np.take(tie[k], f)
+        dyk = y - np.take(ay[k], f)
+        c = np.take(ax[k], f) + np.take(dx[k], f) * dyk / np.take(dy1[k], f)
+        qk = np.take(q[k], f)
         # q > 0: the edge bounds the row on the left (x > c), q < 0 on the right
         x0 = np.maximum(x0, np.where(qk > 0, np.where(t, np.ceil(c), np.floor(c) + 1), x0))
         x1 = np.minimum(x1, np.where(qk < 0, np.where(t, np.floor(c), np.ceil(c) - 1), x1))
         # a horizontal edge keeps or drops the whole row
-        g = g_dx[k][f] * dyk
-        ok &= ~flat[k][f] | (g > 0) | ((g == 0) & t)
+        g = np.take(g_dx[k], f) * dyk
+        ok &= ~np.take(flat[k], f) | (g > 0) | ((g == 0) & t)
     n = np.where(ok, x1 - x0 + 1, 0).clip(0).astype(np.int64)
     start = np.where(n > 0, x0, 0).astype(np.int64)  # (empty rows' bounds may be +-inf)
     f_px = np.repeat(f, n)
@@ -174,8 +181,8 @@ def _covered(s: dict, edges: bool = True):
         stop = int(np.searchsorted(cum, base + _MAX_PAIRS, side="right"))
         stop = max(stop, start + 1)
         f, px, py = _spans(s, start, stop)
-        e = _edge_values(px.astype(np.float64), py.astype(np.float64), s["ax"][f],
-                         s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f]) if edges else None
+        e = _edge_values(px.astype(np.float64), py.astype(np.float64),
+                         *(np.take(s[k], f, axis=0) for k in _EDGE_KEYS)) if edges else None
         yield f, px, py, e
         start = stop
 
@@ -194,32 +201,39 @@ def rasterize(vertices: np.ndarray, faces: np.ndarray, camera: Camera,
     depth_buf = np.full(H * W, np.inf, dtype=np.float32)
     fid_buf = np.full(H * W, -1, dtype=np.int32)
     s = _setup(vertices, faces, camera, cull_backfaces, near)
-    if s is None:
+    if s is None or len(s["tri"]) == 0:
         return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W),
                          np.zeros((H, W, 3), np.float32))
     zf = s["z"]
     tf = faces[s["tri"]]
-    key_buf = np.full(H * W, np.iinfo(np.int64).max, dtype=np.int64)
+    # the z-buffer covers the drawn triangles' box only (most of a frame is background)
+    bx0, by0 = int(s["xmin"].min()), int(s["ymin"].min())
+    bw = int(s["xmax"].max()) - bx0 + 1
+    bh = int((s["ymin"] + s["bh"]).max()) - by0
+    key_buf = np.full(bh * bw, np.iinfo(np.int64).max, dtype=np.int64)
     for f, px, py, e in _covered(s):
         b = e / _sum3(e)[:, None]
-        d = (1.0 / _sum3(b / zf[tf[f]])).astype(np.float32)
+        d = (1.0 / _sum3(b / np.take(zf, np.take(tf, f, axis=0)))).astype(np.float32)
         key = (d.view(np.int32).astype(np.int64) << 32) | f.astype(np.int64)
-        np.minimum.at(key_buf, py * W + px, key)
+        np.minimum.at(key_buf, (py - by0) * bw + (px - bx0), key)
 
-    hit = key_buf != np.iinfo(np.int64).max
-    local = (key_buf[hit] & 0xFFFFFFFF).astype(np.int64)
-    fid_buf[hit] = s["tri"][local].astype(np.int32)
-    depth_buf[hit] = (key_buf[hit] >> 32).astype(np.int32).view(np.float32)
+    box = np.nonzero(key_buf != np.iinfo(np.int64).max)[0]
+    won = key_buf[box]
+    local = (won & 0xFFFFFFFF).astype(np.int64)
+    py, px = np.divmod(box, bw)
+    py += by0
+    px += bx0
+    idx = py * W + px
+    fid_buf[idx] = s["tri"][local].astype(np.int32)
+    depth_buf[idx] = (won >> 32).astype(np.int32).view(np.float32)
 
     bary = np.zeros((H * W, 3), dtype=np.float32)
-    idx = np.nonzero(hit)[0]
     if len(idx):
         f = local
-        py, px = np.divmod(idx, W)
         e = _edge_values(px.astype(np.float64), py.astype(np.float64),
-                         s["ax"][f], s["ay"][f], s["dx"][f], s["dy"][f], s["sign"][f])
+                         *(np.take(s[k], f, axis=0) for k in _EDGE_KEYS))
         b = e / _sum3(e)[:, None]
-        wz = b / zf[tf[f]]
+        wz = b / np.take(zf, np.take(tf, f, axis=0))
         bary[idx] = (wz / _sum3(wz)[:, None]).astype(np.float32)
     return Fragments(depth_buf.reshape(H, W), fid_buf.reshape(H, W), bary.reshape(H, W, 3))
 
@@ -239,7 +253,7 @@ def coverage(vertices: np.ndarray, faces: np.ndarray, camera: Camera, closed: bo
     s = _setup(vertices, faces, camera, closed, near)
     if s is not None:
         for f, px, py, _ in _covered(s, edges=False):
-            fid[py * W + px] = s["tri"][f]
+            fid[py * W + px] = np.take(s["tri"], f)
     return fid.reshape(H, W)
 
 
@@ -336,7 +350,8 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (V, 3) float64 (right-hand rule winding)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
+    a, b, c = (np.take(v, f[:, k], axis=0) for k in range(3))  # (`_EDGE_KEYS`: np.take)
+    fn = np.cross(b - a, c - a)  # length = 2 * area
     corner = f.T.ravel()  # every face once per corner
     n = np.stack([np.bincount(corner, np.tile(fn[:, c], 3), minlength=len(v))
                   for c in range(3)], 1)
@@ -361,19 +376,34 @@ def lambert(frags: Fragments, normals: np.ndarray, camera: Camera,
     normals: (H, W, 3) interpolated world normals (need not be unit). light_dir: (3,) world
     direction from the surface *towards* the light (a distant light). ambient: share of the
     light that does not depend on orientation. two_sided: flip normals facing away from the
-    camera first (sheets, open garments).
+    camera first (sheets, open garments). Only the covered pixels are shaded (`lambert_at`).
     """
+    m = frags.mask
+    view = None
+    if two_sided:
+        rows, cols = np.nonzero(m)
+        pix = np.stack([cols, rows], axis=-1).astype(np.float64)
+        view = camera.center - camera.unproject(pix, frags.depth[m].astype(np.float64))
+    out = np.zeros(m.shape, np.float32)
+    out[m] = lambert_at(np.asarray(normals)[m], light_dir, ambient, view)
+    return out
+
+
+def lambert_at(normals: np.ndarray, light_dir: np.ndarray, ambient: float = 0.3,
+               view: np.ndarray | None = None) -> np.ndarray:
+    """Lambertian intensity (N,) float32 in [0, 1] of surface points with normals (N, 3)
+    (need not be unit); light_dir: (3,) world direction towards a distant light; view:
+    (N, 3) directions from each point towards the camera, to flip the normals facing away
+    from it (two-sided surfaces), or None."""
     n = np.asarray(normals, dtype=np.float64)
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    if two_sided:
-        view = camera.center - world_positions(frags, camera)
-        flip = np.einsum("hwc,hwc->hw", n, np.nan_to_num(view)) < 0
-        n = np.where(flip[..., None], -n, n)
+    if view is not None:
+        flip = np.einsum("nc,nc->n", n, view) < 0
+        n = np.where(flip[:, None], -n, n)
     light = np.asarray(light_dir, dtype=np.float64)
     light = light / np.linalg.norm(light)
     diffuse = np.clip(n @ light, 0.0, 1.0)
-    out = ambient + (1.0 - ambient) * diffuse
-    return np.where(frags.mask, out, 0.0).astype(np.float32)
+    return (ambient + (1.0 - ambient) * diffuse).astype(np.float32)
 
 
 def shade_vertex_colors(frags: Fragments, faces: np.ndarray, colors: np.ndarray,
