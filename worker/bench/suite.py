@@ -54,6 +54,7 @@ from worker.bench.scores import (
     SURFACE_SAMPLES,
     GroundTruth,
     joint_scores,
+    mesh_scores,
     silhouette_scores,
     spread,
     surface_scores,
@@ -308,6 +309,10 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     # the fitted body alone (no deformation), so the deformation's gain shows
     naked = surface_scores(av, truth, frames, with_offsets=False)
     row |= {f"fitted_{k}": naked[k] for k in ("p2s_mm", "chamfer_mm", "normal_consistency")}
+    # the true naked body on the same frames: what a perfect body fit with no deformation
+    # scores against the clothed truth (the deformed surface should beat it)
+    row |= {f"true_naked_{k}": v for k, v in true_naked_scores(
+        truth, row["surface_frames"]).items()}
     bf = ctx.metrics["body_fit"]
     row["iou_held_out_view_mediapipe"] = bf["mask_iou_held_out"]
     if "deformation" in ctx.metrics:
@@ -322,6 +327,14 @@ def run_multiview(case_dir: Path, clip: dict, out: Path, settings: Settings, nam
     (out / "scores.json").write_text(json.dumps(row, indent=1))
     shutil.rmtree(workdir, ignore_errors=True)
     return row
+
+
+def true_naked_scores(truth: GroundTruth, source_frames: Sequence[int]) -> dict[str, float]:
+    """Mean P2S and Chamfer (mm) of the true naked body against the true clothed surface
+    over these source frames, aligned as an avatar is (`mesh_scores`)."""
+    p2s, cd = zip(*(mesh_scores(*truth.mesh(int(s), naked=True), truth, int(s))[:2]
+                    for s in source_frames), strict=True)
+    return {"p2s_mm": float(np.mean(p2s)), "chamfer_mm": float(np.mean(cd))}
 
 
 def real_scores(ctx: JobContext) -> dict[str, Any]:
