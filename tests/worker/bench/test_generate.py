@@ -10,6 +10,7 @@ import pytest
 
 from worker.bench import metrics as M
 from worker.bench.generate import CASES, PRESETS, generate, read_ply, two_people_alone
+from worker.bench.scores import GroundTruth
 from worker.render import Camera, rasterize, vertex_normals
 
 
@@ -164,3 +165,20 @@ def test_video_frame_shows_the_person_where_the_mask_is(small):
     m6 = cv2.imread(str(out / "self_rotation/gt/masks/frame_0006.png"), 0) > 0
     assert frames[0].shape[:2] == m0.shape and not np.array_equal(m0, m6)
 
+
+
+def test_the_true_naked_body_is_the_bar_under_the_clothes(small):
+    # the multiview bench's reference row (`suite.true_naked_scores`): the naked body lies
+    # on the clothed surface where skin shows and under it elsewhere, so its P2S is small
+    # and its Chamfer (the clothes' far side back to the body) is not
+    from worker.bench.suite import true_naked_scores
+
+    out, _ = small
+    info = json.loads((out / "multiview" / "case.json").read_text())
+    clip = info["clips"][0]
+    gt = out / "multiview" / clip["gt_dir"]
+    cam = Camera.from_dict(json.loads((gt / "cameras.json").read_text())["cameras"][0])
+    truth = GroundTruth(gt, cam, np.load(gt / "joints3d.npy").astype(np.float64),
+                        float(clip["fps"]))
+    s = true_naked_scores(truth, [0, 1])
+    assert s["p2s_mm"] < 3.0 and s["chamfer_mm"] > 2 * s["p2s_mm"], s
