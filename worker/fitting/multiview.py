@@ -89,9 +89,12 @@ class FitConfig:
     Adam on everything, then an L-BFGS polish kept only when it lowers the energy."""
 
     weights: FitWeights = field(default_factory=FitWeights)
-    iters: tuple[int, int] = (60, 160)
-    """Adam steps of the root-only and the full stage (both at `lr`)."""
-    lr: float = 0.02
+    iters: tuple[int, int] = (60, 250)
+    """Adam steps of the root-only and the full stage (both at `lr`). The full stage had
+    not converged at 160 steps of 0.02: on the real Pose2Sim capture (cam04 held out, 6
+    frames) the fitted right wrist sat 83 mm from the triangulated one; 250 steps of 0.04
+    took it to 40 mm and the held-out IoU from 0.776 to 0.794 (issue 18)."""
+    lr: float = 0.04
     """Adam step (radians, metres)."""
     lbfgs_iters: int = 20
     """Iterations of the L-BFGS polish."""
