@@ -1,5 +1,6 @@
 """The synchronisation stage on the real Pose2Sim capture: cam03 runs a little late, and
-the window's detections refine the rig's cameras."""
+the window's detections refine the rig's cameras, and the perception stage takes the
+sampled frames' detections from it instead of detecting again."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from doppel.settings import Settings
 from tests.helpers.reporters import Quiet
 from tests.servers import REAL
 from worker.context import JobContext
-from worker.stages.multiview import ingest, synchronize
+from worker.stages.multiview import ingest, perception, synchronize
 from worker.stages.multiview.state import MultiviewState
 
 CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
@@ -23,7 +24,7 @@ def test_the_late_view_of_the_real_capture_is_shifted(tmp_path):
               *sorted((CAPTURE / "videos").glob("cam*.mp4"))]
     opts = MultiviewOptions(max_frames=4, synchronize=True)
     ctx = JobContext("t", opts, inputs, tmp_path / "work", Settings(), Quiet(),
-                     plan=[("ingest", 1.0), ("synchronization", 1.0)])
+                     plan=[("ingest", 1.0), ("synchronization", 1.0), ("perception", 1.0)])
     ctx.workdir.mkdir(parents=True)
     ctx.begin_stage(0)
     ingested = ingest.run(ctx, MultiviewState(opts))
@@ -51,3 +52,14 @@ def test_the_late_view_of_the_real_capture_is_shifted(tmp_path):
     assert all(len(f.images) == len(before[0]) for f in synced.views.frames)
     assert synced.video_frames is synced.views.frames[0]  # the overlay's video follows
     assert any("not synchronised" in w for w in ctx.warnings)
+    # the sampled frames' detections (cam03's 3 frames on) go on to the perception stage
+    assert m["detections_reused"] == dict.fromkeys(m["offsets_frames"], True)
+    kept = synced.window_detections
+    assert [len(p.found) for p in kept] == [len(before[0])] * 4
+    assert all(p.found.any() and p.masks.shape[1:] == f.images[0].shape[:2]
+               for p, f in zip(kept, synced.views.frames, strict=True))
+    ctx.begin_stage(2)
+    seen = perception.run(ctx, synced)
+    assert ctx.metrics["perception"]["views_from_synchronization"] == list(m["offsets_frames"])
+    assert all(a is b for a, b in zip(seen.detections.per_view, kept, strict=True))
+    assert seen.window_detections is None  # not carried on to the later stages

@@ -3,9 +3,12 @@
 First everyone on a few probe frames of every view, matched across views
 (`worker.multiview.association`): when two or more people are in the capture, a warning
 says how many and every view follows the most central one. A frame is fitted when the
-person is found in at least two fit views. Returns the state
-with ``detections`` (`Detections`, on the undistorted frames); writes ``keypoints.json``
-(one entry per view) and ``preview.png`` (one contact sheet row per view).
+person is found in at least two fit views. With one person, a view whose sampled frames
+the synchronization stage already looked at keeps its detections (on consecutive frames,
+so MediaPipe's tracker saw the motion between them) instead of detecting again. Returns
+the state with ``detections`` (`Detections`, on the undistorted frames); writes
+``keypoints.json`` (one entry per view) and ``preview.png`` (one contact sheet row per
+view).
 """
 
 from __future__ import annotations
@@ -38,9 +41,15 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         ctx.warn(f"{found.count} people are in the capture (seen by two or more cameras); "
                  "the most central one, nearest the point the cameras look at, is "
                  "reconstructed")
+    # the synchronization's detections of these frames, when it had them all (one person:
+    # it followed the most prominent, as `detect` does without a track)
+    reuse = state.window_detections if found.count < 2 and state.window_detections \
+        else [None] * C
     pers: list[Perception] = []
     for c, f in enumerate(frames):
-        pers.append(detect(f, ctx.settings.min_visible_landmarks,
+        r = reuse[c]
+        pers.append(r if r is not None and len(r.found) == len(f.images) else
+                    detect(f, ctx.settings.min_visible_landmarks,
                            lambda p, c=c: ctx.progress(0.1 + (c + p) / C * 0.8),
                            track=tracks[c], smooth=False))
     seen = np.stack([p.found for p in pers])  # (C, N)
@@ -52,6 +61,8 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "frames": int(seen.shape[1]),
         "detection_rate": float(seen.mean()),
         "frames_fitted": int(len(fitted)),
+        "views_from_synchronization": [n for n, r in zip(names, reuse, strict=True)
+                                       if r is not None],
         "people": {"count": found.count, "per_probe_frame": found.counts.tolist(),
                    "probe_frames": found.probes.tolist(),
                    "reconstructed": "the most central" if found.count >= 2 else
@@ -77,4 +88,4 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
                             for r in rows])
     ctx.publish("preview.png", write_png(ctx.workdir / "preview.png", sheet), "image/png")
     ctx.progress(1.0)
-    return replace(state, detections=det)
+    return replace(state, detections=det, window_detections=None)

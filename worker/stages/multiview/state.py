@@ -79,7 +79,10 @@ class MultiviewState:
     views (ingest; synchronization re-decodes them), detections (perception; triangulation
     clears the masks of other people), skeleton (triangulation), avatar (body fit;
     deformation adds D and per-frame offsets, texture its texture), deformation (what the
-    deformation found, kept for inspection and the benchmark).
+    deformation found, kept for inspection and the benchmark), window_detections (the
+    synchronization's detections of each view's sampled frames, when its window held them
+    all: the perception stage uses them instead of detecting again; None per view
+    otherwise).
     """
 
     options: MultiviewOptions
@@ -88,6 +91,7 @@ class MultiviewState:
     skeleton: Skeleton | None = None
     avatar: Avatar | None = None
     deformation: Deformed | None = None
+    window_detections: list[Perception | None] | None = None
 
     @property
     def video_frames(self) -> Frames | None:

@@ -13,8 +13,10 @@ frames are decoded again at the reference's frames plus its offset.
 
 Short windows mislead: on the Pose2Sim capture 30 frames gave offsets at the search
 bound, 50 gave 1 to 4 frames, the whole 100 frames 2 frames for cam03 and 0 for the rest.
-The cost is a detection per frame of the window and view (about 3x a default job's
-perception for 4 views of 100 frames), so this is off unless asked for.
+The cost is a detection per frame of the window and view. The detections of the views'
+sampled frames are handed to the perception stage (``window_detections``), which then
+does not detect them again: a job whose sampled frames all lie in the window pays for the
+window's other frames only.
 
 The same detections then refine the rig's calibration (`worker.multiview.refinement.refine`:
 a bundle adjustment of every camera's pose, principal point and focal length near the
@@ -48,7 +50,7 @@ from worker.multiview.skeleton import (
     view_targets,
 )
 from worker.multiview.views import decode_at
-from worker.perception.pose import detect
+from worker.perception.pose import Perception, detect
 from worker.render.camera import Camera
 from worker.stages.multiview.state import MultiviewState, Views
 from worker.stages.state import need
@@ -76,13 +78,14 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
     start = (total - n) // 2
     window = list(range(start, start + n))
     C = len(frames)
-    xy, conf = [], []
+    xy, conf, pers = [], [], []
     for c in range(C):
         per = detect(decode(c, window), ctx.settings.min_visible_landmarks,
                      lambda p, c=c: ctx.progress(0.8 * (c + p) / C), smooth=False)
-        a, b = view_targets([per], np.arange(n))  # one view at a time: its masks go
+        a, b = view_targets([per], np.arange(n))
         xy.append(a[0])
         conf.append(b[0])
+        pers.append(per)
     xy_a, conf_a = np.stack(xy).astype(np.float64), np.stack(conf)
     tau = INLIER_SHARE * max(cams[0].width, cams[0].height)
     X, _ = triangulate(cams, xy_a, conf_a, tau)
@@ -112,8 +115,11 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         views = replace(views, cameras=cams, records=[
             r | {"K": c.K.tolist(), "R": c.R.tolist(), "t": c.t.tolist(), "refined": mv}
             for r, c, mv in zip(views.records, cams, refined["moves"].values(), strict=True)])
+    kept = [_sampled(per, f.indices, start) for per, f in zip(pers, views.frames, strict=True)]
+    del pers
     ctx.metrics["synchronization"] = {
         "window_frames": [window[0], window[-1]],
+        "detections_reused": {nm: k is not None for nm, k in zip(names, kept, strict=True)},
         "offsets_frames": {nm: int(o) for nm, o in zip(names, offsets, strict=True)},
         "offsets_s": {nm: round(float(o) / fps, 4)
                       for nm, o in zip(names, offsets, strict=True)},
@@ -125,7 +131,16 @@ def run(ctx: JobContext, state: MultiviewState) -> MultiviewState:
         "camera_refinement": refined,
     }
     ctx.progress(1.0)
-    return replace(state, views=views)
+    return replace(state, views=views, window_detections=kept)
+
+
+def _sampled(per: Perception, indices: np.ndarray, start: int) -> Perception | None:
+    """The window's detections `per` (window frame i is source frame start + i) of a
+    view's sampled source frames `indices` (N,), or None when the window lacks one."""
+    pos = np.asarray(indices, np.int64) - start
+    if len(pos) == 0 or pos.min() < 0 or pos.max() >= len(per.found):
+        return None
+    return Perception(per.landmarks[pos], per.world[pos], per.masks[pos], per.found[pos])
 
 
 def _refine_rig(views: Views, xy: np.ndarray, conf: np.ndarray,
