@@ -21,8 +21,9 @@ CAPTURE = REAL / "multiview_pose2sim" / "Demo_SinglePerson"
 # 0.759 against MediaPipe's mask (session 7: 0.746; 0.589 before the views' left/right
 # labels were made to agree and the silhouettes weighed more), fit-view triangulation
 # reprojection 9.4 px mean at 725x1280 (session 7: 11.8, before that 26.8), with
-# MediaPipe's temporal filters off): a floor and a ceiling with some room.
-HELD_OUT_IOU_FLOOR = 0.73
+# MediaPipe's temporal filters off; session 10, 300 full-stage steps: 0.767 in the fit
+# alone on the same frames): a floor and a ceiling with some room.
+HELD_OUT_IOU_FLOOR = 0.74
 REPROJECTION_PX_CEILING = 12.0
 
 

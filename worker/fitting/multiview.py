@@ -89,12 +89,14 @@ class FitConfig:
     Adam on everything, then an L-BFGS polish kept only when it lowers the energy."""
 
     weights: FitWeights = field(default_factory=FitWeights)
-    iters: tuple[int, int] = (60, 250)
+    iters: tuple[int, int] = (60, 300)
     """Adam steps of the root-only and the full stage (both at `lr`). The full stage had
-    not converged at 160 steps of 0.02: on the real Pose2Sim capture (cam04 held out, 6
-    frames) the fitted right wrist sat 83 mm from the triangulated one; 250 steps of 0.04
-    took it to 40 mm and the held-out IoU from 0.776 to 0.794 (issue 18)."""
-    lr: float = 0.04
+    not converged at 160 steps: on the real Pose2Sim capture (cam04 held out, 6 frames,
+    synchronised) the fitted right wrist sat 83 mm from the triangulated one, 40 mm
+    after 250 steps of 0.04 (held-out IoU 0.776 -> 0.794); on 20 frames (16 keyframes)
+    a step of 0.04 lost IoU (0.798 -> 0.780) where 300 steps of 0.02 gained (0.802)
+    (issue 18)."""
+    lr: float = 0.02
     """Adam step (radians, metres)."""
     lbfgs_iters: int = 20
     """Iterations of the L-BFGS polish."""
