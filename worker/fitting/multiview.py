@@ -94,7 +94,8 @@ class FitConfig:
     not converged at 160 steps: on the real Pose2Sim capture (cam04 held out, 6 frames,
     synchronised) the fitted right wrist sat 83 mm from the triangulated one, 40 mm
     after 250 steps of 0.04 (held-out IoU 0.776 -> 0.794); on 20 frames (16 keyframes)
-    a step of 0.04 lost IoU (0.798 -> 0.780) where 300 steps of 0.02 gained (0.802)
+    a step of 0.04 lost IoU (0.798 -> 0.773; 0.780 with the all-frames refinement kept
+    at 0.02) where 300 steps of 0.02 gained (0.802)
     (issue 18)."""
     lr: float = 0.02
     """Adam step (radians, metres)."""
