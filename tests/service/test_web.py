@@ -114,7 +114,10 @@ def upload(p: Page, path: Path, options: dict[str, str] | None = None,
     if reload:
         pg.goto("/")
     pg.set_input_files("#files", str(path))
-    assert path.name in pg.inner_text("#file-list")
+    # the page lists the chosen files from its change handler: wait for it (on a loaded
+    # box the list was read before it was drawn)
+    pg.wait_for_function("n => document.querySelector('#file-list').innerText.includes(n)",
+                         arg=path.name, timeout=15_000)
     pg.select_option("#kind", "monocular")
     for name, value in (options or {}).items():
         sel = f"#opt-{name}"
