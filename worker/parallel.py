@@ -12,6 +12,7 @@ joined before it returns, so their CPU time counts in the parent's
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
 import os
 import resource
@@ -19,6 +20,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, TypeVar
 
 from doppel.settings import Settings
@@ -30,28 +32,79 @@ _WORK: Callable[[Any], Any] | None = None  # the function of the `map_frames` ca
 
 
 def _init() -> None:
+    for _, put in _pools():
+        put(1)  # one core each: the workers are the parallelism
+
+
+# OpenBLAS's thread count functions, as each build names them: `{prefix}openblas_{get,
+# set}_num_threads{suffix}` (numpy's 64-bit build "scipy_" and "64_", scipy's "scipy_",
+# OpenCV's none)
+_BLAS_NAMES = [(p, s) for p in ("scipy_", "") for s in ("64_", "")]
+_BLAS: tuple[int, list[tuple[Callable[[], int], Callable[[int], None]]]] = (-1, [])
+
+
+def _openblas_libs() -> list[tuple[Callable[[], int], Callable[[int], None]]]:
+    """(get, set) thread count of each OpenBLAS this process has loaded (numpy, scipy and
+    OpenCV each bring their own), found in /proc/self/maps; [] where there is none or no
+    such file. Looked up again only after an import (reading the maps takes ~2 ms)."""
+    global _BLAS
+    if _BLAS[0] == len(sys.modules):
+        return _BLAS[1]
+    try:
+        paths = sorted({ln.split()[-1] for ln in Path("/proc/self/maps").read_text()
+                        .splitlines() if "openblas" in ln.rsplit("/", 1)[-1].lower()})
+    except OSError:
+        paths = []
+    out = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for p, s in _BLAS_NAMES:
+            get = getattr(lib, f"{p}openblas_get_num_threads{s}", None)
+            put = getattr(lib, f"{p}openblas_set_num_threads{s}", None)
+            if get is not None and put is not None:
+                get.restype, get.argtypes = ctypes.c_int, []
+                put.restype, put.argtypes = None, [ctypes.c_int]
+                out.append((get, put))
+                break
+    _BLAS = (len(sys.modules), out)
+    return out
+
+
+def _pools() -> list[tuple[Callable[[], int], Callable[[int], None]]]:
+    """(get, set) thread count of each thread pool this process has loaded: torch's,
+    OpenCV's and each OpenBLAS's."""
+    pools = []
     torch = sys.modules.get("torch")  # not imported for work that does not use it
     if torch is not None:
-        torch.set_num_threads(1)  # one core each: the workers are the parallelism
+        pools.append((torch.get_num_threads, torch.set_num_threads))
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        pools.append((cv2.getNumThreads, cv2.setNumThreads))
+    return pools + _openblas_libs()
 
 
 @contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """torch on one thread inside the block (restored after). Per-frame work is many small
-    torch calls between numpy ones; on more threads each call wakes the others, which
-    then spin: on the real GIF with torch on both cores the frame refinement took 36.7 s
-    wall and 71 CPU s in this process, against 5.9 s and 5.9 CPU s on one thread (the
-    same job, `doppel bench speed`, quiet 2-core box)."""
-    torch = sys.modules.get("torch")
-    if torch is None:
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
+def one_thread() -> Iterator[None]:
+    """torch, OpenCV and every loaded OpenBLAS (numpy's, scipy's, OpenCV's) on one thread
+    inside the block, restored after. Per-frame work is many small torch and numpy calls;
+    on more threads each call wakes the others, which then spin. torch: on the real GIF
+    with torch on both cores the frame refinement took 36.7 s wall and 71 CPU s in this
+    process, against 5.9 s and 5.9 CPU s on one thread (`doppel bench speed`, quiet 2-core
+    box). numpy's OpenBLAS (its matrix products) then spun the second core: the same
+    refinement from one saved state, torch on one thread, took 46.4 s wall and 31.8 CPU s
+    with OpenBLAS's default threads against 10.1 and 6.6 with one (load ~4), the
+    offsets equal bit for bit."""
+    before = [(put, get()) for get, put in _pools()]
+    for put, _ in before:
+        put(1)
     try:
         yield
     finally:
-        torch.set_num_threads(before)
+        for put, n in before:
+            put(n)
 
 
 def _call(arg: Any) -> Any:
@@ -85,14 +138,14 @@ def stage_workers(settings: Settings) -> int:
 def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,
                progress: Callable[[float], None] | None = None) -> list[R]:
     """[fn(a) for a in args], in order, in `workers` forked processes (in this process
-    when `workers` <= 1 or there is one argument), torch on one thread in each. fn may
+    when `workers` <= 1 or there is one argument), on one thread in each (`one_thread`). fn may
     be a closure: the workers inherit it by the fork; each argument and result is
     pickled. progress: called with the share done after each result."""
     global _WORK
     n = len(args)
     if workers <= 1 or n < 2:
         out = []
-        with one_torch_thread():  # as each worker process runs (`_init`)
+        with one_thread():  # as each worker process runs (`_init`)
             for i, a in enumerate(args):
                 out.append(fn(a))
                 if progress:

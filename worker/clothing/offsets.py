@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
-from worker.parallel import one_torch_thread
+from worker.parallel import one_thread
 from worker.render.camera import Camera
 from worker.render.raster import coverage, vertex_normals
 
@@ -201,10 +201,10 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     torch's L-BFGS (strong Wolfe line search) minimises it; the energy and its gradient
     are written out in numpy (float64), all observations in one array: autograd over one
     projection per observation was most of the consensus and refinement's solve time.
-    torch runs on one thread here (`worker.parallel.one_torch_thread`): L-BFGS is many
-    small torch calls between the numpy ones, and on both cores the consensus on the real
-    GIF took 7.1 s wall and 11.3 CPU s against 3.9 and 5.1 on one (`doppel bench speed`,
-    quiet 2-core box)."""
+    torch and numpy's OpenBLAS run on one thread here (`worker.parallel.one_thread`):
+    L-BFGS is many small torch calls between the numpy ones, and on both cores the
+    consensus on the real GIF took 7.1 s wall and 11.3 CPU s against 3.9 and 5.1 on one
+    (`doppel bench speed`, quiet 2-core box)."""
     energy = _Energy(obs, d0, free, lap, mirror, avatar.camera, weights)
     d = torch.tensor(d0, dtype=torch.float32, requires_grad=True)
     opt = torch.optim.LBFGS([d], lr=1.0, max_iter=iters, line_search_fn="strong_wolfe")
@@ -214,7 +214,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
         d.grad = torch.from_numpy(g.astype(np.float32))
         return torch.tensor(e, dtype=torch.float32)
 
-    with one_torch_thread():
+    with one_thread():
         opt.step(closure)
     out = (d.detach().numpy() * free).astype(np.float64)
     return np.clip(out, *bounds)
