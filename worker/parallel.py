@@ -93,7 +93,7 @@ def one_thread() -> Iterator[None]:
     on more threads each call wakes the others, which then spin. torch: on the real GIF
     with torch on both cores the frame refinement took 36.7 s wall and 71 CPU s in this
     process, against 5.9 s and 5.9 CPU s on one thread (`doppel bench speed`, quiet 2-core
-    box). numpy's OpenBLAS (its matrix products) then spun the second core: the same
+    box). OpenBLAS (numpy's, scipy's matrix products) then spun the second core: the same
     refinement from one saved state, torch on one thread, took 46.4 s wall and 31.8 CPU s
     with OpenBLAS's default threads against 10.1 and 6.6 with one (load ~4), the
     offsets equal bit for bit."""

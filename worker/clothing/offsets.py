@@ -201,7 +201,7 @@ def solve(obs: list[Observation], d0: np.ndarray, free: np.ndarray, lap: torch.T
     torch's L-BFGS (strong Wolfe line search) minimises it; the energy and its gradient
     are written out in numpy (float64), all observations in one array: autograd over one
     projection per observation was most of the consensus and refinement's solve time.
-    torch and numpy's OpenBLAS run on one thread here (`worker.parallel.one_thread`):
+    torch and OpenBLAS run on one thread here (`worker.parallel.one_thread`):
     L-BFGS is many small torch calls between the numpy ones, and on both cores the
     consensus on the real GIF took 7.1 s wall and 11.3 CPU s against 3.9 and 5.1 on one
     (`doppel bench speed`, quiet 2-core box)."""
