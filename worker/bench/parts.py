@@ -57,17 +57,25 @@ SEED_004 = {"case": "part_closeups", "method": "seed 004 Table 1 (TotalSelfScan)
 SURFACE_FRAMES = 4  # body frames scored per run
 
 
-ICP_STEPS = 10  # translation-only ICP steps of the head-local alignment
+ICP_STEPS = 100  # at most this many translation-only ICP steps of a head alignment
+ICP_TOL_M = 1e-5  # ... stopping when a step moves the points less than this (metres)
 
 
-def translation_icp(points: np.ndarray, surface: M.Surface, steps: int = ICP_STEPS
-                    ) -> np.ndarray:
+def translation_icp(points: np.ndarray, surface: M.Surface, steps: int = ICP_STEPS,
+                    tol: float = ICP_TOL_M) -> np.ndarray:
     """points (N, 3) moved by the translation that brings them closest to `surface`
-    (point-to-point ICP, translation only)."""
+    (point-to-point ICP, translation only, run until a step moves less than `tol` metres
+    or for `steps` steps). Each step moves the points by the mean of their offsets to the
+    closest surface points, which shrinks a far offset only by a fraction: on the bench's
+    body frames, 10 steps left the head part 30-70 mm from where ICP settles
+    (head-local P2S 6.34 mm against 4.54 at convergence)."""
     p = np.asarray(points, np.float64).copy()
     for _ in range(steps):
         q = surface.closest(p)[0]
-        p += (q - p).mean(0)
+        step = (q - p).mean(0)
+        p += step
+        if np.linalg.norm(step) < tol:
+            break
     return p
 
 
