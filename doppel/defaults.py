@@ -139,7 +139,10 @@ MIN_DETECTION_RATE = 0.3
 # --- Compute -----------------------------------------------------------------
 # "auto" uses CUDA when present, CPU otherwise.
 DEVICE = "auto"
-# Torch threads per job. 0 means all cores.
+# Torch threads per job. 0 means all cores: on a quiet 2-core box the 720p loop's body
+# fit took 12.6 s wall on two, 20.0 on one. On a machine shared with other work set 1: with
+# a busy process on the other core the GIF's body fit took 214.8 s wall on two threads,
+# 40.0 on one (session 10, README "Speed").
 TORCH_THREADS = 0
 # Worker processes for the monocular clothing stages' and texture's per-frame work (fits,
 # matches, IoUs, views; `worker/parallel.py`). 0 means one per idle core (the cores less

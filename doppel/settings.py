@@ -119,7 +119,9 @@ class Settings(BaseSettings):
                                      description="Longest one Blender run, seconds.")
 
     device: str = Field(d.DEVICE, description='"auto", "cpu" or "cuda".')
-    torch_threads: int = Field(d.TORCH_THREADS, description="Torch threads; 0 = all cores.")
+    torch_threads: int = Field(d.TORCH_THREADS, description=(
+        "Torch threads; 0 = all cores. On a machine shared with other work, 1 (spinning "
+        "threads cost several times the work)."))
     stage_workers: int = Field(d.STAGE_WORKERS, ge=0, description="Processes for the "
                                "clothing stages' and the texture's per-frame work; 0 = one "
                                "per idle core.")
