@@ -68,7 +68,7 @@ def translation_icp(points: np.ndarray, surface: M.Surface, steps: int = ICP_STE
     or for `steps` steps). Each step moves the points by the mean of their offsets to the
     closest surface points, which shrinks a far offset only by a fraction: on the bench's
     body frames, 10 steps left the head part 30-70 mm from where ICP settles
-    (head-local P2S 6.34 mm against 4.54 at convergence)."""
+    (head-local P2S 6.34 mm after 10 steps, 4.54 after 50, 4.22 run until it settles)."""
     p = np.asarray(points, np.float64).copy()
     for _ in range(steps):
         q = surface.closest(p)[0]
