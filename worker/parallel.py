@@ -32,8 +32,13 @@ _WORK: Callable[[Any], Any] | None = None  # the function of the `map_frames` ca
 
 
 def _init() -> None:
-    for _, put in _pools():
-        put(1)  # one core each: the workers are the parallelism
+    """A forked worker's start: torch on one core (the workers are the parallelism).
+    OpenCV's and OpenBLAS's pools are left as the fork left them: setting them in a forked
+    child hung it on a lock the parent's threads held at the fork (the suite, after the
+    tests before it had run those pools)."""
+    torch = sys.modules.get("torch")  # not imported for work that does not use it
+    if torch is not None:
+        torch.set_num_threads(1)
 
 
 # OpenBLAS's thread count functions, as each build names them: `{prefix}openblas_{get,
@@ -138,7 +143,8 @@ def stage_workers(settings: Settings) -> int:
 def map_frames(fn: Callable[[A], R], args: Sequence[A], workers: int,
                progress: Callable[[float], None] | None = None) -> list[R]:
     """[fn(a) for a in args], in order, in `workers` forked processes (in this process
-    when `workers` <= 1 or there is one argument), on one thread in each (`one_thread`). fn may
+    when `workers` <= 1 or there is one argument: on one thread, `one_thread`; in a
+    worker, torch on one thread, `_init`). fn may
     be a closure: the workers inherit it by the fork; each argument and result is
     pickled. progress: called with the share done after each result."""
     global _WORK

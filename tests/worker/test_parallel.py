@@ -93,7 +93,8 @@ def test_one_thread_holds_every_pool_to_one_and_restores_it():
                 assert _counts() == (1, 1, 1)
             assert _counts() == (1, 1, 1)
         assert _counts() == (2, 2, 2)
-        assert map_frames(lambda _: _counts(), [0, 1], workers=2) == [(1, 1, 1)] * 2
+        # a forked worker holds torch alone to one thread (`parallel._init`)
+        assert [c[0] for c in map_frames(lambda _: _counts(), [0, 1], workers=2)] == [1, 1]
     finally:
         torch.set_num_threads(before[0])
         cv2.setNumThreads(before[1])
