@@ -35,20 +35,25 @@ def interpolate_frames(values: np.ndarray, keys: np.ndarray, T: int) -> np.ndarr
     return values[lo] * (1 - a) + values[hi] * a
 
 
-def interpolate_rotvecs(rotvecs: np.ndarray, keys: np.ndarray, T: int) -> np.ndarray:
-    """Rotation vectors (K, ..., 3) at frame indices keys (K,) ascending, blended to all T
-    frames along the shortest turn between the keyframes around each (held beyond the
-    ends): (T, ..., 3). A linear blend of rotation vectors would take the long way round
-    where a body turning on the spot crosses half a turn."""
+def interpolate_rotvecs(rotvecs, keys: np.ndarray, T: int) -> np.ndarray:
+    """Rotation vectors (K, ..., 3) (numpy or torch; computed in their dtype) at frame
+    indices keys (K,) ascending, blended to all T frames as normalised quaternion blends
+    on the shorter arc (nlerp) between the keyframes around each, held beyond the ends:
+    (T, ..., 3) numpy. A linear blend of rotation vectors would take the long way round
+    where a body turning on the spot crosses half a turn. Used by the multi-view fit's
+    keyframes and the monocular fit's warm start."""
     import roma
     import torch
 
     lo, hi, a = between(keys, T)
-    r = torch.as_tensor(rotvecs, dtype=torch.float64)
-    R_lo, R_hi = roma.rotvec_to_rotmat(r[lo]), roma.rotvec_to_rotmat(r[hi])
-    rel = roma.rotmat_to_rotvec(R_lo.transpose(-1, -2) @ R_hi)
-    w = torch.as_tensor(a).reshape(-1, *([1] * (r.ndim - 1)))
-    return roma.rotmat_to_rotvec(R_lo @ roma.rotvec_to_rotmat(w * rel)).numpy()
+    r = torch.as_tensor(rotvecs).detach()
+    q = roma.rotvec_to_unitquat(r)
+    lo_t, hi_t = torch.as_tensor(lo), torch.as_tensor(hi)
+    q0, q1 = q[lo_t], q[hi_t]
+    q1 = torch.where(((q0 * q1).sum(-1, keepdim=True) < 0), -q1, q1)
+    w = torch.as_tensor(a, dtype=r.dtype).reshape(-1, *([1] * (q0.dim() - 1)))
+    qi = torch.nn.functional.normalize(q0 * (1 - w) + q1 * w, dim=-1)
+    return roma.unitquat_to_rotvec(qi).numpy()
 
 
 def acceleration(joints, times_s):

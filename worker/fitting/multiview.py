@@ -39,7 +39,7 @@ from worker.body import model as body
 from worker.body.avatar import Avatar
 from worker.fitting import silhouette
 from worker.fitting.model import BodyModel
-from worker.fitting.motion import between, keyframe_indices
+from worker.fitting.motion import between, interpolate_rotvecs, keyframe_indices
 from worker.fitting.optimise import gmof, run_adam
 from worker.multiview.skeleton import reprojection_px
 from worker.render.camera import Camera
@@ -192,12 +192,8 @@ def interpolated(model: BodyModel, keys: np.ndarray, T: int) -> BodyModel:
     lo_t, hi_t = torch.tensor(lo), torch.tensor(hi)
     with torch.no_grad():
         for name in ("rv", "root"):
-            q = roma.rotvec_to_unitquat(getattr(model, name).detach())
-            q0, q1 = q[lo_t], q[hi_t]
-            q1 = torch.where(((q0 * q1).sum(-1, keepdim=True) < 0), -q1, q1)
-            w = a.reshape(-1, *([1] * (q0.dim() - 1)))
-            qi = torch.nn.functional.normalize(q0 * (1 - w) + q1 * w, dim=-1)  # nlerp
-            getattr(out, name).copy_(roma.unitquat_to_rotvec(qi))
+            getattr(out, name).copy_(torch.from_numpy(
+                interpolate_rotvecs(getattr(model, name), keys, T)))
         tr = model.transl.detach()
         out.transl.copy_(tr[lo_t] * (1 - a[:, None]) + tr[hi_t] * a[:, None])
         out.pheno.copy_(model.pheno.detach())
